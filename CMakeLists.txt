@@ -1,0 +1,26 @@
+cmake_minimum_required(VERSION 3.18...3.31)
+project(bagnold_reference_engine LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+
+find_package(Python 3.11 REQUIRED COMPONENTS Interpreter Development.Module)
+find_package(nanobind CONFIG REQUIRED)
+find_package(OpenMP COMPONENTS CXX)
+
+# Pure C++ core (no Python includes), linked into the extension module.
+add_library(bagnold_core STATIC bagnold/reference_engine/core/simulation.cpp)
+target_include_directories(bagnold_core PUBLIC bagnold/reference_engine)
+set_target_properties(bagnold_core PROPERTIES POSITION_INDEPENDENT_CODE ON)
+# -O3 without -ffast-math: the force law must stay IEEE-exact (NaN detection, determinism).
+target_compile_options(bagnold_core PUBLIC $<$<CXX_COMPILER_ID:GNU,Clang>:-O3 -Wall -Wextra>)
+if(OpenMP_CXX_FOUND)
+  target_link_libraries(bagnold_core PUBLIC OpenMP::OpenMP_CXX)
+endif()
+
+nanobind_add_module(_core NB_STATIC bagnold/reference_engine/binding.cpp)
+target_link_libraries(_core PRIVATE bagnold_core)
+install(TARGETS _core LIBRARY DESTINATION bagnold/reference_engine)

@@ -1,0 +1,239 @@
+// Python binding of the reference engine (nanobind). Thin: conversion and lifetime only;
+// validation and documentation live in the Python package (bagnold.reference_engine).
+#include <memory>
+
+#include <nanobind/nanobind.h>
+#include <nanobind/ndarray.h>
+#include <nanobind/stl/string.h>
+
+#include "core/simulation.hpp"
+
+namespace nb = nanobind;
+using namespace nb::literals;
+using bagnold::EngineSettings;
+using bagnold::SimulationBase;
+
+namespace {
+
+using Rows3 = nb::ndarray<const double, nb::shape<-1, 3>, nb::c_contig, nb::device::cpu>;
+using Column = nb::ndarray<const double, nb::shape<-1>, nb::c_contig, nb::device::cpu>;
+using Flags = nb::ndarray<const std::uint8_t, nb::shape<-1>, nb::c_contig, nb::device::cpu>;
+using Ids = nb::ndarray<const std::int64_t, nb::shape<-1>, nb::c_contig, nb::device::cpu>;
+using Rows3Out = nb::ndarray<nb::numpy, const double, nb::shape<-1, 3>>;
+using ColumnOut = nb::ndarray<nb::numpy, const double, nb::shape<-1>>;
+using IdsOut = nb::ndarray<nb::numpy, const std::int64_t, nb::shape<-1>>;
+using FlagsOut = nb::ndarray<nb::numpy, const std::uint8_t, nb::shape<-1>>;
+
+struct Engine {
+    std::unique_ptr<SimulationBase> sim;
+    Engine(const EngineSettings& s, const std::string& law)
+        : sim(bagnold::make_simulation(s, law)) {}
+    SimulationBase& get() { return *sim; }
+};
+
+// Read-only views over engine memory; they keep the engine alive (reference_internal).
+Rows3Out rows(std::vector<double>& v, long n) { return Rows3Out(v.data(), {size_t(n), 3}); }
+ColumnOut column(std::vector<double>& v, long n) { return ColumnOut(v.data(), {size_t(n)}); }
+
+template <class T>
+nb::ndarray<nb::numpy, T> owned(std::vector<T>&& data, std::initializer_list<size_t> shape) {
+    auto* heap = new std::vector<T>(std::move(data));
+    nb::capsule owner(heap, [](void* p) noexcept { delete static_cast<std::vector<T>*>(p); });
+    return nb::ndarray<nb::numpy, T>(heap->data(), shape, owner);
+}
+
+}  // namespace
+
+NB_MODULE(_core, m) {
+    m.doc() = "Compiled core of the bagnold reference engine (see bagnold.reference_engine).";
+
+    nb::class_<bagnold::ContactParameters>(m, "ContactParameters")
+        .def(nb::init<>())
+        .def_rw("kn", &bagnold::ContactParameters::kn)
+        .def_rw("ks", &bagnold::ContactParameters::ks)
+        .def_rw("tau_n", &bagnold::ContactParameters::tau_n)
+        .def_rw("tau_s", &bagnold::ContactParameters::tau_s)
+        .def_rw("mu", &bagnold::ContactParameters::mu)
+        .def_rw("clamp_attractive", &bagnold::ContactParameters::clamp_attractive);
+
+    nb::class_<EngineSettings>(m, "EngineSettings")
+        .def(nb::init<>())
+        .def_rw("dimension", &EngineSettings::dimension)
+        .def_rw("lx", &EngineSettings::lx)
+        .def_rw("ly", &EngineSettings::ly)
+        .def_rw("gravity_x", &EngineSettings::gravity_x)
+        .def_rw("gravity_z", &EngineSettings::gravity_z)
+        .def_rw("dt", &EngineSettings::dt)
+        .def_rw("skin", &EngineSettings::skin)
+        .def_prop_rw(
+            "integrator",
+            [](const EngineSettings& s) {
+                return s.integrator == bagnold::Integrator::gear3 ? "gear3" : "velocity-verlet";
+            },
+            [](EngineSettings& s, const std::string& name) {
+                if (name == "velocity-verlet") s.integrator = bagnold::Integrator::velocity_verlet;
+                else if (name == "gear3") s.integrator = bagnold::Integrator::gear3;
+                else throw std::invalid_argument("integrator '" + name +
+                                                 "' is not 'velocity-verlet' or 'gear3'");
+            })
+        .def_rw("threads", &EngineSettings::threads)
+        .def_rw("max_overlap_bound", &EngineSettings::max_overlap_bound)
+        .def_rw("sort_every", &EngineSettings::sort_every)
+        .def_rw("contact", &EngineSettings::contact);
+
+    nb::class_<Engine>(m, "Engine")
+        .def(nb::init<const EngineSettings&, const std::string&>(), "settings"_a, "law"_a)
+        .def_prop_ro("description", [](Engine& e) { return e.get().description(); })
+        .def(
+            "set_particles",
+            [](Engine& e, Rows3 pos, Rows3 vel, Rows3 om, Column diam, Column mass,
+               Column inertia, Flags fixed, Ids ids) {
+                const size_t n = pos.shape(0);
+                if (vel.shape(0) != n || om.shape(0) != n || diam.shape(0) != n ||
+                    mass.shape(0) != n || inertia.shape(0) != n || fixed.shape(0) != n ||
+                    ids.shape(0) != n)
+                    throw std::invalid_argument("set_particles: all arrays need the same length");
+                e.get().set_particles(pos.data(), vel.data(), om.data(), diam.data(), mass.data(),
+                                      inertia.data(), fixed.data(), ids.data(), long(n));
+            },
+            "positions"_a, "velocities"_a, "angular_velocities"_a, "diameters"_a, "masses"_a,
+            "inertia"_a, "fixed"_a, "ids"_a)
+        .def("initialise_forces", [](Engine& e) { e.get().initialise_forces(); })
+        .def("rebuild", [](Engine& e) { e.get().rebuild(); })
+        .def(
+            "run",
+            [](Engine& e, long steps, bool record_last) {
+                bagnold::RunStatus st;
+                {
+                    nb::gil_scoped_release release;
+                    st = e.get().run(steps, record_last);
+                }
+                nb::dict out;
+                out["steps_done"] = st.steps_done;
+                out["code"] = st.code;
+                out["message"] = st.message;
+                return out;
+            },
+            "steps"_a, "record_last"_a = false)
+        .def_prop_ro("count", [](Engine& e) { return e.get().count; })
+        .def_prop_rw(
+            "step", [](Engine& e) { return e.get().step; },
+            [](Engine& e, long v) { e.get().step = v; })
+        .def_prop_rw(
+            "time", [](Engine& e) { return e.get().time; },
+            [](Engine& e, double v) { e.get().time = v; })
+        .def_prop_rw(
+            "builds_since_sort", [](Engine& e) { return e.get().builds_since_sort; },
+            [](Engine& e, long v) { e.get().builds_since_sort = v; })
+        .def_prop_ro("builds", [](Engine& e) { return e.get().builds; })
+        .def_prop_ro("max_overlap", [](Engine& e) { return e.get().last_stats.max_overlap; })
+        .def_prop_ro("contact_count", [](Engine& e) { return e.get().last_stats.contacts; })
+        .def("kinetic_energy", [](Engine& e) { return e.get().kinetic_energy(); })
+        .def("rotational_energy", [](Engine& e) { return e.get().rotational_energy(); })
+        .def("gravitational_energy", [](Engine& e) { return e.get().gravitational_energy(); })
+        .def("contact_energy", [](Engine& e) { return e.get().contact_energy(); })
+        .def_prop_ro("positions", [](Engine& e) { return rows(e.get().position, e.get().count); },
+                     nb::rv_policy::reference_internal)
+        .def_prop_ro("velocities", [](Engine& e) { return rows(e.get().velocity, e.get().count); },
+                     nb::rv_policy::reference_internal)
+        .def_prop_ro("angular_velocities",
+                     [](Engine& e) { return rows(e.get().omega, e.get().count); },
+                     nb::rv_policy::reference_internal)
+        .def_prop_ro("forces", [](Engine& e) { return rows(e.get().force, e.get().count); },
+                     nb::rv_policy::reference_internal)
+        .def_prop_ro("torques", [](Engine& e) { return rows(e.get().torque, e.get().count); },
+                     nb::rv_policy::reference_internal)
+        .def_prop_ro("diameters",
+                     [](Engine& e) { return column(e.get().diameter, e.get().count); },
+                     nb::rv_policy::reference_internal)
+        .def_prop_ro("masses", [](Engine& e) { return column(e.get().mass, e.get().count); },
+                     nb::rv_policy::reference_internal)
+        .def_prop_ro("ids",
+                     [](Engine& e) { return IdsOut(e.get().ids.data(), {size_t(e.get().count)}); },
+                     nb::rv_policy::reference_internal)
+        .def_prop_ro(
+            "fixed",
+            [](Engine& e) { return FlagsOut(e.get().fixed.data(), {size_t(e.get().count)}); },
+            nb::rv_policy::reference_internal)
+        .def(
+            "integrator_state",
+            [](Engine& e) {
+                SimulationBase& s = e.get();
+                nb::dict out;
+                const long n = s.count;
+                out["velocity_aux"] = rows(s.velocity_aux, n);
+                out["omega_aux"] = rows(s.omega_aux, n);
+                out["accel"] = rows(s.accel, n);
+                out["jerk"] = rows(s.jerk, n);
+                out["angular_accel"] = rows(s.angular_accel, n);
+                out["angular_jerk"] = rows(s.angular_jerk, n);
+                return out;
+            },
+            nb::rv_policy::reference_internal)
+        .def(
+            "set_integrator_state",
+            [](Engine& e, Rows3 force, Rows3 torque, Rows3 accel, Rows3 jerk, Rows3 ang_accel,
+               Rows3 ang_jerk) {
+                SimulationBase& s = e.get();
+                const size_t n3 = 3 * size_t(s.count);
+                for (auto* a : {&force, &torque, &accel, &jerk, &ang_accel, &ang_jerk})
+                    if (a->shape(0) != size_t(s.count))
+                        throw std::invalid_argument("set_integrator_state: wrong array length");
+                std::copy(force.data(), force.data() + n3, s.force.begin());
+                std::copy(torque.data(), torque.data() + n3, s.torque.begin());
+                std::copy(accel.data(), accel.data() + n3, s.accel.begin());
+                std::copy(jerk.data(), jerk.data() + n3, s.jerk.begin());
+                std::copy(ang_accel.data(), ang_accel.data() + n3, s.angular_accel.begin());
+                std::copy(ang_jerk.data(), ang_jerk.data() + n3, s.angular_jerk.begin());
+            },
+            "forces"_a, "torques"_a, "accel"_a, "jerk"_a, "angular_accel"_a, "angular_jerk"_a)
+        .def("contacts",
+             [](Engine& e) {
+                 // Contacts recorded on the last step of run(record_last=True).
+                 SimulationBase& s = e.get();
+                 const size_t m = s.record_i.size();
+                 nb::dict out;
+                 out["i"] = IdsOut(s.record_i.data(), {m});
+                 out["j"] = IdsOut(s.record_j.data(), {m});
+                 out["force"] = Rows3Out(s.record_force.data(), {m, 3});
+                 out["branch"] = Rows3Out(s.record_branch.data(), {m, 3});
+                 out["overlap"] = ColumnOut(s.record_overlap.data(), {m});
+                 return out;
+             },
+             nb::rv_policy::reference_internal)
+        .def("neighbor_pairs",
+             [](Engine& e) {
+                 SimulationBase& s = e.get();
+                 const long m = s.neighbor_entries();
+                 std::vector<std::int64_t> i(m), j(m);
+                 s.neighbor_pairs(i.data(), j.data());
+                 return nb::make_tuple(owned(std::move(i), {size_t(m)}),
+                                       owned(std::move(j), {size_t(m)}));
+             })
+        .def("history",
+             [](Engine& e) {
+                 SimulationBase& s = e.get();
+                 const long m = s.history_size();
+                 std::vector<std::int64_t> i(m), j(m);
+                 std::vector<double> u(3 * size_t(m));
+                 s.get_history(i.data(), j.data(), u.data());
+                 return nb::make_tuple(owned(std::move(i), {size_t(m)}),
+                                       owned(std::move(j), {size_t(m)}),
+                                       owned(std::move(u), {size_t(m), 3}));
+             })
+        .def(
+            "set_history",
+            [](Engine& e, Ids i, Ids j, Rows3 u) {
+                if (i.shape(0) != j.shape(0) || i.shape(0) != u.shape(0))
+                    throw std::invalid_argument("set_history: i, j, u need the same length");
+                e.get().set_history(i.data(), j.data(), u.data(), long(i.shape(0)));
+            },
+            "i"_a, "j"_a, "u"_a);
+
+    m.attr("openmp") =
+#ifdef _OPENMP
+        true;
+#else
+        false;
+#endif
+}

@@ -1,0 +1,377 @@
+"""Python face of the compiled reference engine: construction from a Scene, stepping,
+zero-copy views, snapshots, checkpoints and the run loop that writes a run directory."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bagnold.provenance import provenance
+from bagnold.reference_engine import _core
+from bagnold.rundir import (
+    SeriesWriter,
+    Snapshot,
+    list_snapshots,
+    write_final_state,
+    write_snapshot,
+    write_summary,
+)
+from bagnold.scene import ParticleState, Scene, build_initial_state
+
+ENGINE_NAME = "reference"
+CHECKPOINT = "checkpoint.npz"
+
+
+class BlowUpError(RuntimeError):
+    """A run became non-finite or overlapped beyond its bound; the message says where."""
+
+
+def _settings(scene: Scene, threads: int) -> _core.EngineSettings:
+    s = _core.EngineSettings()
+    s.dimension = scene.dimension
+    s.lx = scene.box.lx
+    s.ly = scene.box.ly if scene.dimension == 3 else 0.0
+    gx, _gy, gz = scene.gravity.vector
+    s.gravity_x, s.gravity_z = gx, gz
+    s.dt = scene.run.dt
+    s.skin = scene.run.skin
+    s.integrator = scene.run.integrator
+    s.threads = threads
+    s.max_overlap_bound = scene.run.max_overlap
+    s.sort_every = scene.run.sort_every
+    c = s.contact
+    c.kn = scene.contact.kn
+    c.ks = scene.contact.kt
+    c.tau_n = scene.contact.tau_n
+    c.tau_s = scene.contact.tau_t
+    c.mu = scene.contact.mu
+    c.clamp_attractive = scene.contact.clamp_attractive
+    s.contact = c
+    return s
+
+
+class ReferenceEngine:
+    """The paper's contact law (Eqs 1-7) on a Scene.
+
+    >>> from bagnold.scene import Scene
+    >>> scene = Scene.from_dict({"dimension": 3, "box": {"lx": 5.0, "ly": 5.0},
+    ...     "contact": {"mu": 0.0}, "particles": [{"x": 1.0, "y": 1.0, "z": 1.0}]})
+    >>> engine = ReferenceEngine(scene)
+    >>> engine.step(100)
+    >>> round(float(engine.velocities[0, 2]), 6)  # free fall: v_z = -g t
+    -0.01
+
+    Array properties are read-only views of engine memory (no copies), in the engine's
+    internal order (``ids`` maps rows to particle ids; rows are re-sorted spatially now and
+    then for cache locality). They change as the engine steps: copy what you keep.
+    """
+
+    def __init__(self, scene: Scene, state: ParticleState | None = None,
+                 threads: int | None = None) -> None:
+        self.scene = scene
+        self.threads = threads or scene.run.threads
+        state = state if state is not None else build_initial_state(scene)
+        self._core = _core.Engine(_settings(scene, self.threads), scene.contact.law)
+        masses = state.masses(scene.dimension, scene.inertia)
+        inertia = state.moments_of_inertia(scene.dimension, scene.inertia)
+        self._core.set_particles(
+            np.ascontiguousarray(state.positions, dtype=np.float64),
+            np.ascontiguousarray(state.velocities, dtype=np.float64),
+            np.ascontiguousarray(state.angular_velocities, dtype=np.float64),
+            np.ascontiguousarray(state.diameters, dtype=np.float64),
+            np.ascontiguousarray(masses, dtype=np.float64),
+            np.ascontiguousarray(inertia, dtype=np.float64),
+            np.ascontiguousarray(state.fixed, dtype=np.uint8),
+            np.ascontiguousarray(state.ids, dtype=np.int64),
+        )
+        self._core.initialise_forces()
+
+    # ---- state --------------------------------------------------------------------------
+    description = property(lambda self: self._core.description)
+    count = property(lambda self: self._core.count)
+    step_count = property(lambda self: self._core.step)
+    time = property(lambda self: self._core.time)
+    positions = property(lambda self: self._core.positions)
+    velocities = property(lambda self: self._core.velocities)
+    angular_velocities = property(lambda self: self._core.angular_velocities)
+    forces = property(lambda self: self._core.forces)
+    torques = property(lambda self: self._core.torques)
+    diameters = property(lambda self: self._core.diameters)
+    masses = property(lambda self: self._core.masses)
+    ids = property(lambda self: self._core.ids)
+    max_overlap = property(lambda self: self._core.max_overlap)
+    contact_count = property(lambda self: self._core.contact_count)
+
+    @property
+    def fixed(self) -> np.ndarray:
+        return self._core.fixed.view(bool)
+
+    def kinetic_energy(self) -> float:
+        return self._core.kinetic_energy()
+
+    def rotational_energy(self) -> float:
+        return self._core.rotational_energy()
+
+    def total_energy(self) -> float:
+        """Kinetic + rotational + gravitational + elastic contact energy."""
+        c = self._core
+        return (c.kinetic_energy() + c.rotational_energy() + c.gravitational_energy()
+                + c.contact_energy())
+
+    def contacts(self) -> dict[str, np.ndarray]:
+        """Contacts recorded on the last step of ``step(n, record=True)``: row indices i, j,
+        force on i by j, branch r_i - r_j, overlap. Views, valid until the next step."""
+        return self._core.contacts()
+
+    def neighbor_pairs(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._core.neighbor_pairs()
+
+    def tangential_history(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Active contacts' (i, j, u_t) with u_t the elastic tangential displacement of i."""
+        return self._core.history()
+
+    # ---- stepping -----------------------------------------------------------------------
+    def step(self, steps: int, record: bool = False) -> None:
+        """Advance ``steps`` time steps; with ``record`` the last step's contacts are kept."""
+        if steps < 0:
+            raise ValueError(f"steps = {steps}: must be >= 0")
+        if steps == 0:
+            return
+        status = self._core.run(int(steps), bool(record))
+        if status["code"] != 0:
+            raise BlowUpError(status["message"])
+
+    def snapshot(self) -> Snapshot:
+        """A copy of the current state with the contacts recorded on the last step."""
+        c = self.contacts()
+        ids = np.array(self.ids)
+        return Snapshot(
+            step=int(self.step_count), time=float(self.time), dimension=self.scene.dimension,
+            box=(self.scene.box.lx, self.scene.box.ly), tilt_deg=self.scene.gravity.tilt_deg,
+            gravity=self.scene.gravity.g, ids=ids, positions=np.array(self.positions),
+            velocities=np.array(self.velocities),
+            angular_velocities=np.array(self.angular_velocities),
+            diameters=np.array(self.diameters), masses=np.array(self.masses),
+            fixed=np.array(self.fixed), contact_i=np.array(c["i"]),
+            contact_j=np.array(c["j"]), contact_force=np.array(c["force"]),
+            contact_branch=np.array(c["branch"]),
+        )
+
+    def series_row(self) -> dict[str, float]:
+        mobile = ~self.fixed
+        v = self.velocities[mobile]
+        return {
+            "step": int(self.step_count), "time": float(self.time),
+            "kinetic_energy": self.kinetic_energy(),
+            "rotational_energy": self.rotational_energy(),
+            "mean_vx": float(v[:, 0].mean()) if len(v) else 0.0,
+            "mean_vz": float(v[:, 2].mean()) if len(v) else 0.0,
+            "max_overlap": float(self.max_overlap),
+            "contacts": int(self.contact_count),
+        }
+
+    # ---- checkpoints --------------------------------------------------------------------
+    def save_checkpoint(self, path: Path) -> None:
+        """Everything needed to continue bit for bit (same thread count)."""
+        self._core.rebuild()  # the resumed run starts from lists built at this very state
+        hist_i, hist_j, hist_u = self._core.history()
+        integ = self._core.integrator_state()
+        tmp = Path(path).with_suffix(".tmp.npz")
+        np.savez(
+            tmp, scene_hash=self.scene.hash(), step=self.step_count, time=self.time,
+            builds_since_sort=self._core.builds_since_sort, ids=self.ids,
+            positions=self.positions, velocities=self.velocities,
+            angular_velocities=self.angular_velocities, diameters=self.diameters,
+            fixed=self.fixed, forces=self.forces, torques=self.torques,
+            accel=integ["accel"], jerk=integ["jerk"], angular_accel=integ["angular_accel"],
+            angular_jerk=integ["angular_jerk"], history_i=hist_i, history_j=hist_j,
+            history_u=hist_u,
+        )
+        tmp.replace(path)  # atomic: a crash mid-write leaves the previous checkpoint
+
+    @classmethod
+    def from_checkpoint(cls, scene: Scene, path: Path, threads: int | None = None
+                        ) -> ReferenceEngine:
+        with np.load(path) as data:
+            if str(data["scene_hash"]) != scene.hash():
+                raise ValueError(f"checkpoint {path} was written for scene hash "
+                                 f"{data['scene_hash']}, not {scene.hash()}")
+            state = ParticleState(
+                ids=data["ids"], positions=data["positions"], velocities=data["velocities"],
+                angular_velocities=data["angular_velocities"], diameters=data["diameters"],
+                fixed=data["fixed"],
+            )
+            engine = cls.__new__(cls)
+            engine.scene = scene
+            engine.threads = threads or scene.run.threads
+            engine._core = _core.Engine(_settings(scene, engine.threads), scene.contact.law)
+            masses = state.masses(scene.dimension, scene.inertia)
+            inertia = state.moments_of_inertia(scene.dimension, scene.inertia)
+            engine._core.set_particles(
+                np.ascontiguousarray(state.positions), np.ascontiguousarray(state.velocities),
+                np.ascontiguousarray(state.angular_velocities),
+                np.ascontiguousarray(state.diameters), masses, inertia,
+                np.ascontiguousarray(state.fixed, dtype=np.uint8),
+                np.ascontiguousarray(state.ids, dtype=np.int64),
+            )
+            engine._core.set_integrator_state(
+                np.ascontiguousarray(data["forces"]), np.ascontiguousarray(data["torques"]),
+                np.ascontiguousarray(data["accel"]), np.ascontiguousarray(data["jerk"]),
+                np.ascontiguousarray(data["angular_accel"]),
+                np.ascontiguousarray(data["angular_jerk"]),
+            )
+            engine._core.step = int(data["step"])
+            engine._core.time = float(data["time"])
+            engine._core.builds_since_sort = int(data["builds_since_sort"])
+            engine._core.rebuild()
+            engine._core.set_history(
+                np.ascontiguousarray(data["history_i"], dtype=np.int64),
+                np.ascontiguousarray(data["history_j"], dtype=np.int64),
+                np.ascontiguousarray(data["history_u"], dtype=np.float64).reshape(-1, 3),
+            )
+        return engine
+
+
+# ---- the run loop: Scene -> run directory --------------------------------------------------
+def _next_event(step: int, every: int) -> int:
+    return (step // every + 1) * every
+
+
+class _Progress:
+    def __init__(self, total: int, start: int, particles: int, enabled: bool) -> None:
+        self.total, self.start, self.particles, self.enabled = total, start, particles, enabled
+        self.t0 = time.perf_counter()
+        self.last = 0.0
+
+    def update(self, step: int, kinetic: float, force: bool = False) -> None:
+        now = time.perf_counter()
+        if not self.enabled or (now - self.last < 2.0 and not force):
+            return
+        self.last = now
+        done = step - self.start
+        rate = done / max(now - self.t0, 1e-9)
+        eta = (self.total - step) / rate if rate > 0 else math.inf
+        print(f"  step {step:>10d}/{self.total} ({100.0 * step / max(self.total, 1):5.1f}%)  "
+              f"KE {kinetic:12.5g}  {rate * self.particles / 1e6:6.2f} M particle-steps/s  "
+              f"ETA {eta:7.1f} s", file=sys.stderr, flush=True)
+
+
+def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
+              threads: int | None = None, resume: bool = False, progress: bool = False,
+              state: ParticleState | None = None) -> dict[str, Any]:
+    """Run a scene on the reference engine and write a run directory (bagnold.rundir).
+
+    ``steps`` overrides ``[run] steps`` (the total step count of the run). With ``resume``,
+    continue from ``out_dir/checkpoint.npz`` to that total. Returns the summary.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    total = scene.run.steps if steps is None else int(steps)
+    if total < 0:
+        raise ValueError(f"steps = {total}: must be >= 0")
+    threads = threads or scene.run.threads
+    checkpoint = out / CHECKPOINT
+    wall0 = time.perf_counter()
+    if resume:
+        if not checkpoint.exists():
+            raise FileNotFoundError(f"cannot resume: {checkpoint} does not exist")
+        engine = ReferenceEngine.from_checkpoint(scene, checkpoint, threads)
+        start = engine.step_count
+        _truncate_outputs(out, start)
+    else:
+        engine = ReferenceEngine(scene, state=state, threads=threads)
+        start = 0
+        for old in list_snapshots(out):
+            old.unlink()
+        (out / "scene.toml").write_text(scene.to_toml())
+    series = SeriesWriter(out, append=resume)
+    if not resume:
+        series.write(engine.series_row())
+    run = scene.run
+    bar = _Progress(total, start, engine.count, progress)
+    stepping = 0.0
+    failure: str | None = None
+    step = start
+    try:
+        while step < total:
+            events = [_next_event(step, run.sample_every), _next_event(step, run.series_interval),
+                      _next_event(step, run.checkpoint_interval), total]
+            target = min(events)
+            sample = target % run.sample_every == 0
+            t0 = time.perf_counter()
+            try:
+                engine.step(target - step, record=sample)
+            finally:
+                stepping += time.perf_counter() - t0
+                step = engine.step_count
+            if sample:
+                write_snapshot(out, engine.snapshot())
+            if target % run.series_interval == 0 or target == total:
+                series.write(engine.series_row())
+            if target % run.checkpoint_interval == 0 or target == total:
+                engine.save_checkpoint(checkpoint)
+            bar.update(step, engine.kinetic_energy())
+    except BlowUpError as exc:
+        failure = str(exc)
+    finally:
+        series.close()
+    bar.update(step, engine.kinetic_energy(), force=True)
+    done = step - start
+    summary = {
+        "engine": ENGINE_NAME,
+        "engine_version": _engine_version(),
+        "engine_variant": engine.description,
+        "scene": scene.name,
+        "dimension": scene.dimension,
+        "particles": engine.count,
+        "mobile_particles": int((~engine.fixed).sum()),
+        "steps": int(step),
+        "steps_this_invocation": int(done),
+        "dt": scene.run.dt,
+        "time": float(engine.time),
+        "integrator": scene.run.integrator,
+        "wall_seconds": time.perf_counter() - wall0,
+        "stepping_seconds": stepping,
+        "particle_steps_per_second": engine.count * done / stepping if stepping > 0 else None,
+        "kinetic_energy": engine.kinetic_energy(),
+        "rotational_energy": engine.rotational_energy(),
+        "max_overlap": float(engine.max_overlap),
+        "contacts": int(engine.contact_count),
+        "deviations": [],
+        "completed": failure is None and step >= total,
+        "failure": failure,
+        "provenance": provenance(threads, scene.seed, scene.hash()),
+    }
+    if failure is None:
+        write_final_state(out, engine.snapshot())
+    else:
+        (out / "failure.json").write_text(json.dumps(
+            {"message": failure, "step": int(step), "checkpoint": str(checkpoint)}, indent=2))
+    write_summary(out, summary)
+    if failure is not None:
+        raise BlowUpError(f"{failure}; the last good checkpoint is {checkpoint}")
+    return summary
+
+
+def _truncate_outputs(out: Path, step: int) -> None:
+    """Drop what a run wrote after its checkpoint, so a resumed run rewrites it."""
+    for snap in list_snapshots(out):
+        if int(snap.stem.split("_")[-1]) > step:
+            snap.unlink()
+    series = out / "series.csv"
+    if series.exists():
+        lines = series.read_text().splitlines()
+        kept = [lines[0]] + [ln for ln in lines[1:] if int(float(ln.split(",")[0])) <= step]
+        series.write_text("\n".join(kept) + "\n")
+
+
+def _engine_version() -> str:
+    from bagnold import __version__
+
+    return f"bagnold-reference {__version__}"

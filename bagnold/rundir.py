@@ -1,0 +1,246 @@
+"""The run directory: the one format every engine writes and the analysis reads.
+
+Contract (reduced units d = m = g = 1 throughout)::
+
+    RUN_DIR/
+      scene.toml          the resolved scene that was run
+      summary.json        engine, engine_version, particles, steps, dt, wall_seconds,
+                          particle_steps_per_second, kinetic_energy, max_overlap,
+                          deviations, provenance ...
+      series.csv          step, time, kinetic_energy, rotational_energy, mean_vx, mean_vz,
+                          max_overlap, contacts  (one row per sample)
+      final_state.csv     id,x,y,z,vx,vy,vz,wx,wy,wz,diameter,fixed
+      snapshots/snapshot_<step:010d>.npz   one Snapshot per sampled step
+      checkpoint.npz      engine-specific restart data (reference engine)
+      engine.log          the engine's own log (adapters)
+
+A :class:`Snapshot` holds everything the coarse-graining needs: per-particle state and the
+contact list with, per contact, the force on particle ``i`` exerted by ``j`` and the branch
+vector ``r_i - r_j`` (minimum image). Positions are unwrapped or wrapped, either is fine:
+analysis only uses ``z`` for binning and the branch vector for stresses.
+
+This module imports nothing else from bagnold, so that engines (writers) and analysis
+(readers) both depend on it and on nothing of each other.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FINAL_STATE_COLUMNS = ("id", "x", "y", "z", "vx", "vy", "vz", "wx", "wy", "wz", "diameter", "fixed")
+SERIES_COLUMNS = (
+    "step",
+    "time",
+    "kinetic_energy",
+    "rotational_energy",
+    "mean_vx",
+    "mean_vz",
+    "max_overlap",
+    "contacts",
+)
+SNAPSHOT_DIR = "snapshots"
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """One sampled instant of a granular system.
+
+    Arrays: ``ids (N,)``, ``positions, velocities, angular_velocities (N, 3)``,
+    ``diameters, masses (N,)``, ``fixed (N,) bool``; contacts: ``contact_i, contact_j (M,)``
+    row indices into the particle arrays, ``contact_force (M, 3)`` force on ``i`` by ``j``,
+    ``contact_branch (M, 3)`` = ``r_i - r_j``. Scalars: ``step``, ``time``, ``dimension``,
+    ``box = (lx, ly)``, ``tilt_deg``, ``gravity`` (magnitude g).
+    """
+
+    step: int
+    time: float
+    dimension: int
+    box: tuple[float, float]
+    tilt_deg: float
+    gravity: float
+    ids: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+    angular_velocities: np.ndarray
+    diameters: np.ndarray
+    masses: np.ndarray
+    fixed: np.ndarray
+    contact_i: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    contact_j: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    contact_force: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    contact_branch: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+
+    @property
+    def particle_count(self) -> int:
+        return int(self.ids.shape[0])
+
+    @property
+    def contact_count(self) -> int:
+        return int(self.contact_i.shape[0])
+
+    def save(self, path: Path) -> None:
+        np.savez_compressed(
+            path,
+            step=np.int64(self.step),
+            time=np.float64(self.time),
+            dimension=np.int64(self.dimension),
+            box=np.asarray(self.box, dtype=np.float64),
+            tilt_deg=np.float64(self.tilt_deg),
+            gravity=np.float64(self.gravity),
+            ids=self.ids,
+            positions=self.positions,
+            velocities=self.velocities,
+            angular_velocities=self.angular_velocities,
+            diameters=self.diameters,
+            masses=self.masses,
+            fixed=self.fixed.astype(np.bool_),
+            contact_i=self.contact_i,
+            contact_j=self.contact_j,
+            contact_force=self.contact_force,
+            contact_branch=self.contact_branch,
+        )
+
+    @classmethod
+    def load(cls, path: Path) -> Snapshot:
+        with np.load(path) as data:
+            return cls(
+                step=int(data["step"]),
+                time=float(data["time"]),
+                dimension=int(data["dimension"]),
+                box=(float(data["box"][0]), float(data["box"][1])),
+                tilt_deg=float(data["tilt_deg"]),
+                gravity=float(data["gravity"]),
+                ids=data["ids"],
+                positions=data["positions"],
+                velocities=data["velocities"],
+                angular_velocities=data["angular_velocities"],
+                diameters=data["diameters"],
+                masses=data["masses"],
+                fixed=data["fixed"].astype(bool),
+                contact_i=data["contact_i"],
+                contact_j=data["contact_j"],
+                contact_force=data["contact_force"],
+                contact_branch=data["contact_branch"],
+            )
+
+
+def snapshot_path(run_dir: Path, step: int) -> Path:
+    return Path(run_dir) / SNAPSHOT_DIR / f"snapshot_{step:010d}.npz"
+
+
+def write_snapshot(run_dir: Path, snapshot: Snapshot) -> Path:
+    path = snapshot_path(run_dir, snapshot.step)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    snapshot.save(path)
+    return path
+
+
+def list_snapshots(run_dir: Path) -> list[Path]:
+    return sorted((Path(run_dir) / SNAPSHOT_DIR).glob("snapshot_*.npz"))
+
+
+def read_snapshots(run_dir: Path, first_step: int = 0) -> list[Snapshot]:
+    """All snapshots of a run at or after ``first_step``, in step order."""
+    snaps = [Snapshot.load(p) for p in list_snapshots(run_dir)]
+    return [s for s in snaps if s.step >= first_step]
+
+
+def write_summary(run_dir: Path, summary: dict[str, Any]) -> None:
+    path = Path(run_dir) / "summary.json"
+    path.write_text(json.dumps(summary, indent=2, sort_keys=True, default=_json_default) + "\n")
+
+
+def read_summary(run_dir: Path) -> dict[str, Any]:
+    return json.loads((Path(run_dir) / "summary.json").read_text())
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+
+
+def write_final_state(run_dir: Path, snapshot: Snapshot) -> None:
+    """``final_state.csv`` sorted by particle id; also a valid ``[init] state_file``."""
+    order = np.argsort(snapshot.ids, kind="stable")
+    table = np.column_stack(
+        [
+            snapshot.ids[order],
+            snapshot.positions[order],
+            snapshot.velocities[order],
+            snapshot.angular_velocities[order],
+            snapshot.diameters[order],
+            snapshot.fixed[order].astype(np.int64),
+        ]
+    )
+    path = Path(run_dir) / "final_state.csv"
+    with path.open("w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(FINAL_STATE_COLUMNS)
+        for row in table:
+            writer.writerow(
+                [int(row[0])] + [repr(float(v)) for v in row[1:11]] + [int(row[11])]
+            )
+
+
+def read_state_csv(path: Path) -> dict[str, np.ndarray]:
+    """Read a ``final_state.csv``-style file into named columns (missing velocities are 0)."""
+    path = Path(path)
+    with path.open(newline="") as handle:
+        reader = csv.DictReader(handle)
+        if reader.fieldnames is None:
+            raise ValueError(f"state file {path}: empty file, expected header {FINAL_STATE_COLUMNS}")
+        missing = {"x", "y", "z", "diameter"} - set(reader.fieldnames)
+        if missing:
+            raise ValueError(
+                f"state file {path}: missing required columns {sorted(missing)}; "
+                f"allowed columns are {list(FINAL_STATE_COLUMNS)}"
+            )
+        rows = list(reader)
+    columns: dict[str, np.ndarray] = {}
+    for name in FINAL_STATE_COLUMNS:
+        if rows and name in rows[0]:
+            columns[name] = np.array([float(r[name]) for r in rows])
+        else:
+            columns[name] = np.zeros(len(rows))
+    if not rows or "id" not in rows[0]:
+        columns["id"] = np.arange(len(rows), dtype=float)
+    columns["id"] = columns["id"].astype(np.int64)
+    columns["fixed"] = columns["fixed"].astype(bool)
+    return columns
+
+
+class SeriesWriter:
+    """Append-only ``series.csv`` (step-resolved scalars for steady-state detection)."""
+
+    def __init__(self, run_dir: Path, append: bool = False) -> None:
+        self.path = Path(run_dir) / "series.csv"
+        exists = self.path.exists() and append
+        self._handle = self.path.open("a" if exists else "w", newline="")
+        self._writer = csv.writer(self._handle)
+        if not exists:
+            self._writer.writerow(SERIES_COLUMNS)
+
+    def write(self, row: dict[str, float]) -> None:
+        self._writer.writerow([row[c] for c in SERIES_COLUMNS])
+        self._handle.flush()
+
+    def close(self) -> None:
+        self._handle.close()
+
+
+def read_series(run_dir: Path) -> dict[str, np.ndarray]:
+    path = Path(run_dir) / "series.csv"
+    data = np.genfromtxt(path, delimiter=",", names=True)
+    data = np.atleast_1d(data)
+    return {name: np.asarray(data[name]) for name in data.dtype.names}

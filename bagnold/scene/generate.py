@@ -1,0 +1,332 @@
+"""Initial particle configurations of a Scene, reproducible from its seed.
+
+- 3D bottom ``rough-rcp``: a dense random packing of identical spheres, periodic in x, y and
+  z, made by overlap relaxation of random points (:func:`dense_random_packing`); the spheres
+  whose centres lie in a slab of the given thickness are kept and fixed (the paper's
+  "cross-section of a random close packing"). A slab two diameters thick has no hole a
+  flowing sphere can pass.
+- 2D bottom ``regular-array``: fixed disks of diameter 2 d in a row, touching, so that flowing
+  disks cannot slip (the paper's 2D bottom).
+- Flowing particles: a loose random fill above the bottom (random sequential addition at
+  packing fraction 0.3 in 3D, 0.4 in 2D), at rest; or read from a state file; or listed.
+
+Every engine receives the same :class:`ParticleState`, so differences between engines come
+from the engines alone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from bagnold.rundir import read_state_csv
+from bagnold.scene import contact_physics
+from bagnold.scene.model import Scene, SceneError
+
+# Overlap tolerated between mobile particles of an input configuration (units of d): a state
+# written by an engine carries contact overlaps of order mg depth/kn.
+MAX_INPUT_OVERLAP = 0.05
+
+
+@dataclass
+class ParticleState:
+    """Per-particle arrays; positions etc. are (N, 3), with y = 0 in 2D."""
+
+    ids: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+    angular_velocities: np.ndarray
+    diameters: np.ndarray
+    fixed: np.ndarray
+
+    @property
+    def count(self) -> int:
+        return int(self.ids.shape[0])
+
+    def masses(self, dimension: int, inertia: str) -> np.ndarray:
+        return np.array(
+            [contact_physics.sphere_mass(d, dimension, inertia) for d in self.diameters]
+        )
+
+    def moments_of_inertia(self, dimension: int, inertia: str) -> np.ndarray:
+        m = self.masses(dimension, inertia)
+        return np.array(
+            [contact_physics.moment_of_inertia(mi, d, inertia) for mi, d in zip(m, self.diameters)]
+        )
+
+    @classmethod
+    def concatenate(cls, parts: list[ParticleState]) -> ParticleState:
+        parts = [p for p in parts if p.count]
+        if not parts:
+            return empty_state()
+        state = cls(
+            ids=np.arange(sum(p.count for p in parts), dtype=np.int64),
+            positions=np.concatenate([p.positions for p in parts]),
+            velocities=np.concatenate([p.velocities for p in parts]),
+            angular_velocities=np.concatenate([p.angular_velocities for p in parts]),
+            diameters=np.concatenate([p.diameters for p in parts]),
+            fixed=np.concatenate([p.fixed for p in parts]),
+        )
+        return state
+
+
+def empty_state() -> ParticleState:
+    return _at_rest(np.zeros((0, 3)), np.zeros(0), fixed=False)
+
+
+def _at_rest(positions: np.ndarray, diameters: np.ndarray, fixed: bool) -> ParticleState:
+    n = positions.shape[0]
+    return ParticleState(
+        ids=np.arange(n, dtype=np.int64),
+        positions=np.ascontiguousarray(positions, dtype=np.float64),
+        velocities=np.zeros((n, 3)),
+        angular_velocities=np.zeros((n, 3)),
+        diameters=np.asarray(diameters, dtype=np.float64),
+        fixed=np.full(n, fixed, dtype=bool),
+    )
+
+
+def regular_array_bottom(lx: float, diameter: float, spacing: float | None = None) -> ParticleState:
+    """Row of fixed disks along x at z = 0; spacing rounded so that the row is periodic."""
+    wanted = diameter if spacing is None else spacing
+    n = max(1, int(round(lx / wanted)))
+    pitch = lx / n
+    x = (np.arange(n) + 0.5) * pitch
+    pos = np.column_stack([x, np.zeros(n), np.zeros(n)])
+    return _at_rest(pos, np.full(n, diameter), fixed=True)
+
+
+def dense_random_packing(
+    box: tuple[float, float, float],
+    diameter: float,
+    rng: np.random.Generator,
+    packing_fraction: float = 0.62,
+    overlap_tolerance: float = 0.01,
+    max_sweeps: int = 20000,
+) -> np.ndarray:
+    """Centres of a dense random packing of equal spheres in a fully periodic box.
+
+    Random points are relaxed by moving every overlapping pair apart (each by half its overlap,
+    along the line of centres) until the largest overlap is below ``overlap_tolerance`` d.
+    This is the frictionless soft-sphere route to random close packing; at 0.62 it converges in
+    a few hundred sweeps and leaves no crystalline order.
+    """
+    lengths = np.asarray(box, dtype=float)
+    volume = float(np.prod(lengths))
+    n = int(round(packing_fraction * volume / (np.pi * diameter**3 / 6.0)))
+    pos = rng.uniform(0.0, 1.0, size=(n, 3)) * lengths
+    for _sweep in range(max_sweeps):
+        tree = cKDTree(pos, boxsize=lengths)
+        pairs = tree.query_pairs(diameter, output_type="ndarray")
+        if pairs.size == 0:
+            return pos
+        delta = pos[pairs[:, 0]] - pos[pairs[:, 1]]
+        delta -= lengths * np.round(delta / lengths)
+        dist = np.linalg.norm(delta, axis=1)
+        overlap = diameter - dist
+        if overlap.max() < overlap_tolerance * diameter:
+            return pos
+        direction = delta / np.maximum(dist, 1e-12)[:, None]
+        push = 0.5 * (overlap + 1e-3 * diameter)[:, None] * direction
+        move = np.zeros_like(pos)
+        np.add.at(move, pairs[:, 0], push)
+        np.add.at(move, pairs[:, 1], -push)
+        pos = np.mod(pos + move, lengths)
+    raise RuntimeError(
+        f"dense_random_packing: overlaps still above {overlap_tolerance} d after {max_sweeps} "
+        f"sweeps at packing fraction {packing_fraction}"
+    )
+
+
+def rough_rcp_bottom(
+    lx: float, ly: float, diameter: float, thickness: float, rng: np.random.Generator
+) -> ParticleState:
+    """Slab of ``thickness`` (centres in [0, thickness]) cut from a dense random packing."""
+    height = thickness + 2.0 * diameter
+    pos = dense_random_packing((lx, ly, height), diameter, rng)
+    keep = pos[:, 2] < thickness
+    slab = pos[keep]
+    return _at_rest(slab, np.full(len(slab), diameter), fixed=True)
+
+
+def random_fill(
+    count: int,
+    diameter: float,
+    dimension: int,
+    lx: float,
+    ly: float,
+    z_floor: float,
+    packing_fraction: float,
+    rng: np.random.Generator,
+) -> ParticleState:
+    """Random sequential addition of ``count`` non-overlapping particles above ``z_floor``
+    (lowest centre height) at the given mean packing fraction; all at rest."""
+    if count == 0:
+        return empty_state()
+    if dimension == 3:
+        unit = np.pi * diameter**3 / 6.0
+        height = count * unit / (packing_fraction * lx * ly)
+        lengths = np.array([lx, ly, height])
+    else:
+        unit = np.pi * diameter**2 / 4.0
+        height = count * unit / (packing_fraction * lx)
+        lengths = np.array([lx, height])
+    # cKDTree needs a periodic box in every dimension: pad z so that no image wraps.
+    tree_box = lengths.copy()
+    tree_box[-1] = 4.0 * height + 4.0 * diameter
+    accepted = np.zeros((0, len(lengths)))
+    attempts = 0
+    while accepted.shape[0] < count:
+        attempts += 1
+        if attempts > 10000:
+            raise SceneError(
+                f"scene key [fill] packing_fraction = {packing_fraction}: random fill of "
+                f"{count} particles did not fit; lower it"
+            )
+        batch = rng.uniform(0.0, 1.0, size=(max(64, 2 * (count - accepted.shape[0])),
+                                             len(lengths))) * lengths
+        if accepted.shape[0]:
+            dist, _ = cKDTree(accepted, boxsize=tree_box).query(batch, k=1)
+            batch = batch[dist >= diameter]
+        if batch.shape[0] == 0:
+            continue
+        pairs = cKDTree(batch, boxsize=tree_box).query_pairs(diameter, output_type="ndarray")
+        reject = np.zeros(batch.shape[0], dtype=bool)
+        for a, b in pairs:  # greedy: keep the earlier of each conflicting pair
+            if not reject[a]:
+                reject[b] = True
+        batch = batch[~reject]
+        accepted = np.vstack([accepted, batch[: count - accepted.shape[0]]])
+    accepted[:, -1] += z_floor
+    if dimension == 3:
+        pos = accepted
+    else:
+        pos = np.column_stack([accepted[:, 0], np.zeros(count), accepted[:, 1]])
+    return _at_rest(pos, np.full(count, diameter), fixed=False)
+
+
+def build_initial_state(scene: Scene) -> ParticleState:
+    """The complete initial configuration of a scene (bottom + flowing particles)."""
+    rng = np.random.Generator(np.random.PCG64(scene.seed))
+    parts: list[ParticleState] = []
+    b = scene.bottom
+    if b.kind == "regular-array":
+        parts.append(regular_array_bottom(scene.box.lx, b.diameter, b.spacing))
+    elif b.kind == "rough-rcp":
+        parts.append(rough_rcp_bottom(scene.box.lx, scene.box.ly, b.diameter, b.thickness, rng))
+    bottom_top = max((float(np.max(p.positions[:, 2] + 0.5 * p.diameters)) for p in parts),
+                     default=0.0)
+    if b.kind == "regular-array":
+        _check_array_gap(scene, parts[0])
+
+    if scene.fill.count:
+        phi = scene.fill.packing_fraction or (0.3 if scene.dimension == 3 else 0.4)
+        z_floor = bottom_top + 0.5 * scene.fill.diameter + 0.05 * scene.fill.diameter
+        parts.append(random_fill(scene.fill.count, scene.fill.diameter, scene.dimension,
+                                 scene.box.lx, scene.box.ly, z_floor, phi, rng))
+    elif scene.state_file is not None:
+        parts = [_state_from_file(scene)]  # a state file carries its own bottom
+    elif scene.particles:
+        p = scene.particles
+        explicit = ParticleState(
+            ids=np.arange(len(p), dtype=np.int64),
+            positions=np.array([[q.x, q.y, q.z] for q in p], dtype=float),
+            velocities=np.array([[q.vx, q.vy, q.vz] for q in p], dtype=float),
+            angular_velocities=np.array([[q.wx, q.wy, q.wz] for q in p], dtype=float),
+            diameters=np.array([q.diameter for q in p], dtype=float),
+            fixed=np.array([q.fixed for q in p], dtype=bool),
+        )
+        parts.append(explicit)
+    state = ParticleState.concatenate(parts) if len(parts) != 1 else parts[0]
+    if scene.dimension == 2:
+        _check_planar(state)
+    check_no_overlaps(state, scene)
+    return state
+
+
+def _state_from_file(scene: Scene) -> ParticleState:
+    path = scene.resolve_path(scene.state_file or "")
+    if not path.exists():
+        raise SceneError(f"scene key [init] state_file = {scene.state_file!r}: file {path} "
+                         "does not exist")
+    try:
+        cols = read_state_csv(path)
+    except ValueError as exc:
+        raise SceneError(f"scene key [init] state_file = {scene.state_file!r}: {exc}") from None
+    state = ParticleState(
+        ids=cols["id"],
+        positions=np.column_stack([cols["x"], cols["y"], cols["z"]]),
+        velocities=np.column_stack([cols["vx"], cols["vy"], cols["vz"]]),
+        angular_velocities=np.column_stack([cols["wx"], cols["wy"], cols["wz"]]),
+        diameters=cols["diameter"],
+        fixed=cols["fixed"],
+    )
+    if np.any(state.diameters <= 0):
+        raise SceneError(f"scene key [init] state_file = {scene.state_file!r}: diameters must "
+                         "be > 0")
+    if len(np.unique(state.ids)) != state.count:
+        raise SceneError(f"scene key [init] state_file = {scene.state_file!r}: ids are not "
+                         "unique")
+    return state
+
+
+def _check_planar(state: ParticleState) -> None:
+    off = (np.abs(state.positions[:, 1]) > 0) | (np.abs(state.velocities[:, 1]) > 0)
+    off |= np.any(np.abs(state.angular_velocities[:, [0, 2]]) > 0, axis=1)
+    if np.any(off):
+        i = int(np.argmax(off))
+        raise SceneError(
+            f"2D scene: particle id {int(state.ids[i])} has y, vy, wx or wz != 0; 2D motion is "
+            "confined to the x-z plane (y = vy = wx = wz = 0)"
+        )
+
+
+def _check_array_gap(scene: Scene, bottom: ParticleState) -> None:
+    if bottom.count < 2 or not scene.fill.count:
+        return
+    pitch = scene.box.lx / bottom.count
+    gap = pitch - scene.bottom.diameter
+    if gap >= scene.fill.diameter:
+        raise SceneError(
+            f"scene key [bottom] spacing = {scene.bottom.spacing!r}: the gap {gap:g} between "
+            f"bottom particles lets flowing particles of diameter {scene.fill.diameter:g} fall "
+            "through; it must be smaller than the flowing diameter"
+        )
+
+
+def check_no_overlaps(state: ParticleState, scene: Scene) -> None:
+    """Refuse configurations whose mobile particles overlap (fixed-fixed overlaps allowed)."""
+    if state.count < 2:
+        return
+    lx, ly = scene.box.lx, scene.box.ly
+    pos = state.positions.copy()
+    pos[:, 0] = np.mod(pos[:, 0], lx)
+    if scene.dimension == 3:
+        pos[:, 1] = np.mod(pos[:, 1], ly)
+        zspan = np.ptp(pos[:, 2]) + 4.0 * state.diameters.max()
+        box = np.array([lx, ly, zspan * 2 + 1.0])
+    else:
+        pos[:, 1] = 0.0
+        zspan = np.ptp(pos[:, 2]) + 4.0 * state.diameters.max()
+        box = np.array([lx, 1.0, zspan * 2 + 1.0])
+    pos[:, 2] = pos[:, 2] - pos[:, 2].min()
+    tree = cKDTree(pos, boxsize=box)
+    pairs = tree.query_pairs(float(state.diameters.max()), output_type="ndarray")
+    if pairs.size == 0:
+        return
+    i, j = pairs[:, 0], pairs[:, 1]
+    delta = pos[i] - pos[j]
+    delta -= box * np.round(delta / box)
+    overlap = 0.5 * (state.diameters[i] + state.diameters[j]) - np.linalg.norm(delta, axis=1)
+    mobile = ~(state.fixed[i] & state.fixed[j])
+    bad = mobile & (overlap > MAX_INPUT_OVERLAP * np.minimum(state.diameters[i],
+                                                              state.diameters[j]))
+    if np.any(bad):
+        k = int(np.argmax(np.where(bad, overlap, -np.inf)))
+        raise SceneError(
+            f"initial configuration: particles id {int(state.ids[i[k]])} and "
+            f"id {int(state.ids[j[k]])} overlap by {overlap[k]:.4g} d; mobile particles may "
+            f"overlap by at most {MAX_INPUT_OVERLAP} d"
+        )

@@ -1,0 +1,499 @@
+"""The Scene: the engine-neutral description of one chute-flow run (a TOML file).
+
+Every engine (the reference engine and each adapter) accepts a Scene. Keys, their meaning,
+defaults and allowed ranges are documented in ``docs/scene.md``; this module is the single
+place that parses and validates them. Reduced units: d = m = g = 1.
+
+Bad input raises :class:`SceneError` naming the key, the value and the allowed range.
+Nothing is silently clamped.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from bagnold.scene import contact_physics
+
+LAWS = ("linear", "hertz")
+BOTTOM_KINDS = ("rough-rcp", "regular-array", "none")
+INTEGRATORS = ("velocity-verlet", "gear3")
+INERTIAS = ("sphere", "disk")
+# A time step must resolve a binary collision: at least this many steps per contact time.
+MIN_STEPS_PER_CONTACT = 10
+
+
+class SceneError(ValueError):
+    """A scene key is missing, unknown or out of its allowed range."""
+
+
+def _fail(key: str, value: Any, allowed: str) -> None:
+    raise SceneError(f"scene key {key} = {value!r}: {allowed}")
+
+
+def _number(table: dict[str, Any], section: str, name: str, default: Any = ...) -> float:
+    key = f"[{section}] {name}" if section else name
+    if name not in table:
+        if default is ...:
+            raise SceneError(f"scene key {key} is missing (required)")
+        return default
+    value = table[name]
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        _fail(key, value, "must be a number")
+    if not math.isfinite(value):
+        _fail(key, value, "must be finite")
+    return float(value)
+
+
+def _integer(table: dict[str, Any], section: str, name: str, default: Any = ...) -> int:
+    key = f"[{section}] {name}" if section else name
+    if name not in table:
+        if default is ...:
+            raise SceneError(f"scene key {key} is missing (required)")
+        return default
+    value = table[name]
+    if isinstance(value, bool) or not isinstance(value, int):
+        _fail(key, value, "must be an integer")
+    return int(value)
+
+
+def _choice(table: dict[str, Any], section: str, name: str, allowed: tuple[str, ...],
+            default: Any = ...) -> str:
+    key = f"[{section}] {name}" if section else name
+    if name not in table:
+        if default is ...:
+            raise SceneError(f"scene key {key} is missing (required; one of {list(allowed)})")
+        return default
+    value = table[name]
+    if value not in allowed:
+        _fail(key, value, f"must be one of {list(allowed)}")
+    return str(value)
+
+
+def _boolean(table: dict[str, Any], section: str, name: str, default: bool) -> bool:
+    key = f"[{section}] {name}"
+    value = table.get(name, default)
+    if not isinstance(value, bool):
+        _fail(key, value, "must be true or false")
+    return bool(value)
+
+
+def _check_unknown(table: dict[str, Any], section: str, known: set[str]) -> None:
+    unknown = set(table) - known
+    if unknown:
+        name = sorted(unknown)[0]
+        where = f"[{section}] {name}" if section else name
+        raise SceneError(f"scene key {where} is unknown; allowed keys: {sorted(known)}")
+
+
+def _positive(key: str, value: float) -> float:
+    if not value > 0:
+        _fail(key, value, "must be > 0")
+    return value
+
+
+@dataclass(frozen=True)
+class Box:
+    lx: float
+    ly: float  # unused in 2D
+
+
+@dataclass(frozen=True)
+class Gravity:
+    g: float = 1.0
+    tilt_deg: float = 0.0
+
+    @property
+    def vector(self) -> tuple[float, float, float]:
+        """Eq 7: g (sin(theta) x - cos(theta) z)."""
+        theta = math.radians(self.tilt_deg)
+        return (self.g * math.sin(theta), 0.0, -self.g * math.cos(theta))
+
+
+@dataclass(frozen=True)
+class Contact:
+    law: str = "linear"
+    kn: float = 2e5
+    kt_over_kn: float = 2.0 / 7.0
+    tau_n: float = 8.375e-5
+    tau_t_over_tau_n: float = 0.0
+    mu: float = 0.5
+    clamp_attractive: bool = False
+
+    @property
+    def kt(self) -> float:
+        return self.kn * self.kt_over_kn
+
+    @property
+    def tau_t(self) -> float:
+        return self.tau_n * self.tau_t_over_tau_n
+
+    @property
+    def has_friction(self) -> bool:
+        return self.mu > 0 and self.kt_over_kn > 0
+
+
+@dataclass(frozen=True)
+class Bottom:
+    kind: str = "none"
+    diameter: float = 1.0
+    thickness: float = 2.0  # rough-rcp: height of the slab of centres cut from the packing
+    spacing: float | None = None  # regular-array: centre spacing (default: diameter)
+
+
+@dataclass(frozen=True)
+class Fill:
+    count: int = 0
+    diameter: float = 1.0
+    packing_fraction: float | None = None  # of the loose random fill (default 0.3 3D, 0.4 2D)
+
+
+@dataclass(frozen=True)
+class ExplicitParticle:
+    x: float
+    y: float
+    z: float
+    vx: float = 0.0
+    vy: float = 0.0
+    vz: float = 0.0
+    wx: float = 0.0
+    wy: float = 0.0
+    wz: float = 0.0
+    diameter: float = 1.0
+    fixed: bool = False
+
+
+@dataclass(frozen=True)
+class Run:
+    dt: float = 1e-4
+    steps: int = 1000
+    integrator: str = "velocity-verlet"
+    sample_every: int = 1000
+    series_every: int | None = None  # default: min(sample_every, 1000)
+    checkpoint_every: int | None = None  # default: 10 samples
+    skin: float = 0.3
+    threads: int = 1
+    max_overlap: float = 0.1  # blow-up bound on delta/d
+    sort_every: int = 20
+    allow_large_dt: bool = False  # only for stability studies that sweep dt to failure
+
+    @property
+    def series_interval(self) -> int:
+        return self.series_every or min(self.sample_every, 1000)
+
+    @property
+    def checkpoint_interval(self) -> int:
+        return self.checkpoint_every or 10 * self.sample_every
+
+
+@dataclass(frozen=True)
+class Scene:
+    name: str
+    dimension: int
+    seed: int
+    box: Box
+    gravity: Gravity = field(default_factory=Gravity)
+    contact: Contact = field(default_factory=Contact)
+    bottom: Bottom = field(default_factory=Bottom)
+    fill: Fill = field(default_factory=Fill)
+    state_file: str | None = None
+    particles: tuple[ExplicitParticle, ...] = ()
+    run: Run = field(default_factory=Run)
+    inertia: str = "sphere"
+    source_dir: str | None = None  # where relative paths (state_file) are resolved
+
+    # ---- construction -----------------------------------------------------------------
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source_dir: str | Path | None = None) -> Scene:
+        if not isinstance(data, dict):
+            raise SceneError(f"a scene must be a table of keys, got {type(data).__name__}")
+        _check_unknown(
+            data,
+            "",
+            {"name", "dimension", "seed", "inertia", "box", "gravity", "contact", "bottom",
+             "fill", "init", "particles", "run"},
+        )
+        name = data.get("name", "scene")
+        if not isinstance(name, str) or not name:
+            _fail("name", name, "must be a non-empty string")
+        dimension = _integer(data, "", "dimension")
+        if dimension not in (2, 3):
+            _fail("dimension", dimension, "must be 2 or 3")
+        seed = _integer(data, "", "seed", 0)
+        if seed < 0:
+            _fail("seed", seed, "must be >= 0")
+        inertia = _choice(data, "", "inertia", INERTIAS, "disk" if dimension == 2 else "sphere")
+        if dimension == 3 and inertia != "sphere":
+            _fail("inertia", inertia, "3D scenes use 'sphere'; 'disk' is for 2D only")
+
+        box_t = _table(data, "box")
+        _check_unknown(box_t, "box", {"lx", "ly"})
+        lx = _positive("[box] lx", _number(box_t, "box", "lx"))
+        ly = _number(box_t, "box", "ly", lx if dimension == 3 else 0.0)
+        if dimension == 3:
+            _positive("[box] ly", ly)
+
+        grav_t = _table(data, "gravity")
+        _check_unknown(grav_t, "gravity", {"g", "tilt_deg"})
+        g = _number(grav_t, "gravity", "g", 1.0)
+        if g < 0:
+            _fail("[gravity] g", g, "must be >= 0")
+        tilt = _number(grav_t, "gravity", "tilt_deg", 0.0)
+        if not -90.0 < tilt < 90.0:
+            _fail("[gravity] tilt_deg", tilt, "must be in (-90, 90) degrees")
+
+        con_t = _table(data, "contact")
+        _check_unknown(con_t, "contact", {"law", "kn", "kt_over_kn", "tau_n",
+                                          "tau_t_over_tau_n", "mu", "clamp_attractive"})
+        contact = Contact(
+            law=_choice(con_t, "contact", "law", LAWS, "linear"),
+            kn=_positive("[contact] kn", _number(con_t, "contact", "kn", 2e5)),
+            kt_over_kn=_number(con_t, "contact", "kt_over_kn", 2.0 / 7.0),
+            tau_n=_number(con_t, "contact", "tau_n", 8.375e-5),
+            tau_t_over_tau_n=_number(con_t, "contact", "tau_t_over_tau_n", 0.0),
+            mu=_number(con_t, "contact", "mu", 0.5),
+            clamp_attractive=_boolean(con_t, "contact", "clamp_attractive", False),
+        )
+        if contact.kt_over_kn < 0:
+            _fail("[contact] kt_over_kn", contact.kt_over_kn, "must be >= 0")
+        if contact.tau_n < 0:
+            _fail("[contact] tau_n", contact.tau_n, "must be >= 0")
+        if contact.tau_t_over_tau_n < 0:
+            _fail("[contact] tau_t_over_tau_n", contact.tau_t_over_tau_n, "must be >= 0")
+        if contact.mu < 0:
+            _fail("[contact] mu", contact.mu, "must be >= 0")
+
+        bot_t = _table(data, "bottom")
+        _check_unknown(bot_t, "bottom", {"kind", "diameter", "thickness", "spacing"})
+        bottom = Bottom(
+            kind=_choice(bot_t, "bottom", "kind", BOTTOM_KINDS, "none"),
+            diameter=_positive("[bottom] diameter", _number(bot_t, "bottom", "diameter",
+                                                            2.0 if dimension == 2 else 1.0)),
+            thickness=_positive("[bottom] thickness", _number(bot_t, "bottom", "thickness", 2.0)),
+            spacing=(None if "spacing" not in bot_t else
+                     _positive("[bottom] spacing", _number(bot_t, "bottom", "spacing"))),
+        )
+        if bottom.kind == "rough-rcp" and dimension == 2:
+            _fail("[bottom] kind", bottom.kind, "2D scenes use 'regular-array' or 'none'")
+        if bottom.kind == "regular-array" and dimension == 3:
+            _fail("[bottom] kind", bottom.kind, "3D scenes use 'rough-rcp' or 'none'")
+
+        fill_t = _table(data, "fill")
+        _check_unknown(fill_t, "fill", {"count", "diameter", "packing_fraction"})
+        fill = Fill(
+            count=_integer(fill_t, "fill", "count", 0),
+            diameter=_positive("[fill] diameter", _number(fill_t, "fill", "diameter", 1.0)),
+            packing_fraction=(None if "packing_fraction" not in fill_t else
+                              _number(fill_t, "fill", "packing_fraction")),
+        )
+        if fill.count < 0:
+            _fail("[fill] count", fill.count, "must be >= 0")
+        limit = 0.5 if dimension == 2 else 0.35  # random sequential addition jams above these
+        if fill.packing_fraction is not None and not 0 < fill.packing_fraction <= limit:
+            _fail("[fill] packing_fraction", fill.packing_fraction,
+                  f"must be in (0, {limit}] for a random fill in {dimension}D")
+
+        init_t = _table(data, "init")
+        _check_unknown(init_t, "init", {"state_file"})
+        state_file = init_t.get("state_file")
+        if state_file is not None and (not isinstance(state_file, str) or not state_file):
+            _fail("[init] state_file", state_file, "must be a path string")
+
+        particles = _explicit_particles(data.get("particles", []))
+        sources = sum([fill.count > 0, state_file is not None, len(particles) > 0])
+        if sources > 1:
+            raise SceneError("scene keys [fill] count, [init] state_file and [[particles]] are "
+                             "alternatives: give exactly one source of flowing particles")
+
+        if state_file is not None and bottom.kind != "none":
+            _fail("[bottom] kind", bottom.kind,
+                  "must be 'none' with [init] state_file (a state file carries its own bottom)")
+
+        run_t = _table(data, "run")
+        _check_unknown(run_t, "run", {f for f in Run.__dataclass_fields__})
+        run = Run(
+            dt=_positive("[run] dt", _number(run_t, "run", "dt", 1e-4)),
+            steps=_integer(run_t, "run", "steps", 1000),
+            integrator=_choice(run_t, "run", "integrator", INTEGRATORS, "velocity-verlet"),
+            sample_every=_integer(run_t, "run", "sample_every", 1000),
+            series_every=(None if "series_every" not in run_t else
+                          _integer(run_t, "run", "series_every")),
+            checkpoint_every=(None if "checkpoint_every" not in run_t else
+                              _integer(run_t, "run", "checkpoint_every")),
+            skin=_positive("[run] skin", _number(run_t, "run", "skin", 0.3)),
+            threads=_integer(run_t, "run", "threads", 1),
+            max_overlap=_positive("[run] max_overlap", _number(run_t, "run", "max_overlap", 0.1)),
+            sort_every=_integer(run_t, "run", "sort_every", 20),
+            allow_large_dt=_boolean(run_t, "run", "allow_large_dt", False),
+        )
+        if run.steps < 0:
+            _fail("[run] steps", run.steps, "must be >= 0")
+        for key in ("sample_every", "series_every", "checkpoint_every"):
+            value = getattr(run, key)
+            if value is not None and value < 1:
+                _fail(f"[run] {key}", value, "must be >= 1")
+        if run.threads < 1:
+            _fail("[run] threads", run.threads, "must be >= 1")
+        if run.sort_every < 0:
+            _fail("[run] sort_every", run.sort_every, "must be >= 0 (0: never re-sort)")
+
+        scene = cls(
+            name=name, dimension=dimension, seed=seed, box=Box(lx, ly),
+            gravity=Gravity(g, tilt), contact=contact, bottom=bottom, fill=fill,
+            state_file=state_file, particles=particles, run=run, inertia=inertia,
+            source_dir=None if source_dir is None else str(source_dir),
+        )
+        scene._check_time_step()
+        scene._check_box()
+        return scene
+
+    def _check_time_step(self) -> None:
+        t_c = self.min_contact_time()
+        limit = t_c / MIN_STEPS_PER_CONTACT
+        if self.run.dt > limit and not self.run.allow_large_dt:
+            _fail("[run] dt", self.run.dt,
+                  f"must be in (0, {limit:.4g}]: at least {MIN_STEPS_PER_CONTACT} steps per "
+                  f"contact time t_c = {t_c:.4g} (set [run] allow_large_dt = true only to "
+                  "study instability)")
+
+    def _check_box(self) -> None:
+        d_max = max(self.max_diameter(), 1e-300)
+        need = 2.0 * (d_max + self.run.skin)
+        if self.box.lx < need:
+            _fail("[box] lx", self.box.lx, f"must be >= 2 (d_max + skin) = {need:g}")
+        if self.dimension == 3 and self.box.ly < need:
+            _fail("[box] ly", self.box.ly, f"must be >= 2 (d_max + skin) = {need:g}")
+
+    def max_diameter(self) -> float:
+        ds = [self.fill.diameter if self.fill.count else 0.0]
+        if self.bottom.kind != "none":
+            ds.append(self.bottom.diameter)
+        ds.extend(p.diameter for p in self.particles)
+        return max(ds + [1.0 if self.state_file else 0.0])
+
+    def min_contact_time(self) -> float:
+        """Shortest binary-collision time among the scene's particle sizes (mobile pairs)."""
+        d = min([self.fill.diameter] + [p.diameter for p in self.particles if not p.fixed])
+        m = contact_physics.sphere_mass(d, self.dimension, self.inertia)
+        return contact_physics.contact_time(
+            self.contact.law, self.contact.kn, self.contact.tau_n,
+            contact_physics.effective_mass(m, m), d,
+        )
+
+    # ---- I/O --------------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """The scene as TOML-ready keys (round-trips through :meth:`from_dict`)."""
+        out: dict[str, Any] = {
+            "name": self.name, "dimension": self.dimension, "seed": self.seed,
+            "inertia": self.inertia,
+            "box": {"lx": self.box.lx, "ly": self.box.ly},
+            "gravity": asdict(self.gravity),
+            "contact": asdict(self.contact),
+            "bottom": {k: v for k, v in asdict(self.bottom).items() if v is not None},
+            "fill": {k: v for k, v in asdict(self.fill).items() if v is not None},
+            "run": {k: v for k, v in asdict(self.run).items() if v is not None},
+        }
+        if self.state_file is not None:
+            out["init"] = {"state_file": str(self.resolve_path(self.state_file))}
+        if self.particles:
+            out["particles"] = [asdict(p) for p in self.particles]
+        return out
+
+    def to_toml(self) -> str:
+        return dumps_toml(self.to_dict())
+
+    def hash(self) -> str:
+        """SHA-256 of the physics (everything but run length, output cadence and threads)."""
+        data = self.to_dict()
+        for key in ("steps", "sample_every", "series_every", "checkpoint_every", "threads"):
+            data["run"].pop(key, None)
+        data.pop("name", None)
+        text = json.dumps(data, sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def resolve_path(self, path: str) -> Path:
+        p = Path(path)
+        if not p.is_absolute() and self.source_dir is not None:
+            p = Path(self.source_dir) / p
+        return p
+
+    def with_run(self, **changes: Any) -> Scene:
+        return replace(self, run=replace(self.run, **changes))
+
+    def with_tilt(self, tilt_deg: float) -> Scene:
+        return replace(self, gravity=replace(self.gravity, tilt_deg=tilt_deg))
+
+
+def _table(data: dict[str, Any], name: str) -> dict[str, Any]:
+    value = data.get(name, {})
+    if not isinstance(value, dict):
+        raise SceneError(f"scene key [{name}] must be a table, got {type(value).__name__}")
+    return value
+
+
+def _explicit_particles(items: Any) -> tuple[ExplicitParticle, ...]:
+    if not isinstance(items, list):
+        raise SceneError("scene key [[particles]] must be an array of tables")
+    known = set(ExplicitParticle.__dataclass_fields__)
+    out = []
+    for n, item in enumerate(items):
+        section = f"particles[{n}]"
+        if not isinstance(item, dict):
+            raise SceneError(f"scene key [{section}] must be a table")
+        _check_unknown(item, section, known)
+        values: dict[str, Any] = {}
+        for key in known - {"fixed"}:
+            required = key in ("x", "y", "z")
+            default = ... if required else (1.0 if key == "diameter" else 0.0)
+            values[key] = _number(item, section, key, default)
+        values["fixed"] = _boolean(item, section, "fixed", False)
+        _positive(f"[{section}] diameter", values["diameter"])
+        out.append(ExplicitParticle(**values))
+    return tuple(out)
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Read and validate a scene TOML file."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise SceneError(f"scene file {path} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(f"scene file {path} is not valid TOML: {exc}") from None
+    return Scene.from_dict(data, source_dir=path.parent)
+
+
+def dumps_toml(data: dict[str, Any]) -> str:
+    """Minimal TOML writer for scene dictionaries (tables, arrays of tables, scalars)."""
+
+    def scalar(v: Any) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, int):
+            return str(v)
+        if isinstance(v, float):
+            return repr(v)
+        if isinstance(v, str):
+            return json.dumps(v)
+        raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+    lines = []
+    for key, value in data.items():
+        if not isinstance(value, dict | list):
+            lines.append(f"{key} = {scalar(value)}")
+    for key, value in data.items():
+        if isinstance(value, dict):
+            lines.append(f"\n[{key}]")
+            lines.extend(f"{k} = {scalar(v)}" for k, v in value.items())
+    for key, value in data.items():
+        if isinstance(value, list):
+            for item in value:
+                lines.append(f"\n[[{key}]]")
+                lines.extend(f"{k} = {scalar(v)}" for k, v in item.items())
+    return "\n".join(lines) + "\n"
