@@ -255,7 +255,7 @@ def block_means(samples: np.ndarray, block_length: int) -> np.ndarray:
     require_in_range("block_length", block_length, low=1, high=max(1, samples.shape[0]))
     n_blocks = samples.shape[0] // block_length
     kept = samples[samples.shape[0] - n_blocks * block_length:]
-    return kept.reshape((n_blocks, block_length) + samples.shape[1:]).mean(axis=1)
+    return kept.reshape((n_blocks, block_length, *samples.shape[1:])).mean(axis=1)
 
 
 def leave_one_out_means(block_mean_values: np.ndarray) -> np.ndarray:

@@ -201,14 +201,63 @@ public:
         history_dt_ = 0.0;  // do not advance u_t: this is not a time step
         point_velocity_views();
         compute_forces<false>();
+        if (settings.integrator == Integrator::gear3) initialise_gear();
         history_dt_ = settings.dt;
-        if (settings.integrator == Integrator::gear3) {
-            for (long k = 0; k < 3 * count; ++k) {
-                accel[k] = force[k] * inv_mass[k / 3];
-                angular_accel[k] = torque[k] * inv_inertia[k / 3];
+    }
+
+    // Gear needs da/dt at t = 0 too: setting it to zero would cost the method its order
+    // (a start-up error of O(dt^2) globally). It is differenced along the trajectory,
+    // x(s) = x + s v + s^2/2 a with s = +-h, h = dt/1000: centrally, or one-sided on the side
+    // where no contact opens or closes (a force that jumps has no derivative there).
+    void initialise_gear() {
+        const long n3 = 3 * count;
+        for (long k = 0; k < n3; ++k) {
+            accel[k] = force[k] * inv_mass[k / 3];
+            angular_accel[k] = torque[k] * inv_inertia[k / 3];
+        }
+        const long contacts_now = last_stats.contacts;
+        const std::vector<double> x0 = position, v0 = velocity, w0 = omega;
+        const std::vector<Vec<D>> saved_history = history_;
+        const double h = 1e-3 * settings.dt;
+        std::vector<double> a_side[2], al_side[2];
+        long contacts_side[2];
+        for (int side = 0; side < 2; ++side) {
+            const double s = side == 0 ? h : -h;
+            for (long k = 0; k < n3; ++k) {
+                position[k] = x0[k] + s * v0[k] + 0.5 * s * s * accel[k];
+                velocity[k] = v0[k] + s * accel[k];
+                omega[k] = w0[k] + s * angular_accel[k];
+            }
+            compute_forces<false>();
+            contacts_side[side] = last_stats.contacts;
+            a_side[side].resize(n3);
+            al_side[side].resize(n3);
+            for (long k = 0; k < n3; ++k) {
+                a_side[side][k] = force[k] * inv_mass[k / 3];
+                al_side[side][k] = torque[k] * inv_inertia[k / 3];
+            }
+        }
+        const bool forward_ok = contacts_side[0] == contacts_now;
+        const bool backward_ok = contacts_side[1] == contacts_now;
+        for (long k = 0; k < n3; ++k) {
+            if (forward_ok && backward_ok) {
+                jerk[k] = (a_side[0][k] - a_side[1][k]) / (2.0 * h);
+                angular_jerk[k] = (al_side[0][k] - al_side[1][k]) / (2.0 * h);
+            } else if (forward_ok) {
+                jerk[k] = (a_side[0][k] - accel[k]) / h;
+                angular_jerk[k] = (al_side[0][k] - angular_accel[k]) / h;
+            } else if (backward_ok) {
+                jerk[k] = (accel[k] - a_side[1][k]) / h;
+                angular_jerk[k] = (angular_accel[k] - al_side[1][k]) / h;
+            } else {
                 jerk[k] = angular_jerk[k] = 0.0;
             }
         }
+        position = x0;
+        velocity = v0;
+        omega = w0;
+        history_ = saved_history;
+        compute_forces<false>();
     }
 
     // An extra build at the current state that neither sorts nor counts towards sorting, so

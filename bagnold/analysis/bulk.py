@@ -1,0 +1,560 @@
+"""The bulk region of constant packing fraction, the paper's numbers in it, and run analysis.
+
+Contract: :func:`find_bulk_region` takes :class:`~bagnold.analysis.profiles.DepthProfiles` and
+finds, from the data, the slices of constant ``phi`` between the bottom boundary layer and the
+dilatant surface layer (Ertas et al. 2000, Fig 1; the paper's Bagnold fits exclude the first
+6-8 layers below the surface, see ``min_surface_depth``). :func:`analyze_profiles` evaluates the
+paper's relations there (:mod:`bagnold.analysis.fits`), with errors from the jackknife over time
+blocks -- which carries the correlation between slices into every fitted number.
+:func:`analyze_run_dir` does all of it for a run directory (:mod:`bagnold.rundir`) and writes,
+beside the run::
+
+    profiles.csv   z, z_low, z_high, phi, rho, vx, vy, vz, sxx, syy, szz, sxy, sxz, syz, ...
+                   and <field>_err for every field (see bagnold.analysis.profiles)
+    bulk.json      steady-state verdict, bulk region, bulk phi / rho, stress ratios, the
+                   Eq 10 / Eq 11 checks, z_top, Bagnold fits with and without offset
+
+It reads snapshots only; it does not import any engine.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bagnold import rundir
+from bagnold.analysis.fits import (
+    BagnoldStressFit,
+    BagnoldVelocityFit,
+    BalanceCheck,
+    EffectiveSurfaceFit,
+    check_eq10,
+    check_eq11,
+    fit_bagnold_stress,
+    fit_bagnold_velocity_profile,
+    fit_effective_surface,
+    normal_stress_anomaly,
+    transverse_stress_deficit,
+)
+from bagnold.analysis.profiles import (
+    DepthProfiles,
+    GaussianKernel,
+    SlabKernel,
+    compute_profiles,
+    height_range,
+)
+from bagnold.analysis.statistics import Estimate, critical_value, require_in_range
+from bagnold.analysis.steady_state import (
+    FlowRegime,
+    SteadyState,
+    detect_steady_state,
+    series_from_snapshots,
+)
+
+PROFILES_FILE = "profiles.csv"
+BULK_FILE = "bulk.json"
+
+
+# ----------------------------------------------------------------------------- bulk region
+
+
+@dataclass(frozen=True, eq=False)
+class BulkRegion:
+    """Stations of constant packing fraction; ``mask`` selects them in the profiles.
+
+    ``bottom_z`` is the top of the fixed bed (or the lowest mobile particle), ``surface_z`` the
+    height where ``phi`` has fallen to half its bulk value. Heights are NaN when not ``found``.
+    """
+
+    found: bool
+    mask: np.ndarray
+    z_low: float
+    z_high: float
+    phi_reference: float
+    bottom_z: float
+    surface_z: float
+    reason: str
+
+    @property
+    def n_slices(self) -> int:
+        return int(np.count_nonzero(self.mask))
+
+    @property
+    def bottom_layer_thickness(self) -> float:
+        return self.z_low - self.bottom_z
+
+    @property
+    def surface_layer_thickness(self) -> float:
+        return self.surface_z - self.z_high
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "found": self.found,
+            "reason": self.reason,
+            "z_low": _finite(self.z_low),
+            "z_high": _finite(self.z_high),
+            "n_slices": self.n_slices,
+            "phi_reference": _finite(self.phi_reference),
+            "bottom_z": _finite(self.bottom_z),
+            "surface_z": _finite(self.surface_z),
+            "bottom_layer_thickness": _finite(self.bottom_layer_thickness),
+            "surface_layer_thickness": _finite(self.surface_layer_thickness),
+        }
+
+
+def _finite(value: float | None) -> float | None:
+    if value is None:
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def _not_found(size: int, reason: str, bottom: float = math.nan, surface: float = math.nan,
+               phi_reference: float = math.nan) -> BulkRegion:
+    return BulkRegion(False, np.zeros(size, dtype=bool), math.nan, math.nan, phi_reference,
+                      bottom, surface, reason)
+
+
+def _station_bounds(profiles: DepthProfiles) -> tuple[np.ndarray, np.ndarray]:
+    kernel = profiles.kernel
+    if isinstance(kernel, SlabKernel):
+        return kernel.edges[:-1], kernel.edges[1:]
+    return kernel.stations, kernel.stations
+
+
+def find_bulk_region(
+    profiles: DepthProfiles,
+    *,
+    phi_tolerance: float = 0.01,
+    confidence: float = 0.95,
+    min_slices: int = 3,
+    min_surface_depth: float = 0.0,
+    min_bottom_height: float = 0.0,
+) -> BulkRegion:
+    """The contiguous stations, grown from the middle of the pile, where ``phi`` stays within
+    ``phi_tolerance`` plus its ``confidence`` interval of the bulk mean.
+
+    ``phi_tolerance`` (absolute) defaults to the precision the paper quotes, ``0.81(1)``.
+    ``min_surface_depth`` / ``min_bottom_height`` (in d) add fixed exclusions below the
+    half-density surface and above the bed, e.g. ``min_surface_depth=6`` for the paper's
+    Bagnold fits.
+    """
+    require_in_range("phi_tolerance", phi_tolerance, low=0.0)
+    require_in_range("confidence", confidence, low=0.0, high=1.0, low_inclusive=False,
+                     high_inclusive=False)
+    require_in_range("min_slices", min_slices, low=1)
+    require_in_range("min_surface_depth", min_surface_depth, low=0.0)
+    require_in_range("min_bottom_height", min_bottom_height, low=0.0)
+    z = profiles.z
+    size = z.size
+    phi = profiles.value("phi")
+    err = np.nan_to_num(profiles.error("phi"), nan=0.0)
+    bottom = profiles.bed_top if math.isfinite(profiles.bed_top) else profiles.mobile_bottom
+    top = profiles.mobile_top
+    if not (math.isfinite(bottom) and math.isfinite(top)) or top <= bottom:
+        return _not_found(size, "no mobile particles above the bottom")
+    height = top - bottom
+    middle = (z >= bottom + height / 3.0) & (z <= top - height / 3.0) & (phi > 0)
+    if not np.any(middle):
+        return _not_found(size, "no occupied station in the middle third of the pile", bottom)
+    phi_reference = float(np.median(phi[middle]))
+    half = 0.5 * phi_reference
+    dense = np.nonzero(phi >= half)[0]
+    k = int(dense[-1])
+    if k + 1 < size and phi[k] != phi[k + 1]:
+        surface = float(z[k] + (phi[k] - half) / (phi[k] - phi[k + 1]) * (z[k + 1] - z[k]))
+    else:
+        surface = float(z[k])
+    z_low_bounds, z_high_bounds = _station_bounds(profiles)
+    allowed = (z_low_bounds >= bottom + min_bottom_height) & (
+        z_high_bounds <= surface - min_surface_depth
+    )
+    critical = critical_value(confidence, max(profiles.n_blocks - 1, 1))
+    candidates = np.nonzero(middle & allowed)[0]
+    if candidates.size == 0:
+        return _not_found(size, "the exclusions leave no station in the middle of the pile",
+                          bottom, surface, phi_reference)
+    mask = np.zeros(size, dtype=bool)
+    for _ in range(50):
+        seed = int(candidates[np.argmin(np.abs(phi[candidates] - phi_reference))])
+        ok = allowed & (np.abs(phi - phi_reference) <= phi_tolerance + critical * err)
+        if not ok[seed]:
+            break
+        low = high = seed
+        while low - 1 >= 0 and ok[low - 1]:
+            low -= 1
+        while high + 1 < size and ok[high + 1]:
+            high += 1
+        new_mask = np.zeros(size, dtype=bool)
+        new_mask[low:high + 1] = True
+        new_reference = float(np.mean(phi[new_mask]))
+        if np.array_equal(new_mask, mask) and new_reference == phi_reference:
+            break
+        mask, phi_reference = new_mask, new_reference
+    if np.count_nonzero(mask) < min_slices:
+        return _not_found(
+            size, f"only {np.count_nonzero(mask)} stations of constant phi (need {min_slices})",
+            bottom, surface, phi_reference,
+        )
+    index = np.nonzero(mask)[0]
+    return BulkRegion(True, mask, float(z_low_bounds[index[0]]), float(z_high_bounds[index[-1]]),
+                      phi_reference, bottom, surface,
+                      f"{index.size} stations with |phi - {phi_reference:.4f}| within "
+                      f"{phi_tolerance:g} + {confidence:.0%} interval")
+
+
+# ------------------------------------------------------------------------- bulk analysis
+
+
+@dataclass(frozen=True, eq=False)
+class BulkAnalysis:
+    """The paper's numbers in the bulk of one set of profiles (None where not computable).
+
+    ``stress_ratio`` is ``-sum sigma_xz / sum sigma_zz`` over the bulk, to compare with
+    ``tan(theta)`` (Eq 11); ``normal_stress_anomaly`` is ``sum (sigma_xx - sigma_zz) / sum
+    sigma_zz``; ``transverse_stress_deficit`` is ``1 - 2 sum sigma_yy / sum (sigma_xx +
+    sigma_zz)`` (3D only). Errors of bulk numbers and fitted parameters come from the jackknife
+    over time blocks (``dof = n_blocks - 1``); each fit's chi-square uses per-slice errors.
+    """
+
+    region: BulkRegion
+    tilt_deg: float
+    dimension: int
+    eq10: BalanceCheck
+    eq11: BalanceCheck
+    phi: Estimate | None = None
+    rho: Estimate | None = None
+    mass_density: Estimate | None = None
+    temperature: Estimate | None = None
+    stress_ratio: Estimate | None = None
+    normal_stress_anomaly: Estimate | None = None
+    transverse_stress_deficit: Estimate | None = None
+    effective_surface: EffectiveSurfaceFit | None = None
+    bagnold_with_offset: BagnoldStressFit | None = None
+    bagnold_without_offset: BagnoldStressFit | None = None
+    bagnold_velocity: BagnoldVelocityFit | None = None
+    bagnold_velocity_coefficient: Estimate | None = None
+    warnings: tuple[str, ...] = field(default_factory=tuple)
+
+    def to_dict(self) -> dict[str, Any]:
+        def est(value: Estimate | None) -> dict[str, Any] | None:
+            return None if value is None else value.to_dict()
+
+        def obj(value: Any) -> dict[str, Any] | None:
+            return None if value is None else value.to_dict()
+
+        return {
+            "region": self.region.to_dict(),
+            "phi": est(self.phi),
+            "rho": est(self.rho),
+            "mass_density": est(self.mass_density),
+            "temperature": est(self.temperature),
+            "stress_ratios": {
+                "minus_sxz_over_szz": est(self.stress_ratio),
+                "tan_theta": math.tan(math.radians(self.tilt_deg)),
+                "normal_stress_anomaly": est(self.normal_stress_anomaly),
+                "syy_deficit": est(self.transverse_stress_deficit),
+            },
+            "effective_surface": obj(self.effective_surface),
+            "bagnold": {
+                "with_offset": obj(self.bagnold_with_offset),
+                "without_offset": obj(self.bagnold_without_offset),
+                "velocity_profile": obj(self.bagnold_velocity),
+                "velocity_profile_coefficient": est(self.bagnold_velocity_coefficient),
+            },
+            "eq10": self.eq10.to_dict(),
+            "eq11": self.eq11.to_dict(),
+            "warnings": list(self.warnings),
+        }
+
+
+def _jackknifed_estimate(profiles: DepthProfiles,
+                         estimator: Callable[[Mapping[str, np.ndarray]], float]) -> Estimate:
+    value, error = profiles.jackknife(estimator)
+    return Estimate(float(value), float(error), float(max(profiles.n_blocks - 1, 1)))
+
+
+def _with_jackknife_errors(profiles: DepthProfiles, fitted: Any, names: Sequence[str],
+                           refit: Callable[[Mapping[str, np.ndarray]], Sequence[float]]) -> Any:
+    """Replace the Estimates ``names`` of ``fitted`` by their jackknife over time blocks."""
+    if profiles.n_blocks < 2:
+        return fitted
+    _, errors = profiles.jackknife(lambda f: np.asarray(refit(f), dtype=float))
+    dof = float(profiles.n_blocks - 1)
+    updates = {}
+    for name, error in zip(names, np.atleast_1d(errors), strict=True):
+        current = getattr(fitted, name)
+        updates[name] = Estimate(current.value, float(error), dof)
+    return dataclasses.replace(fitted, **updates)
+
+
+def _errors_or_none(errors: np.ndarray) -> np.ndarray | None:
+    return errors if np.all(np.isfinite(errors)) and np.all(errors > 0) else None
+
+
+def analyze_profiles(
+    profiles: DepthProfiles,
+    region: BulkRegion | None = None,
+    *,
+    confidence: float = 0.95,
+    **region_options: Any,
+) -> BulkAnalysis:
+    """Evaluate the paper's relations on ``profiles``; the bulk region is found if not given
+    (``region_options`` go to :func:`find_bulk_region`)."""
+    if region is None:
+        region = find_bulk_region(profiles, confidence=confidence, **region_options)
+    warnings: list[str] = []
+    eq10 = check_eq10(profiles, confidence=confidence)
+    eq11 = check_eq11(profiles, confidence=confidence)
+    base = {"region": region, "tilt_deg": profiles.tilt_deg, "dimension": profiles.dimension,
+            "eq10": eq10, "eq11": eq11}
+    if not region.found:
+        warnings.append(f"no bulk region: {region.reason}")
+        return BulkAnalysis(**base, warnings=tuple(warnings))
+    mask = region.mask
+    results: dict[str, Any] = {}
+    for name in ("phi", "rho", "mass_density", "temperature"):
+        results[name] = _jackknifed_estimate(
+            profiles, lambda f, n=name: float(np.mean(f[n][mask]))
+        )
+    results["stress_ratio"] = _jackknifed_estimate(
+        profiles, lambda f: float(-np.sum(f["sxz"][mask]) / np.sum(f["szz"][mask]))
+    )
+    results["normal_stress_anomaly"] = _jackknifed_estimate(
+        profiles,
+        lambda f: float(normal_stress_anomaly(np.sum(f["sxx"][mask]), np.sum(f["szz"][mask]))),
+    )
+    if profiles.dimension == 3:
+        results["transverse_stress_deficit"] = _jackknifed_estimate(
+            profiles,
+            lambda f: float(transverse_stress_deficit(
+                np.sum(f["sxx"][mask]), np.sum(f["syy"][mask]), np.sum(f["szz"][mask])
+            )),
+        )
+    z = profiles.z[mask]
+    tilt, gravity = profiles.tilt_deg, profiles.gravity
+
+    def surface_fit(f: Mapping[str, np.ndarray], errors: np.ndarray | None = None
+                    ) -> EffectiveSurfaceFit:
+        return fit_effective_surface(z, f["szz"][mask], errors, tilt_deg=tilt, gravity=gravity)
+
+    try:
+        fitted = surface_fit(profiles.values, _errors_or_none(profiles.error("szz")[mask]))
+
+        def surface_values(f: Mapping[str, np.ndarray]) -> tuple[float, float]:
+            replicate = surface_fit(f)
+            return replicate.z_top.value, replicate.mass_density.value
+
+        fitted = _with_jackknife_errors(profiles, fitted, ("z_top", "mass_density"),
+                                        surface_values)
+        results["effective_surface"] = fitted
+    except (ValueError, RuntimeError, np.linalg.LinAlgError) as error:
+        warnings.append(f"Eq 10 fit of z_top failed: {error}")
+
+    def bagnold(f: Mapping[str, np.ndarray], offset: bool, rate_err: np.ndarray | None = None,
+                tau_err: np.ndarray | None = None) -> BagnoldStressFit:
+        return fit_bagnold_stress(-f["sxz"][mask], f["shear_rate"][mask], rate_err, tau_err,
+                                  offset=offset)
+
+    rate_err = _errors_or_none(profiles.error("shear_rate")[mask])
+    tau_err = _errors_or_none(profiles.error("sxz")[mask])
+    for offset, key in ((True, "bagnold_with_offset"), (False, "bagnold_without_offset")):
+        names = ("coefficient", "offset") if offset else ("coefficient",)
+        try:
+            fitted = bagnold(profiles.values, offset, rate_err, tau_err)
+
+            def refit(f: Mapping[str, np.ndarray], offset: bool = offset) -> list[float]:
+                result = bagnold(f, offset)
+                values = [result.coefficient.value]
+                if result.offset is not None:
+                    values.append(result.offset.value)
+                return values
+
+            results[key] = _with_jackknife_errors(profiles, fitted, names, refit)
+        except (ValueError, RuntimeError, np.linalg.LinAlgError) as error:
+            warnings.append(f"Bagnold fit ({'with' if offset else 'without'} offset) failed: "
+                            f"{error}")
+
+    surface = results.get("effective_surface")
+    if surface is not None and surface.z_top.value > z.max():
+        z_top = surface.z_top.value
+
+        def velocity_fit(f: Mapping[str, np.ndarray], top: float,
+                         errors: np.ndarray | None = None) -> BagnoldVelocityFit:
+            return fit_bagnold_velocity_profile(z, f["vx"][mask], errors, z_top=top)
+
+        def replicate_top(f: Mapping[str, np.ndarray]) -> float:
+            top = surface_fit(f).z_top.value
+            return top if top > z.max() else z_top
+
+        try:
+            fitted = velocity_fit(profiles.values, z_top,
+                                  _errors_or_none(profiles.error("vx")[mask]))
+
+            def velocity_values(f: Mapping[str, np.ndarray]) -> tuple[float, float]:
+                replicate = velocity_fit(f, replicate_top(f))
+                return replicate.surface_velocity.value, replicate.amplitude.value
+
+            fitted = _with_jackknife_errors(profiles, fitted, ("surface_velocity", "amplitude"),
+                                            velocity_values)
+            fitted = dataclasses.replace(fitted, z_top=surface.z_top)
+            results["bagnold_velocity"] = fitted
+            mass_density = results["mass_density"]
+            results["bagnold_velocity_coefficient"] = fitted.implied_coefficient(
+                mass_density, tilt, gravity
+            )
+        except (ValueError, RuntimeError, np.linalg.LinAlgError) as error:
+            warnings.append(f"Bagnold velocity-profile fit failed: {error}")
+    if not profiles.errors_adequate:
+        warnings.append(
+            f"errors may be underestimated: {profiles.n_blocks} blocks of "
+            f"{profiles.block_length} snapshots for a statistical inefficiency of "
+            f"{profiles.statistical_inefficiency:.2f}"
+        )
+    return BulkAnalysis(**base, **results, warnings=tuple(warnings))
+
+
+# ---------------------------------------------------------------------------- run directory
+
+
+@dataclass(frozen=True, eq=False)
+class RunAnalysis:
+    """Everything :func:`analyze_run_dir` computed; ``to_dict()`` is the content of bulk.json."""
+
+    run_dir: Path
+    steady_state: SteadyState
+    profiles: DepthProfiles
+    bulk: BulkAnalysis
+    window: tuple[float, float]
+    warnings: tuple[str, ...]
+    profiles_path: Path | None = None
+    bulk_path: Path | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        p = self.profiles
+        return {
+            "run_dir": str(self.run_dir),
+            "dimension": p.dimension,
+            "tilt_deg": p.tilt_deg,
+            "gravity": p.gravity,
+            "box": list(p.box),
+            "steady_state": self.steady_state.to_dict(),
+            "window": {
+                "time_first": self.window[0],
+                "time_last": self.window[1],
+                "n_snapshots": p.n_snapshots,
+                "block_length": p.block_length,
+                "n_blocks": p.n_blocks,
+                "statistical_inefficiency": p.statistical_inefficiency,
+                "errors_adequate": p.errors_adequate,
+            },
+            "coarse_graining": dict(p.options),
+            "bulk": self.bulk.to_dict(),
+            "warnings": list(self.warnings),
+        }
+
+
+def _json_safe(value: Any) -> Any:
+    if isinstance(value, Mapping):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def _steady_state_of(run_dir: Path, snapshots: Sequence[rundir.Snapshot],
+                     confidence: float) -> SteadyState:
+    series_path = run_dir / "series.csv"
+    sources = []
+    if series_path.exists():
+        sources.append(lambda: rundir.read_series(run_dir))
+    sources.append(lambda: series_from_snapshots(snapshots))
+    reasons = []
+    for source in sources:
+        try:
+            return detect_steady_state(source(), confidence=confidence)
+        except ValueError as error:
+            reasons.append(str(error))
+    return SteadyState(FlowRegime.TRANSIENT, False, None, None, None, (),
+                       "cannot test for a plateau: " + "; ".join(reasons), confidence)
+
+
+def analyze_run_dir(
+    run_dir: str | Path,
+    *,
+    bin_width: float = 1.0,
+    kernel: str = "slab",
+    gaussian_width: float | None = None,
+    block_length: int | None = None,
+    confidence: float = 0.95,
+    steady_state_confidence: float = 0.99,
+    include_fixed_in_phi: bool = False,
+    phi_tolerance: float = 0.01,
+    min_surface_depth: float = 0.0,
+    require_steady: bool = False,
+    write: bool = True,
+) -> RunAnalysis:
+    """Analyse a run directory; write ``profiles.csv`` and ``bulk.json`` beside it.
+
+    The time window is the detected plateau (:func:`detect_steady_state` on ``series.csv``,
+    or on series computed from the snapshots). Without a plateau the verdict says so in
+    bulk.json, and the last half of the snapshots is analysed (or ``ValueError`` with
+    ``require_steady=True``). ``kernel`` is ``"slab"`` (slices of ``bin_width`` d) or
+    ``"gaussian"`` (width ``gaussian_width``, default ``bin_width / 2``, stations every half
+    width).
+    """
+    run_dir = Path(run_dir)
+    require_in_range("bin_width", bin_width, low=0.0, low_inclusive=False)
+    if kernel not in ("slab", "gaussian"):
+        raise ValueError(f"kernel={kernel!r}; allowed values are 'slab' and 'gaussian'")
+    snapshots = rundir.read_snapshots(run_dir)
+    if not snapshots:
+        raise ValueError(f"run_dir={str(run_dir)!r} holds no snapshots in "
+                         f"{rundir.SNAPSHOT_DIR}/; nothing to analyse")
+    steady = _steady_state_of(run_dir, snapshots, steady_state_confidence)
+    warnings: list[str] = []
+    if steady.reached and steady.start_time is not None:
+        window = [s for s in snapshots if s.time >= steady.start_time]
+    else:
+        if require_steady:
+            raise ValueError(f"run_dir={str(run_dir)!r} has not reached steady state "
+                             f"({steady.regime}): {steady.reason}")
+        window = snapshots[len(snapshots) // 2:]
+        warnings.append(f"not in steady state ({steady.regime}): {steady.reason}; "
+                        "analysed the last half of the snapshots")
+    if len(window) < 2:
+        warnings.append(f"only {len(window)} snapshot(s) in the window: no error bars")
+    z_min, z_max = height_range(window)
+    if kernel == "slab":
+        chosen: SlabKernel | GaussianKernel = SlabKernel.uniform(z_min, z_max, bin_width)
+    else:
+        width = 0.5 * bin_width if gaussian_width is None else gaussian_width
+        require_in_range("gaussian_width", width, low=0.0, low_inclusive=False)
+        chosen = GaussianKernel.uniform(z_min, z_max, width)
+    profiles = compute_profiles(window, kernel=chosen, block_length=block_length,
+                                include_fixed_in_phi=include_fixed_in_phi)
+    bulk = analyze_profiles(profiles, confidence=confidence, phi_tolerance=phi_tolerance,
+                            min_surface_depth=min_surface_depth)
+    warnings.extend(bulk.warnings)
+    result = RunAnalysis(run_dir, steady, profiles, bulk,
+                         (profiles.time_first, profiles.time_last), tuple(warnings))
+    if write:
+        profiles_path = profiles.to_csv(run_dir / PROFILES_FILE)
+        bulk_path = run_dir / BULK_FILE
+        payload = _json_safe(result.to_dict())
+        bulk_path.write_text(json.dumps(payload, indent=2, allow_nan=False) + "\n")
+        result = dataclasses.replace(result, profiles_path=profiles_path, bulk_path=bulk_path)
+    return result

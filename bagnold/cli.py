@@ -1,0 +1,125 @@
+"""Command line: ``bagnold run | analyze | engines | study``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from bagnold.scene import SceneError, load_scene
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    out = Path(args.out) if args.out else None
+    if args.resume:
+        run_dir = Path(args.resume)
+        scene = load_scene(run_dir / "scene.toml")
+        out = run_dir
+    else:
+        if not args.scene:
+            raise SceneError("bagnold run: give a SCENE.toml (or --resume RUN_DIR)")
+        scene = load_scene(args.scene)
+        if out is None:
+            raise SceneError("bagnold run: --out DIR is required")
+    if args.engine == "reference":
+        from bagnold.reference_engine import run_scene
+
+        summary = run_scene(scene, out, steps=args.steps, threads=args.threads,
+                            resume=bool(args.resume), progress=not args.quiet)
+    else:
+        from bagnold.adapters import get_adapter
+
+        if args.resume:
+            raise SceneError(f"--resume is supported by the reference engine only, not "
+                             f"{args.engine!r}")
+        adapter = get_adapter(args.engine)
+        summary = adapter.run_scene(scene, out, steps=args.steps, threads=args.threads,
+                                    progress=not args.quiet, mpi_ranks=args.mpi)
+    keys = ("engine", "engine_version", "particles", "steps", "dt", "wall_seconds",
+            "particle_steps_per_second", "kinetic_energy", "max_overlap")
+    print(json.dumps({k: summary.get(k) for k in keys}, indent=2))
+    print(f"run directory: {out}")
+    return 0
+
+
+def _cmd_analyze(args: argparse.Namespace) -> int:
+    from bagnold.analysis import analyze_run_dir
+
+    result = analyze_run_dir(Path(args.run_dir), bin_width=args.bin_width)
+    bulk = Path(args.run_dir) / "bulk.json"
+    if bulk.exists():
+        print(bulk.read_text())
+    else:
+        print(result)
+    return 0
+
+
+def _cmd_engines(_args: argparse.Namespace) -> int:
+    from bagnold.adapters import list_engines
+
+    for info in list_engines():
+        status = info["version"] if info["available"] else f"not installed ({info['reason']})"
+        print(f"{info['name']:<10} {status}")
+        for dev in info.get("deviations", []):
+            print(f"    - {dev['id']}: {dev['description']}")
+    return 0
+
+
+def _cmd_study(args: argparse.Namespace) -> int:
+    from bagnold.studies import run_study
+
+    run_study(args.name, preset=args.preset, out_dir=Path(args.out), engines=args.engines)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="bagnold", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="run a scene on an engine and write a run directory")
+    run.add_argument("scene", nargs="?", help="scene TOML file")
+    run.add_argument("--out", help="run directory to write")
+    run.add_argument("--engine", default="reference",
+                     choices=["reference", "lammps", "liggghts", "yade"])
+    run.add_argument("--steps", type=int, help="total steps (overrides [run] steps)")
+    run.add_argument("--threads", type=int, help="threads (overrides [run] threads)")
+    run.add_argument("--mpi", type=int, default=None, help="MPI ranks (lammps, liggghts)")
+    run.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its checkpoint")
+    run.add_argument("--quiet", action="store_true", help="no progress lines")
+    run.set_defaults(func=_cmd_run)
+
+    analyze = sub.add_parser("analyze", help="profiles.csv and bulk.json of a run directory")
+    analyze.add_argument("run_dir")
+    analyze.add_argument("--bin-width", type=float, default=1.0)
+    analyze.set_defaults(func=_cmd_analyze)
+
+    engines = sub.add_parser("engines", help="installed engines, versions and deviations")
+    engines.set_defaults(func=_cmd_engines)
+
+    study = sub.add_parser("study", help="run a study and write its report")
+    study.add_argument("name", nargs="?", default="quick")
+    study.add_argument("--preset", default="smoke", choices=["smoke", "quick", "paper"])
+    study.add_argument("--out", default="out")
+    study.add_argument("--engines", nargs="*", default=None)
+    study.set_defaults(func=_cmd_study)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except SceneError as exc:
+        print(f"bagnold: error: {exc}", file=sys.stderr)
+        return 2
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"bagnold: error: {exc}", file=sys.stderr)
+        return 2
+    except RuntimeError as exc:  # blow-ups and engine failures carry their diagnostic
+        print(f"bagnold: run failed: {exc}", file=sys.stderr)
+        return 3
+
+
+if __name__ == "__main__":
+    sys.exit(main())

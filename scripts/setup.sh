@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# One-time set-up on a fresh Debian machine: the real DEM engines (Debian packages) and
+# bagnold itself (editable, with its compiled reference engine). Idempotent.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+if [ "${BAGNOLD_SKIP_ENGINES:-0}" != "1" ]; then
+  missing=()
+  command -v lmp >/dev/null 2>&1 || missing+=(lammps)
+  command -v liggghts >/dev/null 2>&1 || missing+=(liggghts)
+  command -v yade >/dev/null 2>&1 || missing+=(yade)
+  if [ ${#missing[@]} -gt 0 ]; then
+    SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+    echo "setup: installing engines: ${missing[*]}"
+    $SUDO apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends \
+      "${missing[@]}" openmpi-bin >/dev/null
+  fi
+fi
+
+PYTHON=${PYTHON:-python3}
+"$PYTHON" -m pip install -q --upgrade pip >/dev/null 2>&1 || true
+"$PYTHON" -m pip install -q -e ".[test]"
+"$PYTHON" -c "import bagnold.reference_engine._core as c; print('setup: reference engine built, OpenMP:', c.openmp)"

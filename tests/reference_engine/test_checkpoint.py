@@ -1,0 +1,45 @@
+"""Checkpoint and resume: a resumed run continues bit for bit."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bagnold.reference_engine import run_scene
+from bagnold.rundir import read_series, read_state_csv
+from tests.reference_engine.chutes import chute_scene
+
+
+@pytest.mark.parametrize("integrator", ["velocity-verlet", "gear3"])
+def test_resume_continues_bitwise(tmp_path: Path, integrator: str) -> None:
+    scene = chute_scene(3, "hertz", 24.0, count=300, steps=6000, sample_every=1000,
+                        checkpoint_every=3000, integrator=integrator)
+    whole = tmp_path / "whole"
+    run_scene(scene, whole)
+    part = tmp_path / "part"
+    run_scene(scene, part, steps=3000)
+    summary = run_scene(scene, part, resume=True)
+    assert summary["steps"] == 6000 and summary["steps_this_invocation"] == 3000
+    a = read_state_csv(whole / "final_state.csv")
+    b = read_state_csv(part / "final_state.csv")
+    for column in ("x", "y", "z", "vx", "vy", "vz", "wx", "wy", "wz"):
+        assert np.array_equal(a[column], b[column]), column
+    assert np.array_equal(read_series(whole)["step"], read_series(part)["step"])
+    assert np.array_equal(read_series(whole)["kinetic_energy"],
+                          read_series(part)["kinetic_energy"])
+
+
+def test_run_directory_contents(tmp_path: Path) -> None:
+    scene = chute_scene(2, "linear", 22.0, count=100, steps=2000, sample_every=1000)
+    summary = run_scene(scene, tmp_path)
+    for key in ("engine", "engine_version", "particles", "steps", "dt", "wall_seconds",
+                "particle_steps_per_second", "kinetic_energy", "max_overlap"):
+        assert key in summary
+    assert summary["steps"] == 2000 and summary["particles"] == 115
+    assert sorted(p.name for p in (tmp_path / "snapshots").iterdir()) == [
+        "snapshot_0000001000.npz", "snapshot_0000002000.npz"]
+    state = read_state_csv(tmp_path / "final_state.csv")
+    assert np.array_equal(state["id"], np.arange(115))
+    assert (tmp_path / "scene.toml").exists() and (tmp_path / "checkpoint.npz").exists()

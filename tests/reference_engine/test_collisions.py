@@ -1,0 +1,126 @@
+"""Binary collisions against closed forms and an independent ODE oracle (Eqs 1-5)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bagnold.reference_engine import ReferenceEngine
+from bagnold.scene import contact_physics
+from tests.reference_engine.helpers import particle_scene, row_of
+
+TABLE_I_2D = {"law": "linear", "kn": 2e5, "tau_n": 8.375e-5, "kt_over_kn": 2 / 7, "mu": 0.5}
+TABLE_I_3D = {"law": "hertz", "kn": 2e5, "tau_n": 1.25e-4, "kt_over_kn": 2 / 7, "mu": 0.5}
+
+
+def head_on(contact: dict, speed: float, dt: float, integrator: str = "velocity-verlet"
+            ) -> tuple[float, float]:
+    """Restitution and contact duration of two unit spheres approaching at ``speed``.
+
+    The spheres touch at t = 0 so that the start of the contact lies on the step grid; the
+    end is found by linear interpolation of the overlap between the last two steps.
+    """
+    scene = particle_scene(
+        [{"x": 5.0, "y": 5.0, "z": 5.0, "vx": speed / 2},
+         {"x": 6.0, "y": 5.0, "z": 5.0, "vx": -speed / 2}],
+        contact=contact, run={"dt": dt, "integrator": integrator},
+    )
+    engine = ReferenceEngine(scene)
+    a, b = row_of(engine, 0), row_of(engine, 1)
+    overlaps = [0.0]
+    while True:
+        engine.step(1)
+        overlaps.append(1.0 - abs(engine.positions[b, 0] - engine.positions[a, 0]))
+        if overlaps[-1] < 0.0:
+            break
+        assert len(overlaps) < 10**6
+    before, after = overlaps[-2], overlaps[-1]
+    duration = (len(overlaps) - 2 + before / (before - after)) * dt
+    relative = engine.velocities[b, 0] - engine.velocities[a, 0]
+    return relative / speed, duration
+
+
+@pytest.mark.parametrize("integrator", ["velocity-verlet", "gear3"])
+def test_linear_restitution_and_duration_table_i(integrator: str) -> None:
+    exact = contact_physics.linear_collision(2e5, 8.375e-5, 0.5)
+    assert exact.restitution == pytest.approx(0.920, abs=5e-4)  # the paper's 0.92
+    dt = 1e-4
+    e, t_c = head_on(TABLE_I_2D, 1.0, dt, integrator)
+    # Eq 5 unclamped: at separation the force jumps from -kn tau_n v_n to 0, so one step of
+    # it can be missing or extra: |de| <= kn tau_n dt/m_eff * e = 2 gamma dt e. On top, the
+    # smooth integration error of an oscillator over half a period, (omega0 dt)^2 / 4.
+    bound = 2 * exact.decay_rate * dt * exact.restitution + (exact.omega0 * dt) ** 2 / 4
+    assert abs(e - exact.restitution) <= bound
+    # The duration is interpolated: its error is the integrator's, O((omega dt)^2) t_c.
+    assert abs(t_c - exact.contact_time) <= (exact.omega0 * dt) ** 2 * exact.contact_time
+
+
+def test_linear_duration_error_falls_at_second_order() -> None:
+    exact = contact_physics.linear_collision(2e5, 8.375e-5, 0.5)
+    errors = [abs(head_on(TABLE_I_2D, 1.0, dt)[1] - exact.contact_time)
+              for dt in (1e-4, 5e-5, 2.5e-5)]
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert np.all(orders > 1.8), orders
+
+
+def test_undamped_restitution_converges_to_one_at_second_order() -> None:
+    contact = dict(TABLE_I_2D, tau_n=0.0)
+    errors = [abs(head_on(contact, 1.0, dt)[0] - 1.0) for dt in (5e-5, 2.5e-5, 1.25e-5)]
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert np.all(orders > 1.7), orders
+
+
+@pytest.mark.parametrize("speed", [0.1, 0.5, 2.0])
+def test_hertz_restitution_against_ode_oracle(speed: float) -> None:
+    oracle = contact_physics.hertz_collision(2e5, 1.25e-4, 0.5, speed)
+    kn_tau, m_eff = 2e5 * 1.25e-4, 0.5
+    for dt in (1e-4, 5e-5):
+        e, _ = head_on(TABLE_I_3D, speed, dt)
+        # Hertz forces vanish continuously at delta = 0, but sqrt(delta) is not smooth there:
+        # the step that straddles the separation carries a damping impulse of order
+        # kn tau_n sqrt(v dt / d) v dt, i.e. |de| <~ (kn tau_n / m_eff) sqrt(v dt) dt, on top of
+        # the smooth integration error (dt / t_c)^2.
+        bound = kn_tau / m_eff * math.sqrt(speed * dt) * dt + (dt / oracle.contact_time) ** 2
+        assert abs(e - oracle.restitution) <= bound, (dt, e, oracle.restitution, bound)
+
+
+def test_restitution_against_fixed_partner_uses_mobile_mass() -> None:
+    """Against a fixed sphere m_eff = m: the paper's mass-independent damping then gives a
+    different (larger) restitution than between two mobile spheres."""
+    dt = 1e-4
+    scene = particle_scene(
+        [{"x": 5.0, "y": 5.0, "z": 5.0, "fixed": True},
+         {"x": 6.0, "y": 5.0, "z": 5.0, "vx": -1.0}],
+        contact=dict(TABLE_I_2D), run={"dt": dt},
+    )
+    engine = ReferenceEngine(scene)
+    engine.step(2000)
+    exact = contact_physics.linear_collision(2e5, 8.375e-5, 1.0)
+    b = row_of(engine, 1)
+    bound = 2 * exact.decay_rate * dt + (exact.omega0 * dt) ** 2 / 4
+    assert engine.velocities[b, 0] == pytest.approx(exact.restitution, abs=bound)
+    assert exact.restitution > contact_physics.linear_collision(2e5, 8.375e-5, 0.5).restitution
+
+
+def test_unequal_diameters_follow_stated_generalisation() -> None:
+    """d_eff = 2 d1 d2/(d1 + d2) in f(delta/d_eff), masses ~ d^3: check a Hertz collision
+    of a d = 2 sphere on a d = 1 sphere against the ODE oracle with those values."""
+    speed, dt = 1.0, 5e-5
+    scene = particle_scene(
+        [{"x": 5.0, "y": 5.0, "z": 5.0, "diameter": 2.0, "vx": 0.0},
+         {"x": 6.5, "y": 5.0, "z": 5.0, "vx": -speed}],
+        contact=dict(TABLE_I_3D), run={"dt": dt},
+    )
+    engine = ReferenceEngine(scene)
+    engine.step(3000)
+    m1, m2 = 8.0, 1.0
+    oracle = contact_physics.hertz_collision(
+        2e5, 1.25e-4, contact_physics.effective_mass(m1, m2), speed,
+        d_eff=contact_physics.effective_diameter(2.0, 1.0))
+    v1, v2 = engine.velocities[row_of(engine, 0), 0], engine.velocities[row_of(engine, 1), 0]
+    assert (v2 - v1) / speed == pytest.approx(oracle.restitution,
+                                              abs=(dt / oracle.contact_time) ** 2)
+    assert m1 * v1 + m2 * v2 == pytest.approx(-m2 * speed, rel=1e-12)
+    assert math.isfinite(v1)

@@ -1,0 +1,78 @@
+"""Neighbour list against brute force after many rebuilds, wraps and re-sorts; contact
+history survives all of them."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bagnold.reference_engine import ReferenceEngine
+from tests.reference_engine.chutes import chute_scene, settled_chute
+
+
+def brute_force_touching(engine: ReferenceEngine, lx: float, ly: float) -> set[tuple[int, int]]:
+    pos, d, fixed, ids = engine.positions, engine.diameters, engine.fixed, engine.ids
+    pairs = set()
+    n = len(d)
+    for i in range(n):
+        delta = pos[i] - pos
+        delta[:, 0] -= lx * np.round(delta[:, 0] / lx)
+        if ly > 0:
+            delta[:, 1] -= ly * np.round(delta[:, 1] / ly)
+        dist = np.linalg.norm(delta, axis=1)
+        touching = np.nonzero(dist < 0.5 * (d[i] + d))[0]
+        for j in touching:
+            if j > i and not (fixed[i] and fixed[j]):
+                pairs.add((int(min(ids[i], ids[j])), int(max(ids[i], ids[j]))))
+    return pairs
+
+
+def test_contacts_equal_brute_force_after_rebuilds_and_wraps() -> None:
+    scene = chute_scene(3, "hertz", tilt=30.0, count=400, sort_every=2)
+    engine = ReferenceEngine(scene)
+    builds0 = engine._core.builds
+    checked = 0
+    for _ in range(6):
+        engine.step(10000, record=True)
+        c = engine.contacts()
+        ids = engine.ids
+        listed = {(int(min(ids[a], ids[b])), int(max(ids[a], ids[b])))
+                  for a, b in zip(c["i"], c["j"])}
+        assert listed == brute_force_touching(engine, scene.box.lx, scene.box.ly)
+        checked += len(listed)
+    assert checked > 500
+    assert engine._core.builds - builds0 > 50  # many rebuilds (and re-sorts) happened
+    # particles crossed the periodic boundary: wrapped positions stay in the box
+    assert np.all((engine.positions[:, 0] >= 0) & (engine.positions[:, 0] < scene.box.lx + 1))
+
+
+def test_history_survives_rebuilds_and_resorting() -> None:
+    """Rebuilding every step and re-sorting at every build must give the same trajectory as
+    rebuilding rarely: if history were lost or mismatched at a rebuild, F_t would jump."""
+    results = []
+    for skin, sort_every in ((0.02, 1), (0.8, 0)):
+        engine = settled_chute(3, "hertz", 24.0, skin=skin, sort_every=sort_every)
+        engine.step(2000)
+        order = np.argsort(engine.ids)
+        results.append((np.array(engine.velocities)[order], engine._core.builds))
+    (v_often, builds_often), (v_rare, builds_rare) = results
+    assert builds_often > 10 * builds_rare
+    # Only the summation order differs (rounding ~1e-16, amplified by the dynamics over
+    # 2000 steps); a lost history would change velocities by O(mu g dt) per step.
+    np.testing.assert_allclose(v_often, v_rare, rtol=0, atol=1e-7)
+
+
+def test_neighbor_list_holds_every_pair_within_cutoff_at_build() -> None:
+    engine = settled_chute(2, "linear", 21.0)
+    engine._core.rebuild()
+    i, j = engine.neighbor_pairs()
+    listed = {(int(a), int(b)) for a, b in zip(i, j)}
+    pos, d, fixed = engine.positions, engine.diameters, engine.fixed
+    lx, skin = engine.scene.box.lx, engine.scene.run.skin
+    for a in range(len(d)):
+        delta = pos[a] - pos
+        delta[:, 0] -= lx * np.round(delta[:, 0] / lx)
+        near = np.nonzero(np.linalg.norm(delta, axis=1) < 0.5 * (d[a] + d) + skin)[0]
+        for b in near:
+            if b > a and not (fixed[a] and fixed[b]):
+                assert (a, int(b)) in listed
+    assert not any(fixed[a] and fixed[b] for a, b in listed)  # fixed pairs never listed
