@@ -16,7 +16,9 @@ add_library(bagnold_core STATIC bagnold/reference_engine/core/simulation.cpp)
 target_include_directories(bagnold_core PUBLIC bagnold/reference_engine)
 set_target_properties(bagnold_core PROPERTIES POSITION_INDEPENDENT_CODE ON)
 # -O3 without -ffast-math: the force law must stay IEEE-exact (NaN detection, determinism).
-target_compile_options(bagnold_core PUBLIC $<$<CXX_COMPILER_ID:GNU,Clang>:-O3 -Wall -Wextra>)
+# -fno-math-errno only drops the errno write of sqrt of a negative number (results unchanged).
+target_compile_options(bagnold_core PUBLIC
+  $<$<CXX_COMPILER_ID:GNU,Clang>:-O3 -fno-math-errno -Wall -Wextra>)
 if(OpenMP_CXX_FOUND)
   target_link_libraries(bagnold_core PUBLIC OpenMP::OpenMP_CXX)
 endif()

@@ -134,14 +134,15 @@ def find_bulk_region(
     *,
     phi_tolerance: float = 0.01,
     confidence: float = 0.95,
-    min_slices: int = 3,
+    min_thickness: float = 3.0,
     min_surface_depth: float = 0.0,
     min_bottom_height: float = 0.0,
 ) -> BulkRegion:
     """The contiguous stations, grown from the middle of the pile, where ``phi`` stays within
     ``phi_tolerance`` plus its ``confidence`` interval of the bulk mean.
 
-    ``phi_tolerance`` (absolute) defaults to the precision the paper quotes, ``0.81(1)``.
+    ``phi_tolerance`` (absolute) defaults to the precision the paper quotes, ``0.81(1)``; a
+    region thinner than ``min_thickness`` (in d, default three layers) is not a bulk.
     ``min_surface_depth`` / ``min_bottom_height`` (in d) add fixed exclusions below the
     half-density surface and above the bed, e.g. ``min_surface_depth=6`` for the paper's
     Bagnold fits.
@@ -149,7 +150,7 @@ def find_bulk_region(
     require_in_range("phi_tolerance", phi_tolerance, low=0.0)
     require_in_range("confidence", confidence, low=0.0, high=1.0, low_inclusive=False,
                      high_inclusive=False)
-    require_in_range("min_slices", min_slices, low=1)
+    require_in_range("min_thickness", min_thickness, low=0.0)
     require_in_range("min_surface_depth", min_surface_depth, low=0.0)
     require_in_range("min_bottom_height", min_bottom_height, low=0.0)
     z = profiles.z
@@ -198,12 +199,13 @@ def find_bulk_region(
         if np.array_equal(new_mask, mask) and new_reference == phi_reference:
             break
         mask, phi_reference = new_mask, new_reference
-    if np.count_nonzero(mask) < min_slices:
-        return _not_found(
-            size, f"only {np.count_nonzero(mask)} stations of constant phi (need {min_slices})",
-            bottom, surface, phi_reference,
-        )
     index = np.nonzero(mask)[0]
+    thickness = float(z_high_bounds[index[-1]] - z_low_bounds[index[0]]) if index.size else 0.0
+    if index.size == 0 or thickness < min_thickness:
+        return _not_found(
+            size, f"constant phi over only {thickness:.3g} d (need min_thickness = "
+            f"{min_thickness:g} d)", bottom, surface, phi_reference,
+        )
     return BulkRegion(True, mask, float(z_low_bounds[index[0]]), float(z_high_bounds[index[-1]]),
                       phi_reference, bottom, surface,
                       f"{index.size} stations with |phi - {phi_reference:.4f}| within "

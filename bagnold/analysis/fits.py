@@ -257,6 +257,9 @@ def fit_phi_tilt_2d(
         require_in_range("theta_r_deg", theta_r_deg, low=0.0, high=90.0)
         return _fit_phi_with_given_theta_r(2, theta, values, sigma, float(theta_r_deg),
                                            float(theta_r_err))
+    if theta.size < 3:
+        raise ValueError(f"Eq 8 with theta_r free: {theta.size} tilts for 3 parameters; "
+                         "need at least 3 (or give theta_r_deg)")
     a, b, c0 = np.polyfit(theta, values, 2)
     if a < 0:
         start = (c0 - b * b / (4 * a), -a, -b / (2 * a))

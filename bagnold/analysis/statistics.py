@@ -296,3 +296,17 @@ def jackknife(
         return full, np.full(full.shape, math.nan)
     estimates = np.stack([np.asarray(estimator(r), dtype=float) for r in replicates])
     return full, jackknife_error(estimates)
+
+
+def binomial_acceptance(trials: int, probability: float, test_level: float = 1e-3
+                        ) -> tuple[int, int]:
+    """Central range of successes ``[low, high]`` of ``Binomial(trials, probability)`` holding
+    at least ``1 - test_level`` of its mass -- e.g. how many of ``trials`` independent intervals
+    at confidence ``probability`` may cover the truth if their stated confidence is right."""
+    require_in_range("trials", trials, low=1)
+    require_in_range("probability", probability, low=0.0, high=1.0)
+    require_in_range("test_level", test_level, low=0.0, high=1.0, low_inclusive=False,
+                     high_inclusive=False)
+    low = int(stats.binom.ppf(0.5 * test_level, trials, probability))
+    high = int(stats.binom.isf(0.5 * test_level, trials, probability))
+    return low, high

@@ -135,17 +135,22 @@ def _finite(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def find_plateau_start(values: Sequence[float] | np.ndarray, *, min_samples: int = 8,
-                       max_candidates: int = 200) -> tuple[int, float, float]:
+def find_plateau_start(values: Sequence[float] | np.ndarray, *, min_fraction: float = 0.25,
+                       min_samples: int = 8, max_candidates: int = 100
+                       ) -> tuple[int, float, float]:
     """Index ``t0`` maximising ``(N - t0) / g(x[t0:])``; returns ``(t0, g, N_eff)``.
 
-    Candidates are spaced evenly (at most ``max_candidates``) and leave ``min_samples``.
+    Candidates are spaced evenly (at most ``max_candidates``) and leave at least
+    ``min_fraction`` of the series and ``min_samples`` samples after ``t0``: ``g`` estimated
+    from a short tail is biased low, which would otherwise favour spurious late starts.
     """
     x = np.asarray(values, dtype=float)
     require_in_range("min_samples", min_samples, low=2)
+    require_in_range("min_fraction", min_fraction, low=0.0, high=1.0, low_inclusive=False)
     if x.size < min_samples:
         raise ValueError(f"values has {x.size} samples; at least min_samples={min_samples}")
-    last = x.size - min_samples
+    last = x.size - max(min_samples, math.ceil(min_fraction * x.size))
+    last = max(last, 0)
     stride = max(1, math.ceil((last + 1) / max_candidates))
     best = (0, 1.0, -math.inf)
     for t0 in range(0, last + 1, stride):
@@ -182,25 +187,24 @@ def assess_plateau(
     column: str = "series",
     confidence: float = 0.99,
     relative_drift_tolerance: float = 0.02,
-    min_effective_samples: float = 20.0,
+    min_effective_samples: float = 10.0,
+    min_plateau_fraction: float = 0.25,
 ) -> PlateauAssessment:
-    """Find the plateau start of one series and test the plateau for drift."""
+    """Find the plateau start of one series (:func:`find_plateau_start`) and test the plateau
+    for drift."""
     t = np.asarray(time, dtype=float)
     x = np.asarray(values, dtype=float)
     if t.shape != x.shape or t.ndim != 1:
         raise ValueError(f"time and values must be 1D of one shape; got {t.shape}, {x.shape}")
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(x))):
         raise ValueError(f"series {column!r} contains non-finite values")
-    start, g, effective = find_plateau_start(x)
+    start, g, effective = find_plateau_start(x, min_fraction=min_plateau_fraction)
     tail_t, tail_x = t[start:], x[start:]
     mean = mean_with_error(tail_x)
     drift, p_value, _ = _trend(tail_t, tail_x)
     duration = float(tail_t[-1] - tail_t[0])
     change = abs(drift.value) * duration
-    if mean.value != 0.0:
-        relative = change / abs(mean.value)
-    else:
-        relative = 0.0 if change == 0.0 else math.inf
+    relative = _relative_change(change, mean.value)
     significance = 1.0 - confidence
     enough = effective >= min_effective_samples
     flat = p_value >= significance or relative <= relative_drift_tolerance
@@ -215,6 +219,12 @@ def assess_plateau(
         reason = f"{column}: plateau from t = {tail_t[0]:.6g}, drift {relative:.1%} of the mean"
     return PlateauAssessment(column, int(start), float(t[start]), int(tail_x.size), float(g),
                              float(effective), mean, drift, p_value, relative, passed, reason)
+
+
+def _relative_change(change: float, mean: float) -> float:
+    if mean != 0.0:
+        return change / abs(mean)
+    return 0.0 if change == 0.0 else math.inf
 
 
 def _column(series: Mapping[str, Any] | pd.DataFrame, name: str) -> np.ndarray:
@@ -232,14 +242,16 @@ def detect_steady_state(
     velocity_column: str = "mean_vx",
     confidence: float = 0.99,
     relative_drift_tolerance: float = 0.02,
-    min_effective_samples: float = 20.0,
+    min_effective_samples: float = 10.0,
     rest_velocity: float = 0.01,
     tail_fraction: float = 0.25,
+    min_plateau_fraction: float = 0.25,
 ) -> SteadyState:
     """Classify a run from its scalar series (see the module docstring for the verdicts).
 
     ``confidence`` is that of the drift test (a stationary run is refused with probability
-    ``1 - confidence`` per series); ``rest_velocity`` in ``sqrt(g d)``.
+    ``1 - confidence`` per series); ``rest_velocity`` in ``sqrt(g d)``; the plateau must cover
+    at least ``min_plateau_fraction`` of the series.
     """
     require_in_range("confidence", confidence, low=0.0, high=1.0, low_inclusive=False,
                      high_inclusive=False)
@@ -257,7 +269,7 @@ def detect_steady_state(
     has_velocity = velocity_column in series
     if has_velocity:
         velocity = _column(series, velocity_column)
-        tail = velocity[n - max(2, int(round(tail_fraction * n))):]
+        tail = velocity[n - max(2, round(tail_fraction * n)):]
         if np.max(np.abs(tail)) < rest_velocity:
             return SteadyState(
                 FlowRegime.STOPPED, False, None, None, None, (),
@@ -267,7 +279,8 @@ def detect_steady_state(
     assessments = tuple(
         assess_plateau(time, _column(series, c), column=c, confidence=confidence,
                        relative_drift_tolerance=relative_drift_tolerance,
-                       min_effective_samples=min_effective_samples)
+                       min_effective_samples=min_effective_samples,
+                       min_plateau_fraction=min_plateau_fraction)
         for c in columns
     )
     if all(a.passed for a in assessments):

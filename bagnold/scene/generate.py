@@ -106,7 +106,8 @@ def dense_random_packing(
     overlap_tolerance: float = 0.01,
     max_sweeps: int = 20000,
 ) -> np.ndarray:
-    """Centres of a dense random packing of equal spheres in a fully periodic box.
+    """Centres of a dense random packing of equal spheres (disks, for a 2-long ``box``) in a
+    fully periodic box.
 
     Random points are relaxed by moving every overlapping pair apart (each by half its overlap,
     along the line of centres) until the largest overlap is below ``overlap_tolerance`` d.
@@ -115,8 +116,9 @@ def dense_random_packing(
     """
     lengths = np.asarray(box, dtype=float)
     volume = float(np.prod(lengths))
-    n = int(round(packing_fraction * volume / (np.pi * diameter**3 / 6.0)))
-    pos = rng.uniform(0.0, 1.0, size=(n, 3)) * lengths
+    unit = np.pi * diameter**3 / 6.0 if len(lengths) == 3 else np.pi * diameter**2 / 4.0
+    n = int(round(packing_fraction * volume / unit))
+    pos = rng.uniform(0.0, 1.0, size=(n, len(lengths))) * lengths
     for _sweep in range(max_sweeps):
         tree = cKDTree(pos, boxsize=lengths)
         pairs = tree.query_pairs(diameter, output_type="ndarray")

@@ -79,7 +79,7 @@ public:
     std::vector<double> position, velocity, omega, force, torque;
     std::vector<double> velocity_aux, omega_aux;  // VV: velocity at force time; Gear: step average
     std::vector<double> accel, jerk, angular_accel, angular_jerk;  // Gear state
-    std::vector<double> diameter, radius, mass, inv_mass, inv_inertia, gravity_mass;
+    std::vector<double> diameter, radius, inv_radius, mass, inv_mass, inv_inertia, gravity_mass;
     std::vector<std::uint8_t> fixed;
     std::vector<std::int64_t> ids;
 
@@ -104,12 +104,14 @@ public:
         fixed.assign(fix, fix + n);
         ids.assign(id, id + n);
         radius.resize(n);
+        inv_radius.resize(n);
         mass.assign(m, m + n);
         inv_mass.resize(n);
         inv_inertia.resize(n);
         gravity_mass.resize(n);
         for (long i = 0; i < n; ++i) {
             radius[i] = 0.5 * diameter[i];
+            inv_radius[i] = 2.0 / diameter[i];
             inv_mass[i] = fixed[i] ? 0.0 : 1.0 / mass[i];
             inv_inertia[i] = fixed[i] ? 0.0 : 1.0 / inertia[i];
             gravity_mass[i] = fixed[i] ? 0.0 : mass[i];
@@ -594,7 +596,7 @@ private:
             const long k_begin = offsets_[i], k_end = offsets_[i + 1];
             if (k_begin == k_end) continue;
             const Vec<D> xi = Vec<D>::load(x, i);
-            const double ri_radius = radius[i];
+            const double ri_radius = radius[i], inv_ri = inv_radius[i];
             Vec<D> force_i{};
             Spin<D> torque_i{};
             for (long k = k_begin; k < k_end; ++k) {
@@ -610,7 +612,7 @@ private:
                 geo.distance = std::sqrt(dist2);
                 geo.normal = r12 * (1.0 / geo.distance);
                 geo.overlap = sum_r - geo.distance;  // Eq 1
-                geo.inv_deff = sum_r / (4.0 * ri_radius * radius[j]);
+                geo.inv_deff = 0.25 * (inv_ri + inv_radius[j]);  // (R1 + R2)/(4 R1 R2)
                 geo.lever_1 = ri_radius - 0.5 * geo.overlap;
                 geo.lever_2 = radius[j] - 0.5 * geo.overlap;
                 const PairVelocities<D> now{Vec<D>::load(v_now_, i), Vec<D>::load(v_now_, j),
@@ -894,7 +896,8 @@ private:
         for (auto* v : {&position, &velocity, &omega, &force, &torque, &velocity_aux, &omega_aux,
                         &accel, &jerk, &angular_accel, &angular_jerk})
             apply_order(*v, order, 3);
-        for (auto* v : {&diameter, &radius, &mass, &inv_mass, &inv_inertia, &gravity_mass})
+        for (auto* v : {&diameter, &radius, &inv_radius, &mass, &inv_mass, &inv_inertia,
+                        &gravity_mass})
             apply_order(*v, order, 1);
         apply_order(fixed, order, 1);
         apply_order(ids, order, 1);

@@ -1,0 +1,143 @@
+"""Adapters: the same Scene on LAMMPS, LIGGGHTS and YADE, written out like the reference engine.
+
+Contract: an :class:`~bagnold.adapters.base.Adapter` takes a :class:`bagnold.scene.Scene`,
+maps the paper's contact constants onto the engine's parameters
+(:mod:`bagnold.adapters.mapping`, derivations in docs/adapters.md), puts the Scene's initial
+configuration (:func:`bagnold.scene.build_initial_state`) into the engine, runs it as a
+subprocess (progress, timeout, log kept) and reads its output back into a run directory
+(:mod:`bagnold.rundir`) with the reference engine's files and summary keys. Where an engine
+cannot express the paper's law exactly, :meth:`Adapter.deviations` lists how (machine
+readable: ``id``, ``equation``, ``description``, ``effect``); the list goes into every
+summary.json.
+
+>>> from bagnold.adapters import list_engines
+>>> [e["name"] for e in list_engines()]
+['reference', 'lammps', 'liggghts', 'yade']
+
+Imports nothing from later stages, and the reference engine only when it is asked for.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from bagnold.adapters.base import (
+    Adapter,
+    Deviation,
+    EngineRunError,
+    EngineUnavailableError,
+)
+from bagnold.adapters.lammps import LammpsAdapter
+from bagnold.adapters.liggghts import LiggghtsAdapter
+from bagnold.adapters.yade import YadeAdapter
+from bagnold.scene import Scene
+
+__all__ = [
+    "Adapter",
+    "Deviation",
+    "EngineRunError",
+    "EngineUnavailableError",
+    "ReferenceAdapter",
+    "UnknownEngineError",
+    "get_adapter",
+    "list_engines",
+]
+
+
+class UnknownEngineError(ValueError):
+    """An engine name that bagnold does not know."""
+
+
+class ReferenceAdapter:
+    """The built-in reference engine behind the adapter interface (exact law, no deviations)."""
+
+    name = "reference"
+
+    def available(self) -> bool:
+        return self.unavailable_reason() is None
+
+    def unavailable_reason(self) -> str | None:
+        try:
+            from bagnold.reference_engine import _core  # noqa: F401
+        except ImportError as exc:  # the compiled core was not built
+            return f"compiled core not importable: {exc}"
+        return None
+
+    def version(self) -> str:
+        from bagnold import __version__
+
+        return f"bagnold-reference {__version__}"
+
+    def deviations(self, scene: Scene | None = None) -> list[dict[str, str]]:
+        return []
+
+    def mapping(self, scene: Scene) -> dict[str, Any]:
+        c = scene.contact
+        return {"kn": c.kn, "kt": c.kt, "tau_n": c.tau_n, "tau_t": c.tau_t, "mu": c.mu,
+                "law": c.law, "clamp_attractive": c.clamp_attractive,
+                "derivation": "the paper's constants are used as given (Eqs 1-7)"}
+
+    def run_scene(self, scene: Scene, out_dir: str | Path, steps: int | None = None,
+                  threads: int | None = None, progress: bool = False,
+                  mpi_ranks: int | None = None, timeout: float | None = None) -> dict[str, Any]:
+        if mpi_ranks not in (None, 1):
+            raise ValueError(f"mpi_ranks = {mpi_ranks}: the reference engine runs on one "
+                             "process (use threads)")
+        from bagnold.reference_engine import run_scene
+
+        return run_scene(scene, out_dir, steps=steps, threads=threads, progress=progress)
+
+
+_ADAPTERS: dict[str, type] = {
+    "reference": ReferenceAdapter,
+    "lammps": LammpsAdapter,
+    "liggghts": LiggghtsAdapter,
+    "yade": YadeAdapter,
+}
+ENGINE_NAMES = tuple(_ADAPTERS)
+
+
+def get_adapter(name: str) -> Any:
+    """The adapter of engine ``name`` (one of :data:`ENGINE_NAMES`).
+
+    Raises :class:`UnknownEngineError` (a ValueError) for an unknown name, listing the known
+    ones, and :class:`EngineUnavailableError` when the engine is not installed, saying why.
+    """
+    key = name.strip().lower() if isinstance(name, str) else name
+    if key not in _ADAPTERS:
+        raise UnknownEngineError(f"engine {name!r} is unknown; allowed: {list(ENGINE_NAMES)}")
+    adapter = _ADAPTERS[key]()
+    reason = adapter.unavailable_reason()
+    if reason is not None:
+        raise EngineUnavailableError(f"engine {key!r} is not available: {reason}")
+    return adapter
+
+
+def _generic_scene() -> Scene:
+    """The paper's 3D Hertz parameters (Table I) on a rough base: the scene against which
+    ``list_engines`` reports deviations."""
+    return Scene.from_dict({
+        "name": "table-1-3d", "dimension": 3, "box": {"lx": 18.6, "ly": 9.3},
+        "contact": {"law": "hertz", "tau_n": 1.25e-4},
+        "bottom": {"kind": "rough-rcp"}, "fill": {"count": 10},
+    })
+
+
+def list_engines(scene: Scene | None = None) -> list[dict[str, Any]]:
+    """Every engine bagnold knows: name, available, version, reason (why unavailable) and
+    its deviations from the paper's law (for ``scene``, default the paper's 3D Table I
+    Hertz chute)."""
+    scene = scene or _generic_scene()
+    rows = []
+    for name, cls in _ADAPTERS.items():
+        adapter = cls()
+        reason = adapter.unavailable_reason()
+        rows.append({
+            "name": name,
+            "available": reason is None,
+            "version": adapter.version() if reason is None else None,
+            "reason": reason,
+            "deviations": adapter.deviations(scene),
+        })
+    return rows

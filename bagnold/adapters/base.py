@@ -1,0 +1,597 @@
+"""What every adapter shares: the engine subprocess, deviations, and the run-directory writer.
+
+An adapter (``lammps.py``, ``liggghts.py``, ``yade.py``) only writes its engine's input and
+reads its engine's output into :class:`AtomFrame` and :class:`ContactFrame` objects; this
+module turns those into the run directory the reference engine writes (:mod:`bagnold.rundir`):
+``series.csv`` (kinetic energies, mean velocities, overlaps, contact counts computed here from
+positions, the same way for every engine), ``snapshots/``, ``final_state.csv``,
+``summary.json``, plus ``scene.toml``, the engine's input file and ``engine.log``.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from bagnold.provenance import provenance
+from bagnold.rundir import (
+    SeriesWriter,
+    Snapshot,
+    list_snapshots,
+    write_final_state,
+    write_snapshot,
+    write_summary,
+)
+from bagnold.scene import ParticleState, Scene, build_initial_state
+from bagnold.scene.model import SceneError
+
+ENGINE_LOG = "engine.log"
+ENGINE_OUTPUT = "engine_output"  # the engine's raw dumps, inside the run directory
+FAILURE = "failure.json"
+
+
+class EngineUnavailableError(RuntimeError):
+    """The engine's executable is not installed (or cannot be started)."""
+
+
+class EngineRunError(RuntimeError):
+    """The engine crashed, printed an error or ran past its timeout; the message quotes the
+    engine's error lines and names its log."""
+
+
+# ---- deviations -------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Deviation:
+    """One way an engine's law differs from the paper's (Ertas et al. 2000, Eqs 1-7).
+
+    ``equation`` names the paper's equation concerned; ``effect`` says how large the
+    difference is expected to be, so a report can judge a discrepancy against it.
+    """
+
+    id: str
+    equation: str
+    description: str
+    effect: str
+
+    def to_dict(self) -> dict[str, str]:
+        return {"id": self.id, "equation": self.equation, "description": self.description,
+                "effect": self.effect}
+
+
+# ---- the engine subprocess --------------------------------------------------------------
+@dataclass
+class ProcessOutcome:
+    returncode: int | None
+    wall_seconds: float
+    timed_out: bool
+    error_lines: list[str]
+    log_path: Path
+
+
+class ProgressReporter:
+    """Progress lines on stderr in the reference engine's format, at most every 2 s."""
+
+    def __init__(self, engine: str, total: int, particles: int, enabled: bool) -> None:
+        self.engine, self.total, self.particles, self.enabled = engine, total, particles, enabled
+        self.t0 = time.perf_counter()
+        self.last = 0.0
+
+    def update(self, step: int, force: bool = False) -> None:
+        now = time.perf_counter()
+        if not self.enabled or (now - self.last < 2.0 and not force):
+            return
+        self.last = now
+        rate = step / max(now - self.t0, 1e-9)
+        eta = (self.total - step) / rate if rate > 0 else float("inf")
+        print(f"  [{self.engine}] step {step:>10d}/{self.total} "
+              f"({100.0 * step / max(self.total, 1):5.1f}%)  "
+              f"{rate * self.particles / 1e6:6.2f} M particle-steps/s  ETA {eta:7.1f} s",
+              file=sys.stderr, flush=True)
+
+
+def run_engine_process(
+    command: list[str],
+    cwd: Path,
+    log_path: Path,
+    *,
+    timeout: float | None,
+    step_of_line: Callable[[str], int | None],
+    is_error_line: Callable[[str], bool],
+    progress: ProgressReporter | None = None,
+    env: dict[str, str] | None = None,
+) -> ProcessOutcome:
+    """Run an engine, copying its stdout and stderr into ``log_path`` as they come.
+
+    The engine runs in its own process group, so that a timeout ends it and every process it
+    started (mpirun's ranks) and nothing else. Lines for which ``is_error_line`` holds are
+    collected for the error message; ``step_of_line`` turns progress lines into step numbers.
+    """
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    errors: list[str] = []
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.Popen(command, cwd=cwd, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True,
+                                errors="replace", env=env, start_new_session=True)
+    except OSError as exc:
+        raise EngineUnavailableError(f"cannot start {command[0]!r}: {exc}") from exc
+
+    def pump() -> None:
+        assert proc.stdout is not None
+        with log_path.open("w") as log:
+            log.write("# command: " + " ".join(command) + "\n")
+            for line in proc.stdout:
+                log.write(line)
+                log.flush()
+                if is_error_line(line) and len(errors) < 20:
+                    errors.append(line.rstrip())
+                if progress is not None:
+                    step = step_of_line(line)
+                    if step is not None:
+                        progress.update(step)
+
+    reader = threading.Thread(target=pump, daemon=True)
+    reader.start()
+    timed_out = False
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        timed_out = True
+        _terminate_group(proc)
+    except BaseException:  # KeyboardInterrupt: do not leave the engine running
+        _terminate_group(proc)
+        raise
+    reader.join(timeout=10.0)
+    return ProcessOutcome(proc.returncode, time.perf_counter() - t0, timed_out, errors,
+                          log_path)
+
+
+def _terminate_group(proc: subprocess.Popen[str]) -> None:
+    for sig, grace in ((signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            return
+        try:
+            proc.wait(timeout=grace)
+            return
+        except subprocess.TimeoutExpired:
+            continue
+
+
+def mpi_prefix(ranks: int | None) -> list[str]:
+    """``mpirun -np N`` (with the flags a root user and a small machine need), or nothing."""
+    if ranks is None or ranks <= 1:
+        return []
+    launcher = shutil.which("mpirun") or shutil.which("mpiexec")
+    if launcher is None:
+        raise EngineUnavailableError(f"{ranks} MPI ranks requested but neither mpirun nor "
+                                     "mpiexec is installed")
+    prefix = [launcher]
+    if os.geteuid() == 0:
+        prefix.append("--allow-run-as-root")
+    if ranks > (os.cpu_count() or 1):
+        prefix.append("--oversubscribe")
+    return prefix + ["-np", str(int(ranks))]
+
+
+def engine_environment(threads: int = 1) -> dict[str, str]:
+    env = dict(os.environ)
+    env["OMP_NUM_THREADS"] = str(max(1, threads))
+    return env
+
+
+# ---- what adapters read back ------------------------------------------------------------
+@dataclass
+class AtomFrame:
+    """Per-particle state at one step, in scene coordinates (2D: the x-z plane)."""
+
+    step: int
+    ids: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+    angular_velocities: np.ndarray
+
+
+@dataclass
+class ContactFrame:
+    """Contacts at one step: particle ids, and the force on ``id_i`` exerted by ``id_j``."""
+
+    step: int
+    id_i: np.ndarray
+    id_j: np.ndarray
+    force: np.ndarray
+
+
+@dataclass
+class EngineJob:
+    """An engine run prepared by an adapter."""
+
+    command: list[str]
+    input_file: Path
+    env: dict[str, str]
+    step_of_line: Callable[[str], int | None]
+    is_error_line: Callable[[str], bool]
+    variant: str
+    integrator: str
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class ParticleTable:
+    """Scene-side facts about the particles: masses, diameters, fixed flags, by id."""
+
+    def __init__(self, scene: Scene, state: ParticleState) -> None:
+        self.scene = scene
+        self.ids = np.asarray(state.ids, dtype=np.int64)
+        self.diameters = np.asarray(state.diameters, dtype=float)
+        self.fixed = np.asarray(state.fixed, dtype=bool)
+        self.masses = state.masses(scene.dimension, scene.inertia)
+        self.inertia = state.moments_of_inertia(scene.dimension, scene.inertia)
+        self.row_of_id = {int(i): k for k, i in enumerate(self.ids)}
+        self.initial_positions = np.asarray(state.positions, dtype=float)
+
+    @property
+    def count(self) -> int:
+        return int(self.ids.shape[0])
+
+    def rows(self, ids: np.ndarray) -> np.ndarray:
+        try:
+            return np.array([self.row_of_id[int(i)] for i in ids], dtype=np.int64)
+        except KeyError as exc:
+            raise EngineRunError(f"engine output names particle id {exc.args[0]}, which the "
+                                 "scene does not have") from None
+
+    def in_scene_order(self, frame: AtomFrame) -> AtomFrame:
+        """The frame's rows reordered to the scene's particle order (missing rows: error)."""
+        if frame.ids.shape[0] != self.count:
+            raise EngineRunError(f"engine output at step {frame.step} has {frame.ids.shape[0]} "
+                                 f"particles, the scene {self.count} (particles lost?)")
+        order = np.argsort(self.rows(frame.ids))
+        return AtomFrame(frame.step, frame.ids[order], frame.positions[order],
+                         frame.velocities[order], frame.angular_velocities[order])
+
+
+def minimum_image(delta: np.ndarray, scene: Scene) -> np.ndarray:
+    """Branch vectors folded into the periodic box (x, and y in 3D); z is not periodic."""
+    out = np.array(delta, dtype=float, copy=True)
+    lx = scene.box.lx
+    out[:, 0] -= lx * np.round(out[:, 0] / lx)
+    if scene.dimension == 3:
+        ly = scene.box.ly
+        out[:, 1] -= ly * np.round(out[:, 1] / ly)
+    return out
+
+
+def overlapping_pairs(positions: np.ndarray, diameters: np.ndarray, fixed: np.ndarray,
+                      scene: Scene) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pairs (i, j, overlap delta, Eq 1) in contact, fixed-fixed pairs excluded (the
+    reference engine never lets fixed particles interact)."""
+    n = positions.shape[0]
+    empty = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0))
+    if n < 2:
+        return empty
+    lx = scene.box.lx
+    pos = np.array(positions, dtype=float, copy=True)
+    pos[:, 0] = np.mod(pos[:, 0], lx)
+    if scene.dimension == 3:
+        ly = scene.box.ly
+        pos[:, 1] = np.mod(pos[:, 1], ly)
+    else:
+        ly = 1.0
+        pos[:, 1] = 0.0
+    pos[:, 1] = np.minimum(pos[:, 1], np.nextafter(ly, 0))
+    pos[:, 0] = np.minimum(pos[:, 0], np.nextafter(lx, 0))
+    pos[:, 2] -= pos[:, 2].min()
+    d_max = float(diameters.max())
+    zbox = 2.0 * float(pos[:, 2].max()) + 4.0 * d_max + 1.0
+    box = np.array([lx, ly, zbox])
+    tree = cKDTree(pos, boxsize=box)
+    pairs = tree.query_pairs(d_max, output_type="ndarray")
+    if pairs.size == 0:
+        return empty
+    i, j = pairs[:, 0], pairs[:, 1]
+    delta = pos[i] - pos[j]
+    delta -= box * np.round(delta / box)
+    overlap = 0.5 * (diameters[i] + diameters[j]) - np.linalg.norm(delta, axis=1)
+    keep = (overlap > 0) & ~(fixed[i] & fixed[j])
+    return i[keep], j[keep], overlap[keep]
+
+
+def series_row(frame: AtomFrame, table: ParticleTable) -> dict[str, float]:
+    """The reference engine's series columns, computed from an engine's frame."""
+    mobile = ~table.fixed
+    v = frame.velocities[mobile]
+    w = frame.angular_velocities[mobile]
+    _, _, overlap = overlapping_pairs(frame.positions, table.diameters, table.fixed, table.scene)
+    return {
+        "step": int(frame.step),
+        "time": float(frame.step * table.scene.run.dt),
+        "kinetic_energy": float(0.5 * np.sum(table.masses[mobile] * np.sum(v * v, axis=1))),
+        "rotational_energy": float(0.5 * np.sum(table.inertia[mobile] * np.sum(w * w, axis=1))),
+        "mean_vx": float(v[:, 0].mean()) if len(v) else 0.0,
+        "mean_vz": float(v[:, 2].mean()) if len(v) else 0.0,
+        "max_overlap": float(overlap.max()) if overlap.size else 0.0,
+        "contacts": int(overlap.size),
+    }
+
+
+def build_snapshot(frame: AtomFrame, contacts: ContactFrame | None, table: ParticleTable
+                   ) -> Snapshot:
+    """A :class:`Snapshot` from an engine's frame (scene order) and its contact list.
+
+    Branch vectors r_i - r_j are the minimum images of the frame's positions; contacts
+    between two fixed particles are dropped, as the reference engine has none.
+    """
+    scene = table.scene
+    if contacts is not None and contacts.id_i.size:
+        ci, cj = table.rows(contacts.id_i), table.rows(contacts.id_j)
+        keep = ~(table.fixed[ci] & table.fixed[cj])
+        ci, cj, force = ci[keep], cj[keep], np.asarray(contacts.force, dtype=float)[keep]
+        branch = minimum_image(frame.positions[ci] - frame.positions[cj], scene)
+    else:
+        ci = cj = np.zeros(0, dtype=np.int64)
+        force = branch = np.zeros((0, 3))
+    return Snapshot(
+        step=int(frame.step), time=float(frame.step * scene.run.dt), dimension=scene.dimension,
+        box=(scene.box.lx, scene.box.ly), tilt_deg=scene.gravity.tilt_deg,
+        gravity=scene.gravity.g, ids=table.ids.copy(), positions=frame.positions,
+        velocities=frame.velocities, angular_velocities=frame.angular_velocities,
+        diameters=table.diameters.copy(), masses=table.masses.copy(),
+        fixed=table.fixed.copy(), contact_i=ci.astype(np.int64), contact_j=cj.astype(np.int64),
+        contact_force=force.reshape(-1, 3), contact_branch=branch.reshape(-1, 3),
+    )
+
+
+# ---- the adapter --------------------------------------------------------------------------
+class Adapter(ABC):
+    """One real engine behind the reference engine's interface.
+
+    Subclasses give ``name``, ``executable``, :meth:`version`, :meth:`deviations`,
+    :meth:`mapping`, :meth:`check_scene`, :meth:`prepare` (write the input, return the
+    command) and :meth:`read_output` (frames back); :meth:`run_scene` is common.
+    """
+
+    name: str = ""
+    executable: str = ""
+    install_hint: str = ""
+
+    # -- discovery ------------------------------------------------------------------------
+    def executable_path(self) -> str | None:
+        return shutil.which(self.executable)
+
+    def available(self) -> bool:
+        return self.executable_path() is not None
+
+    def unavailable_reason(self) -> str | None:
+        if self.available():
+            return None
+        return (f"executable {self.executable!r} not found on PATH"
+                + (f" (install: {self.install_hint})" if self.install_hint else ""))
+
+    def require_available(self) -> None:
+        reason = self.unavailable_reason()
+        if reason is not None:
+            raise EngineUnavailableError(f"engine {self.name!r} is not available: {reason}")
+
+    @abstractmethod
+    def version(self) -> str | None:
+        """The installed engine's version string (None when not installed)."""
+
+    @abstractmethod
+    def deviations(self, scene: Scene) -> list[dict[str, str]]:
+        """Where this engine cannot express the paper's law for this scene."""
+
+    @abstractmethod
+    def mapping(self, scene: Scene) -> dict[str, Any]:
+        """Engine parameter name -> value, and ``derivation`` (text)."""
+
+    def check_scene(self, scene: Scene, mpi_ranks: int | None) -> None:
+        """Raise :class:`SceneError` for scenes this engine cannot run at all."""
+
+    @abstractmethod
+    def prepare(self, scene: Scene, state: ParticleState, out: Path, total_steps: int,
+                threads: int, mpi_ranks: int | None) -> EngineJob:
+        """Write the engine's input into ``out`` and return how to run it."""
+
+    @abstractmethod
+    def read_output(self, job: EngineJob, scene: Scene, out: Path
+                    ) -> tuple[Iterable[AtomFrame], Iterable[AtomFrame], dict[int, ContactFrame]]:
+        """(series frames, sample frames, contacts by step) of a finished or failed run;
+        frames in step order; an incomplete last frame is dropped."""
+
+    def engine_timing(self, out: Path) -> float | None:
+        """Seconds the engine spent stepping, from its log, when it reports them."""
+        return None
+
+    # -- the run --------------------------------------------------------------------------
+    def run_scene(self, scene: Scene, out_dir: str | Path, steps: int | None = None,
+                  threads: int | None = None, progress: bool = False,
+                  mpi_ranks: int | None = None, timeout: float | None = None) -> dict[str, Any]:
+        """Run ``scene`` on this engine and write a run directory like the reference engine's.
+
+        Returns the summary. Raises :class:`EngineUnavailableError` when the engine is not
+        installed, :class:`SceneError` for scenes it cannot express, and
+        :class:`EngineRunError` when it fails (after writing what it produced, ``failure.json``
+        and ``summary.json`` with ``completed = false``).
+        """
+        self.require_available()
+        self.check_scene(scene, mpi_ranks)
+        total = scene.run.steps if steps is None else int(steps)
+        if total < 0:
+            raise ValueError(f"steps = {total}: must be >= 0")
+        threads = threads or scene.run.threads
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        for old in list_snapshots(out):
+            old.unlink()
+        for name in ("series.csv", "final_state.csv", FAILURE, "summary.json"):
+            (out / name).unlink(missing_ok=True)
+        raw = out / ENGINE_OUTPUT
+        if raw.exists():
+            shutil.rmtree(raw)
+        raw.mkdir()
+        wall0 = time.perf_counter()
+        state = build_initial_state(scene)
+        (out / "scene.toml").write_text(scene.to_toml())
+        table = ParticleTable(scene, state)
+        job = self.prepare(scene, state, out, total, threads, mpi_ranks)
+        reporter = ProgressReporter(self.name, total, table.count, progress)
+        outcome = run_engine_process(job.command, out, out / ENGINE_LOG, timeout=timeout,
+                                     step_of_line=job.step_of_line,
+                                     is_error_line=job.is_error_line, progress=reporter,
+                                     env=job.env)
+        failure = self._failure_message(outcome, timeout)
+        last_step, final, last_row, read_error = self._write_outputs(job, scene, out, table)
+        if failure is None and read_error is not None:
+            failure = read_error
+        if failure is None and last_step != total:
+            failure = (f"engine {self.name} stopped at step {last_step} of {total} without an "
+                       f"error message; see {outcome.log_path}")
+        reporter.update(last_step, force=True)
+        stepping = self.engine_timing(out) or outcome.wall_seconds
+        summary = {
+            "engine": self.name,
+            "engine_version": self.version(),
+            "engine_variant": job.variant,
+            "engine_parameters": self.mapping(scene),
+            "engine_command": " ".join(job.command),
+            "engine_input": job.input_file.name,
+            "scene": scene.name,
+            "dimension": scene.dimension,
+            "particles": table.count,
+            "mobile_particles": int((~table.fixed).sum()),
+            "steps": int(last_step),
+            "steps_this_invocation": int(last_step),
+            "dt": scene.run.dt,
+            "time": float(last_step * scene.run.dt),
+            "integrator": job.integrator,
+            "wall_seconds": time.perf_counter() - wall0,
+            "engine_seconds": outcome.wall_seconds,
+            "stepping_seconds": stepping,
+            "particle_steps_per_second": (table.count * last_step / stepping
+                                          if stepping > 0 and last_step > 0 else None),
+            "kinetic_energy": last_row.get("kinetic_energy") if last_row else None,
+            "rotational_energy": last_row.get("rotational_energy") if last_row else None,
+            "max_overlap": last_row.get("max_overlap") if last_row else None,
+            "contacts": last_row.get("contacts") if last_row else None,
+            "deviations": self.deviations(scene),
+            "threads": threads,
+            "mpi_ranks": mpi_ranks or 1,
+            "completed": failure is None,
+            "failure": failure,
+            "provenance": provenance(threads, scene.seed, scene.hash()),
+        }
+        if failure is None and final is not None:
+            write_final_state(out, final)
+        else:
+            import json
+
+            (out / FAILURE).write_text(json.dumps(
+                {"message": failure, "step": int(last_step), "log": str(outcome.log_path)},
+                indent=2))
+        write_summary(out, summary)
+        if failure is not None:
+            raise EngineRunError(failure)
+        return summary
+
+    def _failure_message(self, outcome: ProcessOutcome, timeout: float | None) -> str | None:
+        log = outcome.log_path
+        if outcome.timed_out:
+            return f"engine {self.name} ran past its timeout of {timeout} s and was stopped; " \
+                   f"see {log}"
+        if outcome.error_lines:
+            quoted = "; ".join(outcome.error_lines[:3])
+            return f"engine {self.name} reported an error: {quoted} (log: {log})"
+        if outcome.returncode not in (0, None):
+            return f"engine {self.name} exited with status {outcome.returncode}; see {log}"
+        return None
+
+    def _write_outputs(self, job: EngineJob, scene: Scene, out: Path, table: ParticleTable
+                       ) -> tuple[int, Snapshot | None, dict[str, float] | None, str | None]:
+        """Series, snapshots and the final frame from whatever the engine produced."""
+        series = SeriesWriter(out)
+        last_step, final, last_row = 0, None, None
+        read_error: str | None = None
+        try:
+            series_frames, sample_frames, contacts = self.read_output(job, scene, out)
+            seen: set[int] = set()
+            for frame in _in_step_order(series_frames):
+                if frame.step in seen:
+                    continue
+                seen.add(frame.step)
+                frame = table.in_scene_order(frame)
+                last_row = series_row(frame, table)
+                series.write(last_row)
+                if frame.step >= last_step:
+                    last_step = frame.step
+                    final = build_snapshot(frame, None, table)
+            sample_every = scene.run.sample_every
+            for frame in _in_step_order(sample_frames):
+                if frame.step == 0 or frame.step % sample_every:
+                    continue
+                frame = table.in_scene_order(frame)
+                write_snapshot(out, build_snapshot(frame, contacts.get(frame.step), table))
+        except EngineRunError as exc:
+            read_error = str(exc)
+        finally:
+            series.close()
+        return last_step, final, last_row, read_error
+
+
+def _in_step_order(frames: Iterable[AtomFrame]) -> Iterator[AtomFrame]:
+    previous = -1
+    for frame in frames:
+        if frame.step < previous:
+            raise EngineRunError(f"engine output goes back from step {previous} to {frame.step}")
+        previous = frame.step
+        yield frame
+
+
+# ---- small helpers for adapters -----------------------------------------------------------
+def run_version_command(command: list[str], pattern: str, timeout: float = 30.0) -> str | None:
+    """First match of ``pattern`` (group 1) in a command's output, run in a scratch folder
+    so that engines that write a log on start (LIGGGHTS) leave nothing behind."""
+    import tempfile
+
+    if shutil.which(command[0]) is None:
+        return None
+    with tempfile.TemporaryDirectory(prefix="bagnold-version-") as scratch:
+        try:
+            result = subprocess.run(command, cwd=scratch, capture_output=True, text=True,
+                                    errors="replace", timeout=timeout,
+                                    stdin=subprocess.DEVNULL)
+        except (OSError, subprocess.SubprocessError):
+            return None
+    match = re.search(pattern, result.stdout + result.stderr)
+    return match.group(1).strip() if match else None
+
+
+def require_integrator_note(scene: Scene, engine_integrator: str) -> list[Deviation]:
+    """A deviation when the scene asks for an integrator the engine does not have."""
+    if scene.run.integrator == "velocity-verlet" and engine_integrator in ("velocity-verlet",
+                                                                           "leapfrog"):
+        return []
+    return [Deviation(
+        "integrator", "Eqs 5-7 (time integration)",
+        f"the scene asks for {scene.run.integrator!r}; this engine integrates with "
+        f"{engine_integrator}",
+        "trajectories differ at O(dt^2) per step; time averages agree within their errors",
+    )]
+
+
+def unsupported(key: str, value: Any, engine: str, why: str) -> SceneError:
+    return SceneError(f"scene key {key} = {value!r}: engine {engine!r} cannot run it ({why})")

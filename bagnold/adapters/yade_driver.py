@@ -1,0 +1,265 @@
+"""YADE side of the bagnold YADE adapter: ``yade -n -x yade_driver.py SPEC.json``.
+
+Runs inside YADE's own Python (it must not import bagnold). Reads the run specification
+written by ``bagnold/adapters/yade.py`` (particles in scene coordinates, the mapped contact
+parameters, cadences), builds the periodic YADE scene, runs it and writes, into the spec's
+output folder::
+
+    series_<step>.npz   ids, positions, velocities, angular_velocities  (every series step)
+    sample_<step>.npz   the same plus contact_id1, contact_id2, contact_force (force on id1)
+
+Progress lines ``bagnold-progress <step>``; errors ``bagnold-driver-error: ...`` and exit
+status 3; at the end ``bagnold-stepping-seconds <s>`` and ``bagnold-yade-version <v>``.
+
+Sampling happens before NewtonIntegrator in the engine loop, so positions x_k and contact
+forces F(x_k) belong to the same step k; YADE's leapfrog velocities are half a step behind
+(v_{k-1/2}) and are brought to step k with v_k = v_{k-1/2} + dt/2 (F_k/m + g).
+"""
+
+import json
+import os
+import sys
+import time
+import traceback
+
+import numpy as np
+
+try:  # the names YADE puts into a -x script's namespace, made explicit
+    from yade import (
+        O,
+        Bo1_Sphere_Aabb,
+        ForceResetter,
+        FrictMat,
+        Ig2_Sphere_Sphere_ScGeom,
+        InsertionSortCollider,
+        InteractionLoop,
+        Ip2_FrictMat_FrictMat_MindlinPhys,
+        Ip2_ViscElMat_ViscElMat_ViscElPhys,
+        Law2_ScGeom_MindlinPhys_Mindlin,
+        Law2_ScGeom_ViscElPhys_Basic,
+        MatchMaker,
+        NewtonIntegrator,
+        PyRunner,
+        Vector3,
+        ViscElMat,
+        utils,
+    )
+except ImportError:  # pragma: no cover - only meaningful inside YADE
+    pass
+
+ERROR = {"message": None}
+
+
+def fail(message):
+    print("bagnold-driver-error: " + message, flush=True)
+    sys.stdout.flush()
+    os._exit(3)
+
+
+def build(spec):
+    p = spec["particles"]
+    O.periodic = True
+    O.cell.setBox(spec["lx"], spec["ly_cell"], spec["lz_cell"])
+    law = spec["law"]
+    if law == "ViscElMat":
+        c = spec["contact"]
+        mobile_mat = O.materials.append(ViscElMat(
+            kn=c["kn"], ks=c["ks"], cn=c["cn"], cs=c["cs"], frictionAngle=c["frictionAngle"],
+            density=1.0, label="mobile"))
+        fixed_mat = O.materials.append(ViscElMat(
+            kn=c["kn"], ks=c["ks"], cn=c["cn"], cs=c["cs"], frictionAngle=c["frictionAngle"],
+            density=1.0, label="fixed"))
+        physics = Ip2_ViscElMat_ViscElMat_ViscElPhys()
+        contact_law = Law2_ScGeom_ViscElPhys_Basic()
+    elif law == "Mindlin":
+        c = spec["contact"]
+        mobile_mat = O.materials.append(FrictMat(
+            young=c["young"], poisson=c["poisson"], frictionAngle=c["frictionAngle"],
+            density=1.0, label="mobile"))
+        fixed_mat = O.materials.append(FrictMat(
+            young=c["young"], poisson=c["poisson"], frictionAngle=c["frictionAngle"],
+            density=1.0, label="fixed"))
+
+        def per_pair(mobile_value, fixed_value):
+            # YADE uses the mobile mass as mbar against a fixed body: its own beta there
+            return MatchMaker(matches=((mobile_mat, mobile_mat, mobile_value),
+                                       (mobile_mat, fixed_mat, fixed_value),
+                                       (fixed_mat, fixed_mat, mobile_value)),
+                              algo="val", val=mobile_value)
+
+        physics = Ip2_FrictMat_FrictMat_MindlinPhys(
+            betan=per_pair(c["betan_mobile"], c["betan_fixed"]),
+            betas=per_pair(c["betas_mobile"], c["betas_fixed"]))
+        contact_law = Law2_ScGeom_MindlinPhys_Mindlin(includeAdhesion=False, calcEnergy=False,
+                                                      neverErase=False)
+    else:
+        fail("unknown law " + repr(law))
+    blocked = spec["blocked_dofs"]
+    for k in range(len(p["ids"])):
+        fixed = bool(p["fixed"][k])
+        body = utils.sphere(tuple(p["positions"][k]), p["radii"][k],
+                            material=fixed_mat if fixed else mobile_mat, fixed=fixed)
+        body.state.mass = p["masses"][k]
+        inertia = p["inertia"][k]
+        body.state.inertia = Vector3(inertia, inertia, inertia)
+        if not fixed:
+            body.state.vel = Vector3(*p["velocities"][k])
+            body.state.angVel = Vector3(*p["angular_velocities"][k])
+            if blocked:
+                body.state.blockedDOFs = blocked
+        O.bodies.append(body)
+    gravity = tuple(spec["gravity"])
+    newton = NewtonIntegrator(damping=0.0, gravity=gravity, label="newton")
+    recorder = PyRunner(command="bagnold_record()", iterPeriod=spec["runner_period"], initRun=True,
+                        label="recorder")
+    O.engines = [
+        ForceResetter(),
+        InsertionSortCollider([Bo1_Sphere_Aabb()], verletDist=spec["verlet_dist"]),
+        # avoidGranularRatcheting off: the relative velocity at the contact point (Eq 3),
+        # lever arms |r12|/2, as the paper; ViscEl computes its own, the same way
+        InteractionLoop([Ig2_Sphere_Sphere_ScGeom(avoidGranularRatcheting=False)], [physics],
+                        [contact_law]),
+        recorder,  # before the integrator: x_k and F(x_k) of the same step k
+        newton,
+    ]
+    O.dt = spec["dt"]
+    return newton, recorder
+
+
+class Recorder:
+    def __init__(self, spec):
+        self.spec = spec
+        self.out = spec["output_dir"]
+        p = spec["particles"]
+        self.ids = np.asarray(p["ids"], dtype=np.int64)
+        self.masses = np.asarray(p["masses"], dtype=float)
+        self.inertia = np.asarray(p["inertia"], dtype=float)
+        self.fixed = np.asarray(p["fixed"], dtype=bool)
+        self.gravity = np.asarray(spec["gravity"], dtype=float)
+        self.dt = spec["dt"]
+        self.y_offset = spec["y_offset"]
+        self.z_offset = spec["z_offset"]
+        self.z_limit = spec["z_limit"]
+        self.planar = bool(spec["blocked_dofs"])
+
+    def state(self):
+        n = len(O.bodies)
+        pos = np.empty((n, 3))
+        vel = np.empty((n, 3))
+        spin = np.empty((n, 3))
+        force = np.empty((n, 3))
+        torque = np.empty((n, 3))
+        for body in O.bodies:
+            k = body.id
+            pos[k] = tuple(body.state.pos)
+            vel[k] = tuple(body.state.vel)
+            spin[k] = tuple(body.state.angVel)
+            force[k] = tuple(O.forces.f(k))
+            torque[k] = tuple(O.forces.t(k))
+        mobile = ~self.fixed
+        # leapfrog v_{k-1/2} -> v_k (blocked components stay zero)
+        accel = force[mobile] / self.masses[mobile, None] + self.gravity
+        ang_accel = torque[mobile] / self.inertia[mobile, None]
+        if self.planar:
+            accel[:, 1] = 0.0
+            ang_accel[:, 0] = ang_accel[:, 2] = 0.0
+        vel[mobile] += 0.5 * self.dt * accel
+        spin[mobile] += 0.5 * self.dt * ang_accel
+        vel[self.fixed] = 0.0
+        spin[self.fixed] = 0.0
+        if np.any(pos[mobile, 2] > self.z_limit) or np.any(pos[mobile, 2] < 0.0):
+            raise RuntimeError("a particle left the periodic cell's z range [0, %g] at step %d "
+                               "(the cell is periodic in z too)" % (self.z_limit, O.iter))
+        if not np.all(np.isfinite(pos)) or not np.all(np.isfinite(vel)):
+            raise RuntimeError("non-finite state at step %d" % O.iter)
+        lx, ly = O.cell.size[0], O.cell.size[1]
+        pos[:, 0] = np.mod(pos[:, 0], lx)
+        pos[:, 1] = np.mod(pos[:, 1], ly)
+        pos[:, 1] -= self.y_offset
+        pos[:, 2] -= self.z_offset
+        return pos, vel, spin
+
+    def contacts(self):
+        id1, id2, forces = [], [], []
+        for inter in O.interactions:
+            if not inter.isReal:
+                continue
+            phys = inter.phys
+            id1.append(inter.id1)
+            id2.append(inter.id2)
+            # both laws apply -(normalForce + shearForce) to id1
+            total = phys.normalForce + phys.shearForce
+            forces.append((-total[0], -total[1], -total[2]))
+        return (np.asarray(id1, dtype=np.int64), np.asarray(id2, dtype=np.int64),
+                np.asarray(forces, dtype=float).reshape(-1, 3))
+
+    def record(self, step):
+        spec = self.spec
+        series = step % spec["series_every"] == 0 or step == spec["total_steps"]
+        sample = step > 0 and step % spec["sample_every"] == 0
+        if step % spec["progress_every"] == 0:
+            print("bagnold-progress %d" % step, flush=True)
+        if not (series or sample):
+            return
+        pos, vel, spin = self.state()
+        fields = {"step": step, "ids": self.ids, "positions": pos, "velocities": vel,
+                  "angular_velocities": spin}
+        if series:
+            np.savez(os.path.join(self.out, "series_%010d.npz" % step), **fields)
+        if sample:
+            c1, c2, cf = self.contacts()
+            np.savez(os.path.join(self.out, "sample_%010d.npz" % step), contact_id1=self.ids[c1],
+                     contact_id2=self.ids[c2], contact_force=cf, **fields)
+
+
+RECORDER = {"instance": None}
+
+
+def bagnold_record():
+    try:
+        RECORDER["instance"].record(O.iter)
+    except Exception as exc:  # stop the loop; the main script reports it
+        ERROR["message"] = "%s: %s\n%s" % (type(exc).__name__, exc, traceback.format_exc())
+        O.pause()
+
+
+def main():
+    spec = json.load(open(sys.argv[1]))
+    import yade
+
+    print("bagnold-yade-version %s" % getattr(getattr(yade, "config", None), "version", "?"),
+          flush=True)
+    newton, recorder = build(spec)
+    RECORDER["instance"] = Recorder(spec)
+    # PyRunner commands run in YADE's __main__ namespace
+    import __main__
+
+    __main__.bagnold_record = bagnold_record
+    total = spec["total_steps"]
+    t0 = time.time()
+    if total > 0:
+        O.run(total, True)
+    stepping = time.time() - t0
+    if ERROR["message"] is not None:
+        fail(ERROR["message"])
+    if O.iter != total:
+        fail("YADE stopped at iteration %d of %d" % (O.iter, total))
+    # one more force evaluation at x_total without moving: the final frame
+    newton.dead = True
+    recorder.dead = True
+    O.run(1, True)
+    try:
+        RECORDER["instance"].record(total)
+    except Exception as exc:
+        fail("%s: %s" % (type(exc).__name__, exc))
+    print("bagnold-stepping-seconds %.6f" % stepping, flush=True)
+
+
+try:
+    main()
+except SystemExit:
+    raise
+except BaseException as exc:  # report anything to the adapter
+    fail("%s: %s\n%s" % (type(exc).__name__, exc, traceback.format_exc()))
+sys.stdout.flush()
+os._exit(0)  # skip YADE's own shutdown, which can outlive a finished run
