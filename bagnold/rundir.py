@@ -199,7 +199,9 @@ def read_state_csv(path: Path) -> dict[str, np.ndarray]:
     with path.open(newline="") as handle:
         reader = csv.DictReader(handle)
         if reader.fieldnames is None:
-            raise ValueError(f"state file {path}: empty file, expected header {FINAL_STATE_COLUMNS}")
+            raise ValueError(
+                f"state file {path}: empty file, expected header {FINAL_STATE_COLUMNS}"
+            )
         missing = {"x", "y", "z", "diameter"} - set(reader.fieldnames)
         if missing:
             raise ValueError(

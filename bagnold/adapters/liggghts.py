@@ -236,7 +236,7 @@ class LiggghtsAdapter(LammpsFamilyAdapter):
             f"thermo {thermo}",
             "thermo_modify lost error norm no",
             f"dump masses all custom 1 {MASS_DUMP} id mass",
-            f'dump_modify masses sort id format "%d %.17g"',
+            'dump_modify masses sort id format "%d %.17g"',
             "run 0",
             "undump masses",
             f"dump series all custom {series} {SERIES_DUMP} {ATOM_COLUMNS}",

@@ -26,7 +26,6 @@ import numpy as np
 
 try:  # the names YADE puts into a -x script's namespace, made explicit
     from yade import (
-        O,
         Bo1_Sphere_Aabb,
         ForceResetter,
         FrictMat,
@@ -39,6 +38,7 @@ try:  # the names YADE puts into a -x script's namespace, made explicit
         Law2_ScGeom_ViscElPhys_Basic,
         MatchMaker,
         NewtonIntegrator,
+        O,
         PyRunner,
         Vector3,
         ViscElMat,
