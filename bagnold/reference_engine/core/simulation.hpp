@@ -445,9 +445,23 @@ private:
     }
 
     // ---- integrators -------------------------------------------------------------------
+    // Components that move: (x, y, z) in 3D, (x, z) in 2D; spins: all three in 3D, y in 2D.
+    static constexpr int n_translation = D == 3 ? 3 : 2;
+    static constexpr int n_rotation = D == 3 ? 3 : 1;
+    static constexpr int translation_axis(int c) { return D == 3 ? c : 2 * c; }
+    static constexpr int rotation_axis(int c) { return D == 3 ? c : 1; }
+
+    // Squared displacement since the last list build, accumulated while drifting so that
+    // the rebuild test costs no extra pass over the particles.
+    bool moved_beyond_half_skin_ = true;
+
+    void note_displacement(double max_d2) {
+        const double limit = 0.25 * settings.skin * settings.skin;  // (skin/2)^2
+        moved_beyond_half_skin_ = build_position_.empty() || !(max_d2 <= limit);
+    }
+
     void verlet_first_half() {
         const double dt = settings.dt, half = 0.5 * settings.dt;
-        const long n3 = 3 * count;
         double* x = position.data();
         double* v = velocity.data();
         double* w = omega.data();
@@ -455,26 +469,41 @@ private:
         const double* t = torque.data();
         double* v_pred = velocity_aux.data();
         double* w_pred = omega_aux.data();
+        const double* x_built = build_position_.empty() ? x : build_position_.data();
+        double max_d2 = 0.0;
         for (long i = 0; i < count; ++i) {
             const double im = half * inv_mass[i], ii = half * inv_inertia[i];
-            for (long k = 3 * i; k < 3 * i + 3; ++k) {
+            double d2 = 0.0;
+            for (int c = 0; c < n_translation; ++c) {
+                const long k = 3 * i + translation_axis(c);
                 const double dv = im * f[k];
-                v[k] += dv;              // v(t + dt/2)
-                x[k] += dt * v[k];       // x(t + dt)
-                v_pred[k] = v[k] + dv;   // predicted v(t + dt), for damping
+                v[k] += dv;             // v(t + dt/2)
+                x[k] += dt * v[k];      // x(t + dt)
+                v_pred[k] = v[k] + dv;  // predicted v(t + dt), for damping
+                const double moved = x[k] - x_built[k];
+                d2 += moved * moved;
+            }
+            for (int c = 0; c < n_rotation; ++c) {
+                const long k = 3 * i + rotation_axis(c);
                 const double dw = ii * t[k];
                 w[k] += dw;
                 w_pred[k] = w[k] + dw;
             }
+            if (!(d2 <= max_d2)) max_d2 = d2;  // NaN propagates into max_d2
         }
+        note_displacement(max_d2);
     }
 
     void verlet_second_half() {
         const double half = 0.5 * settings.dt;
         for (long i = 0; i < count; ++i) {
             const double im = half * inv_mass[i], ii = half * inv_inertia[i];
-            for (long k = 3 * i; k < 3 * i + 3; ++k) {
+            for (int c = 0; c < n_translation; ++c) {
+                const long k = 3 * i + translation_axis(c);
                 velocity[k] += im * force[k];
+            }
+            for (int c = 0; c < n_rotation; ++c) {
+                const long k = 3 * i + rotation_axis(c);
                 omega[k] += ii * torque[k];
             }
         }
@@ -482,18 +511,30 @@ private:
 
     void gear_predict() {
         const double dt = settings.dt, dt2 = dt * dt / 2.0, dt3 = dt * dt * dt / 6.0;
-        const long n3 = 3 * count;
-        for (long k = 0; k < n3; ++k) {
-            const double a = accel[k], b = jerk[k];
-            position[k] += dt * velocity[k] + dt2 * a + dt3 * b;
-            velocity_aux[k] = velocity[k] + 0.5 * dt * a + dt * dt / 6.0 * b;  // step average
-            velocity[k] += dt * a + dt2 * b;
-            accel[k] = a + dt * b;
-            const double aa = angular_accel[k], ab = angular_jerk[k];
-            omega_aux[k] = omega[k] + 0.5 * dt * aa + dt * dt / 6.0 * ab;
-            omega[k] += dt * aa + dt2 * ab;
-            angular_accel[k] = aa + dt * ab;
+        const double* x_built = build_position_.empty() ? position.data() : build_position_.data();
+        double max_d2 = 0.0;
+        for (long i = 0; i < count; ++i) {
+            double d2 = 0.0;
+            for (int c = 0; c < n_translation; ++c) {
+                const long k = 3 * i + translation_axis(c);
+                const double a = accel[k], b = jerk[k];
+                position[k] += dt * velocity[k] + dt2 * a + dt3 * b;
+                velocity_aux[k] = velocity[k] + 0.5 * dt * a + dt * dt / 6.0 * b;  // step mean
+                velocity[k] += dt * a + dt2 * b;
+                accel[k] = a + dt * b;
+                const double moved = position[k] - x_built[k];
+                d2 += moved * moved;
+            }
+            for (int c = 0; c < n_rotation; ++c) {
+                const long k = 3 * i + rotation_axis(c);
+                const double aa = angular_accel[k], ab = angular_jerk[k];
+                omega_aux[k] = omega[k] + 0.5 * dt * aa + dt * dt / 6.0 * ab;
+                omega[k] += dt * aa + dt2 * ab;
+                angular_accel[k] = aa + dt * ab;
+            }
+            if (!(d2 <= max_d2)) max_d2 = d2;
         }
+        note_displacement(max_d2);
     }
 
     void gear_correct() {
@@ -501,18 +542,22 @@ private:
         // the scaled values (x, dt v, dt^2/2 a, dt^3/6 b).
         const double dt = settings.dt;
         const double cx = dt * dt / 12.0, cv = 5.0 * dt / 12.0, cb = 1.0 / dt;
-        const long n3 = 3 * count;
-        for (long k = 0; k < n3; ++k) {
-            const long i = k / 3;
-            const double da = force[k] * inv_mass[i] - accel[k];  // a_corrected - a_predicted
-            position[k] += cx * da;
-            velocity[k] += cv * da;
-            accel[k] += da;
-            jerk[k] += cb * da;
-            const double dw = torque[k] * inv_inertia[i] - angular_accel[k];
-            omega[k] += cv * dw;
-            angular_accel[k] += dw;
-            angular_jerk[k] += cb * dw;
+        for (long i = 0; i < count; ++i) {
+            for (int c = 0; c < n_translation; ++c) {
+                const long k = 3 * i + translation_axis(c);
+                const double da = force[k] * inv_mass[i] - accel[k];  // corrected - predicted
+                position[k] += cx * da;
+                velocity[k] += cv * da;
+                accel[k] += da;
+                jerk[k] += cb * da;
+            }
+            for (int c = 0; c < n_rotation; ++c) {
+                const long k = 3 * i + rotation_axis(c);
+                const double dw = torque[k] * inv_inertia[i] - angular_accel[k];
+                omega[k] += cv * dw;
+                angular_accel[k] += dw;
+                angular_jerk[k] += cb * dw;
+            }
         }
     }
 
@@ -655,22 +700,7 @@ private:
     // ---- neighbour list ----------------------------------------------------------------
     // Returns false (and fills status) when the state cannot be binned.
     bool rebuild_if_needed(bool force_build, RunStatus* status, bool counted) {
-        if (!force_build && !build_position_.empty()) {
-            const double limit = 0.25 * settings.skin * settings.skin;  // (skin/2)^2
-            bool need = false;
-            const long n3 = 3 * count;
-            for (long k = 0; k < n3; k += 3) {
-                const double dx = position[k] - build_position_[k];
-                const double dy = position[k + 1] - build_position_[k + 1];
-                const double dz = position[k + 2] - build_position_[k + 2];
-                const double d2 = dx * dx + dy * dy + dz * dz;
-                if (!(d2 <= limit)) {
-                    need = true;
-                    break;
-                }
-            }
-            if (!need) return true;
-        }
+        if (!force_build && !moved_beyond_half_skin_) return true;
         std::string error = build(counted);
         if (!error.empty()) {
             if (status) {
@@ -853,6 +883,7 @@ private:
             offsets_[i + 1] = static_cast<long>(partner_.size());
         }
         build_position_ = position;
+        moved_beyond_half_skin_ = false;
 
         if constexpr (has_history) {
             history_.assign(partner_.size(), Vec<D>{});
