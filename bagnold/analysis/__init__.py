@@ -37,6 +37,7 @@ from bagnold.analysis.bulk import (
     analyze_profiles,
     analyze_run_dir,
     find_bulk_region,
+    summary_table,
 )
 from bagnold.analysis.fits import (
     AngleOfRepose,
@@ -77,6 +78,7 @@ from bagnold.analysis.statistics import (
     BlockAverage,
     Estimate,
     autocorrelation,
+    binomial_acceptance,
     block_average,
     jackknife,
     mean_with_error,
@@ -119,6 +121,7 @@ __all__ = [
     "bagnold_shear_rate_squared",
     "bagnold_velocity_profile",
     "balance_check",
+    "binomial_acceptance",
     "block_average",
     "check_eq10",
     "check_eq11",
@@ -143,5 +146,6 @@ __all__ = [
     "shear_stress_eq11",
     "snapshot_moments",
     "statistical_inefficiency",
+    "summary_table",
     "transverse_stress_deficit",
 ]

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
 from bagnold import rundir
 from bagnold.analysis.fits import (
@@ -277,6 +278,40 @@ class BulkAnalysis:
         }
 
 
+    def to_row(self) -> dict[str, Any]:
+        """One flat row (values and ``_err`` columns) for tables across runs, e.g. a tilt
+        sweep feeding :func:`~bagnold.analysis.fits.fit_phi_tilt_2d`."""
+        row: dict[str, Any] = {
+            "tilt_deg": self.tilt_deg,
+            "dimension": self.dimension,
+            "bulk_found": self.region.found,
+            "bulk_z_low": self.region.z_low,
+            "bulk_z_high": self.region.z_high,
+            "eq10_holds": self.eq10.holds,
+            "eq11_holds": self.eq11.holds,
+        }
+        named: dict[str, Estimate | None] = {
+            "phi": self.phi,
+            "rho": self.rho,
+            "mass_density": self.mass_density,
+            "temperature": self.temperature,
+            "stress_ratio": self.stress_ratio,
+            "normal_stress_anomaly": self.normal_stress_anomaly,
+            "syy_deficit": self.transverse_stress_deficit,
+            "z_top": None if self.effective_surface is None else self.effective_surface.z_top,
+            "bagnold_coefficient": None if self.bagnold_with_offset is None
+            else self.bagnold_with_offset.coefficient,
+            "bagnold_offset": None if self.bagnold_with_offset is None
+            else self.bagnold_with_offset.offset,
+            "bagnold_coefficient_no_offset": None if self.bagnold_without_offset is None
+            else self.bagnold_without_offset.coefficient,
+        }
+        for name, estimate in named.items():
+            row[name] = math.nan if estimate is None else estimate.value
+            row[f"{name}_err"] = math.nan if estimate is None else estimate.error
+        return row
+
+
 def _jackknifed_estimate(profiles: DepthProfiles,
                          estimator: Callable[[Mapping[str, np.ndarray]], float]) -> Estimate:
     value, error = profiles.jackknife(estimator)
@@ -360,13 +395,16 @@ def analyze_profiles(
     except (ValueError, RuntimeError, np.linalg.LinAlgError) as error:
         warnings.append(f"Eq 10 fit of z_top failed: {error}")
 
+    # The shear rate is a finite difference: NaN where a neighbouring slice is empty.
+    rated = mask & np.isfinite(profiles.value("shear_rate"))
+
     def bagnold(f: Mapping[str, np.ndarray], offset: bool, rate_err: np.ndarray | None = None,
                 tau_err: np.ndarray | None = None) -> BagnoldStressFit:
-        return fit_bagnold_stress(-f["sxz"][mask], f["shear_rate"][mask], rate_err, tau_err,
+        return fit_bagnold_stress(-f["sxz"][rated], f["shear_rate"][rated], rate_err, tau_err,
                                   offset=offset)
 
-    rate_err = _errors_or_none(profiles.error("shear_rate")[mask])
-    tau_err = _errors_or_none(profiles.error("sxz")[mask])
+    rate_err = _errors_or_none(profiles.error("shear_rate")[rated])
+    tau_err = _errors_or_none(profiles.error("sxz")[rated])
     for offset, key in ((True, "bagnold_with_offset"), (False, "bagnold_without_offset")):
         names = ("coefficient", "offset") if offset else ("coefficient",)
         try:
@@ -461,6 +499,22 @@ class RunAnalysis:
             "bulk": self.bulk.to_dict(),
             "warnings": list(self.warnings),
         }
+
+
+    def to_row(self) -> dict[str, Any]:
+        """:meth:`BulkAnalysis.to_row` with the run directory and steady-state verdict."""
+        return {
+            "run_dir": str(self.run_dir),
+            "regime": str(self.steady_state.regime),
+            "steady": self.steady_state.reached,
+            "flowing": self.steady_state.flowing,
+            **self.bulk.to_row(),
+        }
+
+
+def summary_table(analyses: Sequence[RunAnalysis | BulkAnalysis]) -> pd.DataFrame:
+    """One row per analysis (:meth:`RunAnalysis.to_row` / :meth:`BulkAnalysis.to_row`)."""
+    return pd.DataFrame([a.to_row() for a in analyses])
 
 
 def _json_safe(value: Any) -> Any:

@@ -47,6 +47,7 @@ from bagnold.analysis.profiles import DepthProfiles
 from bagnold.analysis.statistics import Estimate, critical_value, require_in_range
 
 ArrayLike = Sequence[float] | np.ndarray
+_ROUNDING_FLOOR = 1000.0 * np.finfo(float).eps
 
 
 # --------------------------------------------------------------------------- generic fitting
@@ -390,6 +391,9 @@ def fit_effective_surface(
                      high_inclusive=False)
     require_in_range("gravity", gravity, low=0.0, low_inclusive=False)
     slope, intercept = np.polyfit(heights, stress, 1)
+    if not slope < 0:
+        raise ValueError(f"szz does not grow with depth (slope {slope:.3g} over z in "
+                         f"[{heights.min():.3g}, {heights.max():.3g}]): Eq 10 cannot hold there")
     weight = gravity * math.cos(math.radians(tilt_deg))
     start = (-slope / weight, -intercept / slope if slope != 0 else float(heights.max()))
 
@@ -448,6 +452,9 @@ def fit_bagnold_stress(
     y_sigma = None if rate_sigma is None else 2.0 * np.abs(rate) * rate_sigma
     if y_sigma is not None and not np.all(y_sigma > 0):
         raise ValueError("shear_rate must be non-zero where shear_rate_err is given")
+    if not np.ptp(tau) > 0 or not np.any(y > 0):
+        raise ValueError("shear_stress must vary and shear_rate must be non-zero somewhere: "
+                         "nothing to fit Bagnold scaling to (a pile at rest?)")
     names: tuple[str, ...] = ("coefficient", "offset") if offset else ("coefficient",)
     if offset:
         slope, intercept = np.polyfit(tau, y, 1)
@@ -520,6 +527,8 @@ def fit_bagnold_velocity_profile(
     heights = _as_array("z", z)
     velocity = _as_array("vx", vx, heights.size)
     sigma = _as_errors("vx_err", vx_err, heights.size)
+    if not np.ptp(velocity) > 0:
+        raise ValueError("vx is the same at every height: no shear to fit a Bagnold profile to")
     if z_top is not None:
         require_in_range("z_top", z_top, low=float(heights.max()))
         fixed_top = float(z_top)
@@ -620,7 +629,9 @@ def balance_check(
 ) -> BalanceCheck:
     """Compare ``measured`` with ``predicted`` per slice given the error of their difference.
 
-    Slices whose residual error is zero or not finite are left out (nothing measured there).
+    The error is floored at the rounding level of the values (``1000 eps (|measured| +
+    |predicted|)``), so that exact agreement counts as agreement; slices whose error is then
+    still zero (nothing there) or not finite are left out.
     """
     require_in_range("confidence", confidence, low=0.0, high=1.0, low_inclusive=False,
                      high_inclusive=False)
@@ -636,6 +647,9 @@ def balance_check(
     nan = np.full(heights.shape, math.nan)
     m_err = nan if measured_err is None else np.asarray(measured_err, dtype=float)
     p_err = nan if predicted_err is None else np.asarray(predicted_err, dtype=float)
+    # Agreement to rounding is agreement: the error is floored at the rounding of the sums.
+    rounding = _ROUNDING_FLOOR * (np.abs(meas) + np.abs(pred))
+    err = np.where(np.isfinite(err), np.maximum(err, rounding), err)
     valid = np.isfinite(err) & (err > 0) & np.isfinite(meas) & np.isfinite(pred)
     residual = meas - pred
     critical = critical_value(confidence, error_dof)

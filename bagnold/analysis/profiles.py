@@ -39,7 +39,8 @@ area of the ``x-y`` plane (``A = Lx Ly`` in 3D, ``A = Lx`` in 2D, where volumes 
     the segment inside the slab divided by its thickness. Index ``a`` is the force component,
     ``b`` the normal of the plane it acts across, so ``sigma_az`` is the ``a``-force per area
     across planes of constant ``z``. The slab average of the force transmitted across each plane
-    is exact, hence the momentum balance holds slice by slice (:func:`momentum_balance_weights`).
+    is exact, hence the momentum balance holds slice by slice (``szz_weight`` below; tested by
+    :func:`bagnold.analysis.fits.check_eq10`).
     Convention: for flow down the chute (``+x``) the layer above drags the layer below forward,
     so ``sigma_xz < 0`` here; Eq 11 of the paper quotes its magnitude, ``-sigma_xz = sigma_zz
     tan(theta)``.
@@ -61,6 +62,7 @@ import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 from typing import Any, ClassVar
 
 import numpy as np
@@ -590,13 +592,6 @@ def fields_from_moments(
     return {name: fields[name] for name in FIELD_NAMES}
 
 
-def momentum_balance_weights(profiles: DepthProfiles) -> pd.DataFrame:
-    """``z, szz, szz_weight, sxz, sxz_weight`` with errors: the two sides of Eq 10 / Eq 11."""
-    names = ["szz", "szz_weight", "sxz", "sxz_weight"]
-    columns = ["z"] + [c for n in names for c in (n, f"{n}_err")]
-    return profiles.table[columns].copy()
-
-
 # ------------------------------------------------------------------------------ the profiles
 
 
@@ -664,7 +659,12 @@ class DepthProfiles:
         return full, jackknife_error(np.stack(replicate_values))
 
     def balance_region(self) -> np.ndarray:
-        """Stations where the momentum balance is exact: no fixed centre above the kernel."""
+        """Stations where the momentum balance is exact: no fixed centre above the kernel.
+
+        The reaction of a fixed particle above the plane is not part of the balance; slices
+        must start above the highest fixed centre, Gaussian stations lie ``8 w`` above it
+        (its weight there, ``Phi(-8) ~ 6e-16``, is below rounding).
+        """
         if isinstance(self.kernel, SlabKernel):
             return self.kernel.edges[:-1] >= self.fixed_top
         return self.kernel.stations - 8.0 * self.kernel.width >= self.fixed_top
@@ -814,6 +814,9 @@ def compute_profiles(
         table[name] = values[name]
         table[f"{name}_err"] = errors[name]
 
+    for mapping in (values, errors, replicates):
+        for array in mapping.values():
+            array.flags.writeable = False
     used = snapshots[start:]
     fixed_top, bed_top = -math.inf, -math.inf
     mobile_bottom, mobile_top = math.inf, -math.inf
@@ -829,9 +832,9 @@ def compute_profiles(
             mobile_top = max(mobile_top, float(np.max(z[~fixed] + r[~fixed])))
     return DepthProfiles(
         table=pd.DataFrame(table),
-        values=values,
-        errors=errors,
-        replicates=replicates,
+        values=MappingProxyType(values),
+        errors=MappingProxyType(errors),
+        replicates=MappingProxyType(replicates),
         kernel=kernel,
         dimension=first.dimension,
         tilt_deg=first.tilt_deg,

@@ -244,7 +244,10 @@ def test_balance_check_holds_for_consistent_data_and_fails_for_a_bias() -> None:
                            predicted, err)
     assert not biased.holds and biased.n_outside > 30
     assert "slices outside" in biased.reason
-    empty = balance_check("Eq 11", z, predicted, predicted, np.zeros(z.size))
+    values = predicted + 1.0  # non-zero everywhere
+    exact = balance_check("Eq 11", z, values, values * (1.0 + 1e-15), np.zeros(z.size))
+    assert exact.holds and exact.n_slices == z.size  # agreement to rounding
+    empty = balance_check("Eq 11", z, 0.0 * z, 0.0 * z, np.zeros(z.size))
     assert not empty.holds and empty.n_slices == 0
 
 
