@@ -67,9 +67,14 @@ def _cmd_engines(_args: argparse.Namespace) -> int:
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
+    from bagnold.report import render_report
     from bagnold.studies import run_study
 
-    run_study(args.name, preset=args.preset, out_dir=Path(args.out), engines=args.engines)
+    study_dir = run_study(args.name, preset=args.preset, out_dir=Path(args.out),
+                          engines=args.engines)
+    md, page = render_report(study_dir)
+    print(md.read_text())
+    print(f"report: {page}")
     return 0
 
 
@@ -98,10 +103,11 @@ def build_parser() -> argparse.ArgumentParser:
     engines.set_defaults(func=_cmd_engines)
 
     study = sub.add_parser("study", help="run a study and write its report")
-    study.add_argument("name", nargs="?", default="quick")
+    study.add_argument("name", nargs="?", default="chute", choices=["chute"])
     study.add_argument("--preset", default="smoke", choices=["smoke", "quick", "paper"])
     study.add_argument("--out", default="out")
-    study.add_argument("--engines", nargs="*", default=None)
+    study.add_argument("--engines", nargs="*", default=None,
+                       help="engines besides the reference (default: every installed one)")
     study.set_defaults(func=_cmd_study)
     return parser
 

@@ -221,6 +221,11 @@ def run_reference(case_name: str, steps: int, quick: bool) -> dict:
         from benchmarks.bench_throughput import build_case
         case = build_case({case_name!r}, {quick!r})
         from bagnold.reference_engine import ReferenceEngine
+        def vm_rss_mb():
+            for line in open("/proc/self/status"):
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024
+        before = vm_rss_mb()
         engine = ReferenceEngine(case["scene"], state=case["state"], threads=1)
         engine.step(500)
         t0 = time.perf_counter()
@@ -228,7 +233,8 @@ def run_reference(case_name: str, steps: int, quick: bool) -> dict:
         seconds = time.perf_counter() - t0
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         print(json.dumps({{"seconds": seconds, "steps": {steps}, "particles": engine.count,
-                          "max_rss_mb": rss / 1024, "contacts": engine.contact_count,
+                          "max_rss_mb": rss / 1024, "engine_rss_mb": vm_rss_mb() - before,
+                          "contacts": engine.contact_count,
                           "variant": engine.description}}))
     """)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
@@ -291,6 +297,7 @@ def main() -> None:
         ref = run_reference(name, steps, args.quick)
         row["reference_pss"] = ref["particles"] * ref["steps"] / ref["seconds"]
         row["reference_max_rss_mb"] = ref["max_rss_mb"]
+        row["reference_engine_rss_mb"] = ref["engine_rss_mb"]
         row["reference_contacts"] = ref["contacts"]
         if have_lammps:
             with tempfile.TemporaryDirectory() as tmp:

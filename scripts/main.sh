@@ -1,11 +1,9 @@
 #!/usr/bin/env bash
-# The main job: an example chute on the reference engine (and every installed engine), then
-# its analysis. Writes out/.
+# The main job: the chute study (the paper's 2D linear and 3D Hertz systems, quick preset) on
+# the reference engine and every installed engine, analysed, and its report:
+# out/chute-quick/report.html and report.md. PRESET=smoke for a run of seconds.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 bagnold engines || true
-bagnold run examples/chute3d-quick.toml --out out/chute3d-quick
-if python3 -c "import bagnold.analysis" 2>/dev/null; then
-  bagnold analyze out/chute3d-quick
-fi
+bagnold study chute --preset "${PRESET:-quick}" --out out

@@ -10,6 +10,7 @@ positions, the same way for every engine), ``snapshots/``, ``final_state.csv``,
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -399,6 +400,7 @@ class Adapter(ABC):
     def mapping(self, scene: Scene) -> dict[str, Any]:
         """Engine parameter name -> value, and ``derivation`` (text)."""
 
+    @abstractmethod
     def check_scene(self, scene: Scene, mpi_ranks: int | None) -> None:
         """Raise :class:`SceneError` for scenes this engine cannot run at all."""
 
@@ -498,8 +500,6 @@ class Adapter(ABC):
         if failure is None and final is not None:
             write_final_state(out, final)
         else:
-            import json
-
             (out / FAILURE).write_text(json.dumps(
                 {"message": failure, "step": int(last_step), "log": str(outcome.log_path)},
                 indent=2))

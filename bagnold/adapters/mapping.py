@@ -83,7 +83,8 @@ class ParticleScales:
 
     def base_effective_diameters(self) -> tuple[float, ...]:
         d = self.mobile_diameter
-        return tuple(sorted({contact_physics.effective_diameter(d, b) for b in self.fixed_diameters}))
+        pairs = {contact_physics.effective_diameter(d, b) for b in self.fixed_diameters}
+        return tuple(sorted(pairs))
 
     @property
     def uniform_mobile(self) -> bool:

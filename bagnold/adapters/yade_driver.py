@@ -13,7 +13,9 @@ status 3; at the end ``bagnold-stepping-seconds <s>`` and ``bagnold-yade-version
 
 Sampling happens before NewtonIntegrator in the engine loop, so positions x_k and contact
 forces F(x_k) belong to the same step k; YADE's leapfrog velocities are half a step behind
-(v_{k-1/2}) and are brought to step k with v_k = v_{k-1/2} + dt/2 (F_k/m + g).
+(v_{k-1/2}) and are brought to step k with v_k = v_{k-1/2} + dt/2 (F_k/m + g). The run
+starts from v_{-1/2} = v_0 - dt/2 a_0, so that the Scene's v_0 is the velocity at step 0 and
+positions follow the velocity-Verlet trajectory of the other engines.
 """
 
 import json
@@ -141,6 +143,7 @@ class Recorder:
         self.z_offset = spec["z_offset"]
         self.z_limit = spec["z_limit"]
         self.planar = bool(spec["blocked_dofs"])
+        self.step = 0
 
     def state(self):
         n = len(O.bodies)
@@ -168,10 +171,11 @@ class Recorder:
         vel[self.fixed] = 0.0
         spin[self.fixed] = 0.0
         if np.any(pos[mobile, 2] > self.z_limit) or np.any(pos[mobile, 2] < 0.0):
-            raise RuntimeError("a particle left the periodic cell's z range [0, %g] at step %d "
-                               "(the cell is periodic in z too)" % (self.z_limit, O.iter))
+            raise RuntimeError(f"a particle left the periodic cell's z range "
+                               f"[0, {self.z_limit:g}] at step {self.step} (the cell is "
+                               "periodic in z too)")
         if not np.all(np.isfinite(pos)) or not np.all(np.isfinite(vel)):
-            raise RuntimeError("non-finite state at step %d" % O.iter)
+            raise RuntimeError(f"non-finite state at step {self.step}")
         lx, ly = O.cell.size[0], O.cell.size[1]
         pos[:, 0] = np.mod(pos[:, 0], lx)
         pos[:, 1] = np.mod(pos[:, 1], ly)
@@ -194,41 +198,77 @@ class Recorder:
                 np.asarray(forces, dtype=float).reshape(-1, 3))
 
     def record(self, step):
+        self.step = step
         spec = self.spec
         series = step % spec["series_every"] == 0 or step == spec["total_steps"]
         sample = step > 0 and step % spec["sample_every"] == 0
         if step % spec["progress_every"] == 0:
-            print("bagnold-progress %d" % step, flush=True)
+            print(f"bagnold-progress {step}", flush=True)
         if not (series or sample):
             return
         pos, vel, spin = self.state()
         fields = {"step": step, "ids": self.ids, "positions": pos, "velocities": vel,
                   "angular_velocities": spin}
         if series:
-            np.savez(os.path.join(self.out, "series_%010d.npz" % step), **fields)
+            np.savez(os.path.join(self.out, f"series_{step:010d}.npz"), **fields)
         if sample:
             c1, c2, cf = self.contacts()
-            np.savez(os.path.join(self.out, "sample_%010d.npz" % step), contact_id1=self.ids[c1],
-                     contact_id2=self.ids[c2], contact_force=cf, **fields)
+            np.savez(os.path.join(self.out, f"sample_{step:010d}.npz"),
+                     contact_id1=self.ids[c1], contact_id2=self.ids[c2], contact_force=cf,
+                     **fields)
 
 
-RECORDER = {"instance": None}
+RECORDER = {"instance": None, "first_iteration": 0}
 
 
 def bagnold_record():
     try:
-        RECORDER["instance"].record(O.iter)
+        RECORDER["instance"].record(O.iter - RECORDER["first_iteration"])
     except Exception as exc:  # stop the loop; the main script reports it
-        ERROR["message"] = "%s: %s\n%s" % (type(exc).__name__, exc, traceback.format_exc())
+        ERROR["message"] = f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"
         O.pause()
+
+
+def start_on_step(newton, recorder, spec):
+    """Make YADE's leapfrog start from the Scene's velocities v_0 at step 0.
+
+    YADE holds v_{k-1/2}: one force evaluation at x_0 (integrator off) gives a_0, and
+    v_{-1/2} = v_0 - dt/2 a_0. The shear history that evaluation started is zeroed, so
+    contacts present at step 0 begin with u_t = 0 as in every engine.
+    """
+    newton.dead = True
+    recorder.dead = True
+    O.run(1, True)
+    dt = spec["dt"]
+    gravity = Vector3(*spec["gravity"])
+    planar = bool(spec["blocked_dofs"])
+    for body in O.bodies:
+        if not body.dynamic:
+            continue
+        accel = O.forces.f(body.id) / body.state.mass + gravity
+        ang_accel = O.forces.t(body.id) / body.state.inertia[0]
+        if planar:
+            accel[1] = 0.0
+            ang_accel[0] = ang_accel[2] = 0.0
+        body.state.vel = body.state.vel - 0.5 * dt * accel
+        body.state.angVel = body.state.angVel - 0.5 * dt * ang_accel
+    for inter in O.interactions:
+        if not inter.isReal:
+            continue
+        for name in ("shearForce", "shearElastic", "usElastic", "usTotal"):
+            if hasattr(inter.phys, name):
+                setattr(inter.phys, name, Vector3(0, 0, 0))
+    newton.dead = False
+    recorder.dead = False
+    return O.iter  # the iteration that is step 0
 
 
 def main():
     spec = json.load(open(sys.argv[1]))
     import yade
 
-    print("bagnold-yade-version %s" % getattr(getattr(yade, "config", None), "version", "?"),
-          flush=True)
+    version = getattr(getattr(yade, "config", None), "version", "?")
+    print(f"bagnold-yade-version {version}", flush=True)
     newton, recorder = build(spec)
     RECORDER["instance"] = Recorder(spec)
     # PyRunner commands run in YADE's __main__ namespace
@@ -236,14 +276,15 @@ def main():
 
     __main__.bagnold_record = bagnold_record
     total = spec["total_steps"]
+    RECORDER["first_iteration"] = start_on_step(newton, recorder, spec)
     t0 = time.time()
     if total > 0:
         O.run(total, True)
     stepping = time.time() - t0
     if ERROR["message"] is not None:
         fail(ERROR["message"])
-    if O.iter != total:
-        fail("YADE stopped at iteration %d of %d" % (O.iter, total))
+    if O.iter - RECORDER["first_iteration"] != total:
+        fail(f"YADE stopped at step {O.iter - RECORDER['first_iteration']} of {total}")
     # one more force evaluation at x_total without moving: the final frame
     newton.dead = True
     recorder.dead = True
@@ -251,8 +292,8 @@ def main():
     try:
         RECORDER["instance"].record(total)
     except Exception as exc:
-        fail("%s: %s" % (type(exc).__name__, exc))
-    print("bagnold-stepping-seconds %.6f" % stepping, flush=True)
+        fail(f"{type(exc).__name__}: {exc}")
+    print(f"bagnold-stepping-seconds {stepping:.6f}", flush=True)
 
 
 try:
@@ -260,6 +301,6 @@ try:
 except SystemExit:
     raise
 except BaseException as exc:  # report anything to the adapter
-    fail("%s: %s\n%s" % (type(exc).__name__, exc, traceback.format_exc()))
+    fail(f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}")
 sys.stdout.flush()
 os._exit(0)  # skip YADE's own shutdown, which can outlive a finished run

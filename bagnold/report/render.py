@@ -1,0 +1,159 @@
+"""Render a study directory into report.md and report.html (figures embedded)."""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+ENGINE_COLOURS = {"reference": "#222222", "lammps": "#1f77b4", "liggghts": "#2ca02c",
+                  "yade": "#d62728"}
+
+
+def _fmt(value: Any, err: Any = None, digits: int = 3) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "—"
+    if err is None or (isinstance(err, float) and not math.isfinite(err)):
+        return f"{value:.{digits}g}"
+    return f"{value:.{digits}g} ± {err:.2g}"
+
+
+def _verdict(ok: Any) -> str:
+    if ok is True or ok == "True":
+        return "pass"
+    if ok is False or ok == "False":
+        return "FAIL"
+    return "—"
+
+
+def _agrees(a: float, ea: float, b: float, eb: float, sigmas: float = 2.0) -> bool | None:
+    """|a - b| within ``sigmas`` combined standard errors (both errors from the analysis)."""
+    values = [a, ea, b, eb]
+    if any(v is None or not math.isfinite(float(v)) for v in values):
+        return None
+    return abs(a - b) <= sigmas * math.hypot(ea, eb)
+
+
+def _figure(scene: str, runs: list[tuple[str, pd.DataFrame, dict[str, Any]]]) -> bytes:
+    fig, axes = plt.subplots(1, 3, figsize=(11, 3.8), sharey=True)
+    for engine, prof, bulk in runs:
+        colour = ENGINE_COLOURS.get(engine, None)
+        prof = prof[prof["phi"] > 0]
+        axes[0].errorbar(prof["phi"], prof["z"], xerr=prof["phi_err"], color=colour,
+                         lw=1.2, label=engine, capsize=0)
+        axes[1].errorbar(prof["vx"], prof["z"], xerr=prof["vx_err"], color=colour, lw=1.2)
+        axes[2].errorbar(prof["szz"], prof["z"], xerr=prof["szz_err"], color=colour, lw=1.2)
+        region = (bulk.get("bulk") or {}).get("region") or {}
+        if engine == "reference" and region.get("found"):
+            for ax in axes:
+                ax.axhspan(region["z_low"], region["z_high"], color="0.92", zorder=0)
+        surface = (bulk.get("bulk") or {}).get("effective_surface") or {}
+        if engine == "reference" and surface.get("z_top"):
+            z_top = surface["z_top"]["value"]
+            rho_m = surface["mass_density"]["value"]
+            tilt = math.radians(bulk.get("tilt_deg", 0.0))
+            zz = np.linspace(prof["z"].min(), z_top, 50)
+            axes[2].plot(rho_m * math.cos(tilt) * (z_top - zz), zz, "k--", lw=0.8,
+                         label="Eq 10")
+    axes[0].set_xlabel("packing fraction φ")
+    axes[0].set_ylabel("height z / d")
+    axes[1].set_xlabel("velocity v_x / √(gd)")
+    axes[2].set_xlabel("σ_zz (compressive)")
+    axes[0].legend(frameon=False, fontsize=8)
+    axes[2].legend(frameon=False, fontsize=8)
+    fig.suptitle(scene, fontsize=10)
+    fig.tight_layout()
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110)
+    plt.close(fig)
+    return buffer.getvalue()
+
+
+def render_report(study_dir: str | Path) -> tuple[Path, Path]:
+    """Writes ``report.md`` (figures as PNG files beside it) and ``report.html``."""
+    study_dir = Path(study_dir)
+    table = pd.read_csv(study_dir / "table.csv")
+    meta = json.loads((study_dir / "study.json").read_text())
+    md = [f"# bagnold study `{meta['study']}` — preset `{meta['preset']}`", "",
+          f"Engines: {', '.join(meta['engines'])}. Run {meta['date']} with "
+          f"`{meta['command']}`. Units: d = m = g = 1.", ""]
+    html_parts = [f"<h1>bagnold study <code>{html.escape(meta['study'])}</code> — preset "
+                  f"<code>{html.escape(meta['preset'])}</code></h1>",
+                  f"<p>Engines: {html.escape(', '.join(meta['engines']))}. Run "
+                  f"{html.escape(meta['date'])}. Units: d = m = g = 1.</p>"]
+    for scene, group in table.groupby("scene", sort=False):
+        runs = []
+        for _, row in group.iterrows():
+            run_dir = Path(row["run_dir"])
+            if row.get("status") == "failed" or not (run_dir / "profiles.csv").exists():
+                continue
+            runs.append((row["engine"], pd.read_csv(run_dir / "profiles.csv"),
+                         json.loads((run_dir / "bulk.json").read_text())))
+        md.append(f"## {scene}")
+        html_parts.append(f"<h2>{html.escape(str(scene))}</h2>")
+        if runs:
+            png = _figure(str(scene), runs)
+            (study_dir / f"{scene}.png").write_bytes(png)
+            md += [f"![{scene}]({scene}.png)", ""]
+            html_parts.append(f'<img alt="{html.escape(str(scene))}" src="data:image/png;base64,'
+                              f'{base64.b64encode(png).decode()}">')
+        ref = group[group["engine"] == "reference"]
+        ref_row = ref.iloc[0] if len(ref) else None
+        header = ["engine", "status", "steady", "bulk φ", "−σxz/σzz (tan θ)",
+                  "(σxx−σzz)/σzz", "Eq 10", "Eq 11", "φ vs reference", "M particle-steps/s",
+                  "deviations"]
+        rows_md = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        rows_html = ["<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in header)
+                     + "</tr>"]
+        for _, row in group.iterrows():
+            if row.get("status") == "failed":
+                cells = [row["engine"], "failed: " + str(row.get("error", ""))[:120]]
+                cells += ["—"] * (len(header) - len(cells))
+            else:
+                agree = None
+                if ref_row is not None and row["engine"] != "reference":
+                    agree = _agrees(row["phi_bulk"], row["phi_bulk_err"],
+                                    ref_row["phi_bulk"], ref_row["phi_bulk_err"])
+                pss = row.get("particle_steps_per_second")
+                cells = [
+                    row["engine"], row["status"], str(row.get("steady_regime")),
+                    _fmt(row.get("phi_bulk"), row.get("phi_bulk_err")),
+                    f"{_fmt(row.get('stress_ratio'), row.get('stress_ratio_err'))} "
+                    f"({_fmt(row.get('tan_theta'))})",
+                    _fmt(row.get("normal_stress_anomaly"), row.get("normal_stress_anomaly_err")),
+                    _verdict(row.get("eq10_holds")), _verdict(row.get("eq11_holds")),
+                    "—" if row["engine"] == "reference" else
+                    ("agrees" if agree else ("DIFFERS" if agree is False else "—")),
+                    _fmt(pss / 1e6 if isinstance(pss, float) and math.isfinite(pss) else None),
+                    str(row.get("deviations")),
+                ]
+            rows_md.append("| " + " | ".join(str(c) for c in cells) + " |")
+            rows_html.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in cells)
+                             + "</tr>")
+        md += rows_md + [""]
+        html_parts.append("".join(rows_html) + "</table>")
+    md += ["Verdicts: Eq 10 (σ_zz = ρ g cos θ (z_top − z)) and Eq 11 (−σ_xz = σ_zz tan θ) are "
+           "tested slice by slice within the analysis's own 95 % intervals; two engines agree "
+           "on φ when they differ by less than two combined standard errors. A run that is "
+           "not steady is flagged, never averaged silently.", ""]
+    md_path = study_dir / "report.md"
+    md_path.write_text("\n".join(md))
+    style = ("<style>body{font-family:sans-serif;max-width:1150px;margin:2em auto;color:#222}"
+             "table{border-collapse:collapse;font-size:13px}td,th{border:1px solid #ccc;"
+             "padding:3px 7px}th{background:#f4f4f4}img{max-width:100%}</style>")
+    html_path = study_dir / "report.html"
+    html_path.write_text("<!doctype html><html><head><meta charset='utf-8'><title>bagnold "
+                         f"report</title>{style}</head><body>" + "\n".join(html_parts)
+                         + f"<p>{html.escape(md[-2])}</p></body></html>\n")
+    return md_path, html_path

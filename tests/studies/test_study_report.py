@@ -1,0 +1,43 @@
+"""The smoke study on the reference engine, and its report."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from bagnold.report import render_report
+from bagnold.report.render import _agrees
+from bagnold.studies import chute_scenes, run_study
+
+
+def test_presets_are_the_papers_two_systems() -> None:
+    two, three = chute_scenes("paper")
+    assert (two.dimension, two.contact.law, two.contact.tau_n) == (2, "linear", 8.375e-5)
+    assert (three.dimension, three.contact.law, three.contact.tau_n) == (3, "hertz", 1.25e-4)
+    assert (three.box.lx, three.box.ly, three.fill.count) == (18.6, 9.3, 8000)
+    assert two.fill.count == 10000 and two.bottom.diameter == 2.0
+    with pytest.raises(ValueError, match="preset 'huge'"):
+        chute_scenes("huge")
+
+
+@pytest.mark.slow
+def test_smoke_study_and_report(tmp_path: Path) -> None:
+    study = run_study("chute", preset="smoke", out_dir=tmp_path, engines=[])
+    table = pd.read_csv(study / "table.csv")
+    assert list(table["engine"]) == ["reference", "reference"]
+    assert set(table["status"]) == {"ok"}
+    for run_dir in table["run_dir"]:
+        assert (Path(run_dir) / "profiles.csv").exists()
+        assert (Path(run_dir) / "bulk.json").exists()
+    md, page = render_report(study)
+    text = md.read_text()
+    assert "chute3d-hertz-smoke" in text and "| reference | ok |" in text
+    assert page.read_text().count("data:image/png;base64,") == 2
+
+
+def test_agreement_verdict_can_fail() -> None:
+    assert _agrees(0.60, 0.01, 0.61, 0.01) is True
+    assert _agrees(0.60, 0.001, 0.61, 0.001) is False
+    assert _agrees(0.60, float("nan"), 0.61, 0.001) is None
