@@ -314,7 +314,8 @@ class LammpsAdapter(LammpsFamilyAdapter):
                 "velocity Verlet evaluates the damping (Eq 5) and the Eq 4 increment with the "
                 "half-step velocity v(t + dt/2); the reference engine uses v(t + dt/2) for the "
                 "increment but extrapolates to v(t + dt) for the damping",
-                "restitution differs by O((dt/t_c)(1 - e)), about 1e-3 at dt = 1e-4",
+                "second order in dt: restitution within 1e-5 of the reference engine's at "
+                "dt = 1e-4 (both 2.4e-3 above the closed form, 6e-4 at dt = 5e-5)",
             ),
             Deviation(
                 "contact-output-end-of-step", "Eqs 5-6 (output)",

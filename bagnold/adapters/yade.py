@@ -95,7 +95,8 @@ class YadeAdapter(Adapter):
             "leapfrog-half-step-velocities", "Eqs 4-5",
             "leapfrog integration: damping and the Eq 4 increment use v(t - dt/2); velocities "
             "written out are moved to step t with dt/2 (F/m + g)",
-            "restitution differs by O((dt/t_c)(1 - e)), about 2e-3 at dt = 1e-4"))
+            "first order in dt: restitution 1.8e-3 above the clamped closed form at dt = 1e-4, "
+            "8.5e-4 at dt = 5e-5"))
         if c.has_friction:
             out.append(Deviation(
                 "history-incremental-rotation", "Eq 4",

@@ -100,6 +100,20 @@ NB_MODULE(_core, m) {
             "inertia"_a, "fixed"_a, "ids"_a)
         .def("initialise_forces", [](Engine& e) { e.get().initialise_forces(); })
         .def("rebuild", [](Engine& e) { e.get().rebuild(); })
+        .def("build_reference",
+             [](Engine& e) {
+                 std::vector<double> copy = e.get().build_reference();
+                 const size_t n = copy.size() / 3;
+                 return owned(std::move(copy), {n, 3});
+             })
+        .def(
+            "restore_build_reference",
+            [](Engine& e, Rows3 reference) {
+                if (reference.shape(0) != size_t(e.get().count))
+                    throw std::invalid_argument("restore_build_reference: wrong array length");
+                e.get().restore_build_reference(reference.data());
+            },
+            "reference"_a)
         .def(
             "run",
             [](Engine& e, long steps, bool record_last) {

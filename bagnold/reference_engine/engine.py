@@ -178,14 +178,16 @@ class ReferenceEngine:
 
     # ---- checkpoints --------------------------------------------------------------------
     def save_checkpoint(self, path: Path) -> None:
-        """Everything needed to continue bit for bit (same thread count)."""
-        self._core.rebuild()  # the resumed run starts from lists built at this very state
+        """Everything needed to continue bit for bit (same thread count), including the
+        positions the neighbour list was built from, so that writing a checkpoint changes
+        nothing in the run that writes it."""
         hist_i, hist_j, hist_u = self._core.history()
         integ = self._core.integrator_state()
         tmp = Path(path).with_suffix(".tmp.npz")
         np.savez(
             tmp, scene_hash=self.scene.hash(), step=self.step_count, time=self.time,
             builds_since_sort=self._core.builds_since_sort, ids=self.ids,
+            build_reference=self._core.build_reference(),
             positions=self.positions, velocities=self.velocities,
             angular_velocities=self.angular_velocities, diameters=self.diameters,
             fixed=self.fixed, forces=self.forces, torques=self.torques,
@@ -229,7 +231,8 @@ class ReferenceEngine:
             engine._core.step = int(data["step"])
             engine._core.time = float(data["time"])
             engine._core.builds_since_sort = int(data["builds_since_sort"])
-            engine._core.rebuild()
+            engine._core.restore_build_reference(
+                np.ascontiguousarray(data["build_reference"], dtype=np.float64))
             engine._core.set_history(
                 np.ascontiguousarray(data["history_i"], dtype=np.int64),
                 np.ascontiguousarray(data["history_j"], dtype=np.int64),

@@ -116,6 +116,7 @@ def test_step_tolerance_can_fail():
 @pytest.mark.parametrize("engine", ("reference",) + ENGINES)
 def test_linear_head_on_restitution_and_contact_time(engine, dt, tmp_path):
     speed = 0.5
+    require(engine)
     scene = two_spheres("linear", speed, dt=dt)
     result = collide(engine, scene, tmp_path)
     free = cp.linear_collision(2e5, TAU_N["linear"], 0.5)
@@ -207,15 +208,19 @@ def oblique_scene(law: str, regime: str, dimension: int = 3, inertia: str | None
     return two_spheres(law, vn, vt, spin, dimension=dimension, inertia=inertia)
 
 
-@pytest.mark.parametrize("regime", list(REGIMES))
-@pytest.mark.parametrize("law", ["linear", "hertz"])
-@pytest.mark.parametrize("engine", ENGINES)
+# YADE's Hertz sticking case differs by several per cent (incremental Mindlin shear): it is
+# compared with the two-sphere model in test_yade_hertz_sticking_is_explained_by_mindlin
+OBLIQUE_CASES = [(engine, law, regime) for engine in ENGINES for law in ("linear", "hertz")
+                 for regime in REGIMES
+                 if (engine, law, regime) != ("yade", "hertz", "sticking")]
+
+
+@pytest.mark.parametrize("engine,law,regime", OBLIQUE_CASES)
 def test_oblique_collision_against_reference(engine, law, regime, tmp_path):
+    require(engine)
     vn, vt = REGIMES[regime]
     scene = oblique_scene(law, regime)
     ids = {d["id"] for d in get_adapter(engine).deviations(scene)}
-    if engine == "yade" and law == "hertz" and regime == "sticking":
-        pytest.skip("explained separately: test_yade_hertz_sticking_is_explained_by_mindlin")
     ref = collide("reference", scene, tmp_path)
     result = collide(engine, scene, tmp_path)
     surface = math.hypot(vn, vt) + 0.5 * np.linalg.norm(SPIN)

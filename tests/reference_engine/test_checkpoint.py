@@ -43,3 +43,16 @@ def test_run_directory_contents(tmp_path: Path) -> None:
     state = read_state_csv(tmp_path / "final_state.csv")
     assert np.array_equal(state["id"], np.arange(115))
     assert (tmp_path / "scene.toml").exists() and (tmp_path / "checkpoint.npz").exists()
+
+
+def test_output_cadence_does_not_change_the_trajectory(tmp_path: Path) -> None:
+    """Snapshots and checkpoints are read-only: a run that writes them often ends bit for bit
+    where one that writes them rarely does."""
+    finals = []
+    for every in (500, 6000):
+        scene = chute_scene(3, "hertz", 24.0, count=300, steps=6000, sample_every=every,
+                            checkpoint_every=every, series_every=every)
+        run_scene(scene, tmp_path / str(every))
+        finals.append(read_state_csv(tmp_path / str(every) / "final_state.csv"))
+    for column in ("x", "z", "vx", "wy"):
+        assert np.array_equal(finals[0][column], finals[1][column]), column

@@ -166,6 +166,11 @@ public:
     // Forces at the current state without advancing the tangential history (initial state).
     virtual void initialise_forces() = 0;
     virtual void rebuild() = 0;
+    // Positions at the last list build (wrapped), and a rebuild of the list from such saved
+    // reference positions without touching the current ones: a resumed run then holds the
+    // very list the checkpointed run had, so a checkpoint never perturbs a trajectory.
+    virtual const std::vector<double>& build_reference() const = 0;
+    virtual void restore_build_reference(const double* reference) = 0;
     virtual double contact_energy() const = 0;
     virtual long neighbor_entries() const = 0;
     virtual void neighbor_pairs(std::int64_t* i_out, std::int64_t* j_out) const = 0;
@@ -265,6 +270,17 @@ public:
     // An extra build at the current state that neither sorts nor counts towards sorting, so
     // that a run that checkpoints here and one resumed from it build identical lists.
     void rebuild() override { rebuild_if_needed(true, nullptr, false); }
+
+    const std::vector<double>& build_reference() const override { return build_position_; }
+
+    void restore_build_reference(const double* reference) override {
+        const std::vector<double> current = position;
+        position.assign(reference, reference + 3 * count);
+        rebuild_if_needed(true, nullptr, false);  // wraps nothing: the reference is wrapped
+        position = current;
+        build_position_.assign(reference, reference + 3 * count);
+        moved_beyond_half_skin_ = false;
+    }
 
     RunStatus run(long steps, bool record_last) override {
         RunStatus status;
@@ -366,7 +382,7 @@ public:
     void set_history(const std::int64_t* i_in, const std::int64_t* j_in, const double* u_in,
                      long n) override {
         if constexpr (has_history) {
-            rebuild_if_needed(true, nullptr, false);
+            if (build_position_.empty()) rebuild_if_needed(true, nullptr, false);
             std::vector<HistoryRecord> records;
             records.reserve(n);
             for (long r = 0; r < n; ++r) {
