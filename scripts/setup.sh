@@ -13,7 +13,7 @@ if [ "${BAGNOLD_SKIP_ENGINES:-0}" != "1" ]; then
     SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
     echo "setup: installing engines: ${missing[*]}"
     $SUDO apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends \
+    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq \
       "${missing[@]}" openmpi-bin >/dev/null
   fi
 fi

@@ -629,9 +629,11 @@ def balance_check(
 ) -> BalanceCheck:
     """Compare ``measured`` with ``predicted`` per slice given the error of their difference.
 
-    The error is floored at the rounding level of the values (``1000 eps (|measured| +
-    |predicted|)``), so that exact agreement counts as agreement; slices whose error is then
-    still zero (nothing there) or not finite are left out.
+    The error is floored at the rounding level of the profile (``1000 eps`` times the largest
+    ``|measured| + |predicted|`` over the slices: the sums that make each slice's value are of
+    that size), so that agreement to rounding counts as agreement, also in an empty slice
+    whose values are rounding residues; slices whose error is then still zero (nothing
+    anywhere) or not finite are left out.
     """
     require_in_range("confidence", confidence, low=0.0, high=1.0, low_inclusive=False,
                      high_inclusive=False)
@@ -648,7 +650,9 @@ def balance_check(
     m_err = nan if measured_err is None else np.asarray(measured_err, dtype=float)
     p_err = nan if predicted_err is None else np.asarray(predicted_err, dtype=float)
     # Agreement to rounding is agreement: the error is floored at the rounding of the sums.
-    rounding = _ROUNDING_FLOOR * (np.abs(meas) + np.abs(pred))
+    magnitude = np.abs(meas) + np.abs(pred)
+    finite = np.isfinite(magnitude)
+    rounding = _ROUNDING_FLOOR * (float(np.max(magnitude[finite])) if finite.any() else 0.0)
     err = np.where(np.isfinite(err), np.maximum(err, rounding), err)
     valid = np.isfinite(err) & (err > 0) & np.isfinite(meas) & np.isfinite(pred)
     residual = meas - pred

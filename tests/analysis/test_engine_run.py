@@ -1,10 +1,12 @@
 """The analysis on a real reference-engine run: a 2D linear-spring chute started from rest.
 
 300 unit disks on a regular array of diameter-2 disks (the paper's 2D bottom), ``Lx = 20``,
-tilt 24 degrees, ``k_n = 2e4`` (the low end of the paper's tested range, with ``tau_n`` scaled
+tilt 22 degrees, ``k_n = 2e4`` (the low end of the paper's tested range, with ``tau_n`` scaled
 as ``k_n^{-1/2}`` to keep Table I's restitution 0.92), ``dt = 1e-3`` (16 steps per contact),
-10^6 steps = 1000 ``t_0``. The pile accelerates from rest for a few hundred ``t_0`` and then
-flows steadily. About 20 s on one core.
+2 x 10^6 steps = 2000 ``t_0`` (enough plateau for block errors that span its correlation time
+several times over). The pile accelerates from rest for a few hundred ``t_0`` and then flows
+steadily (at 24 degrees the same pile is still accelerating after 1000 ``t_0``: its
+plateau starts near 1500). About 40 s on one core.
 
 Checks: the steady-state detector finds that plateau and refuses the same run cut during its
 acceleration; in steady state the momentum balance -- Eq 10 (``sigma_zz`` equals the weight
@@ -50,15 +52,15 @@ SCENE = {
     "dimension": 2,
     "seed": 1,
     "box": {"lx": 20.0},
-    "gravity": {"g": 1.0, "tilt_deg": 24.0},
+    "gravity": {"g": 1.0, "tilt_deg": 22.0},
     "contact": {"law": "linear", "kn": KN, "kt_over_kn": 2.0 / 7.0,
                 "tau_n": 8.375e-5 * math.sqrt(2e5 / KN), "tau_t_over_tau_n": 0.0, "mu": 0.5},
     "bottom": {"kind": "regular-array", "diameter": 2.0},
     "fill": {"count": 300, "diameter": 1.0},
-    "run": {"dt": 1e-3, "steps": 1_000_000, "integrator": "velocity-verlet",
+    "run": {"dt": 1e-3, "steps": 2_000_000, "integrator": "velocity-verlet",
             "sample_every": 2000},
 }
-ACCELERATING_PHASE = 150.0  # t_0: the run is cut here for the refusal test
+ACCELERATING_PHASE = 60.0  # t_0: the run is cut here, mid-acceleration, for the refusal test
 
 
 @pytest.fixture(scope="module")
