@@ -63,7 +63,10 @@ def test_run_resume_and_continue_from_state_file(tmp_path: Path) -> None:
     assert np.array_equal(first["id"], second["id"])
     assert np.array_equal(first["fixed"], second["fixed"])
     moved = ~first["fixed"]
-    assert np.all(np.abs(second["x"][moved] - first["x"][moved]) < 5.0)  # continued, not reset
+    dx = second["x"][moved] - first["x"][moved]
+    dx -= 20.0 * np.round(dx / 20.0)  # periodic in x (lx = 20)
+    assert np.all(np.abs(dx) < 5.0)  # continued from where the first run ended, not reset
+    assert np.all(np.abs(second["z"][moved] - first["z"][moved]) < 5.0)
 
 
 def test_bad_scene_exits_with_message(tmp_path: Path) -> None:
