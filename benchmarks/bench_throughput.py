@@ -285,6 +285,8 @@ def main() -> None:
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results.json"))
     parser.add_argument("--quick", action="store_true", help="fewer steps")
     parser.add_argument("--cases", nargs="*", default=list(CASES))
+    parser.add_argument("--repeat", type=int, default=3,
+                        help="runs per engine, alternating; the fastest counts (noisy host)")
     args = parser.parse_args()
     have_lammps = shutil.which("lmp") is not None
     results = []
@@ -294,15 +296,23 @@ def main() -> None:
         steps = int(max(1000, min(20000, 4e7 / n))) // (4 if args.quick else 1)
         row = {"case": name, "particles": n, "steps": steps, "dt": case["scene"].run.dt,
                "skin": SKIN}
-        ref = run_reference(name, steps, args.quick)
+        ref_runs, lmp_runs = [], []
+        for _ in range(args.repeat):  # alternate the engines so both see the same host noise
+            ref_runs.append(run_reference(name, steps, args.quick))
+            if have_lammps:
+                with tempfile.TemporaryDirectory() as tmp:
+                    lmp_runs.append(run_lammps(write_lammps(case, Path(tmp), steps)))
+        ref = min(ref_runs, key=lambda r: r["seconds"])
         row["reference_pss"] = ref["particles"] * ref["steps"] / ref["seconds"]
+        row["reference_pss_all"] = [r["particles"] * r["steps"] / r["seconds"] for r in ref_runs]
         row["reference_max_rss_mb"] = ref["max_rss_mb"]
         row["reference_engine_rss_mb"] = ref["engine_rss_mb"]
         row["reference_contacts"] = ref["contacts"]
-        if have_lammps:
-            with tempfile.TemporaryDirectory() as tmp:
-                lmp = run_lammps(write_lammps(case, Path(tmp), steps))
+        if lmp_runs:
+            lmp = min(lmp_runs, key=lambda r: r["seconds"])
             row["lammps_pss"] = lmp["particles"] * lmp["steps"] / lmp["seconds"]
+            row["lammps_pss_all"] = [r["particles"] * r["steps"] / r["seconds"]
+                                     for r in lmp_runs]
             row["lammps_max_rss_mb"] = lmp["max_rss_mb"]
             row["lammps_version"] = lmp["version"]
             row["ratio"] = row["reference_pss"] / row["lammps_pss"]

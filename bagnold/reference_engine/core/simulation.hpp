@@ -650,41 +650,55 @@ private:
                          std::vector<double>& rf, std::vector<double>& rb,
                          std::vector<double>& ro) {
         StepStats stats;
-        const ContactParameters& c = settings.contact;
-        const double dt = history_dt_;
+        // Local copies: force stores through double* could otherwise alias these members
+        // and force a reload of each on every contact.
+        const ContactParameters c = settings.contact;
+        const double dt = history_dt_, lx = settings.lx, ly = settings.ly;
         const double* x = position.data();
+        const double* rad = radius.data();
+        const double* inv_rad = inv_radius.data();
+        const std::int32_t* partner = partner_.data();
+        const std::int8_t* shift_x = shift_x_.data();
+        const std::int8_t* shift_y = shift_y_.data();
+        const double* v_now = v_now_;
+        const double* w_now = w_now_;
+        const double* v_avg = v_avg_;
+        const double* w_avg = w_avg_;
+        Vec<D>* history = history_.data();
         for (long i = begin; i < end; ++i) {
             const long k_begin = offsets_[i], k_end = offsets_[i + 1];
             if (k_begin == k_end) continue;
             const Vec<D> xi = Vec<D>::load(x, i);
-            const double ri_radius = radius[i], inv_ri = inv_radius[i];
+            const double ri_radius = rad[i], inv_ri = inv_rad[i];
             Vec<D> force_i{};
             Spin<D> torque_i{};
             for (long k = k_begin; k < k_end; ++k) {
-                const long j = partner_[k];
-                const Vec<D> r12 = separation(xi, j, k);
-                const double sum_r = ri_radius + radius[j];
+                const long j = partner[k];
+                Vec<D> r12 = xi - Vec<D>::load(x, j);
+                r12.x += shift_x[k] * lx;
+                if constexpr (D == 3) r12.y += shift_y[k] * ly;
+                const double sum_r = ri_radius + rad[j];
                 const double dist2 = norm2(r12);
                 if (dist2 >= sum_r * sum_r) {
-                    if constexpr (has_history) history_[k] = Vec<D>{};  // contact ended
+                    if constexpr (has_history) history[k] = Vec<D>{};  // contact ended
                     continue;
                 }
                 ContactGeometry<D> geo;
                 geo.distance = std::sqrt(dist2);
                 geo.normal = r12 * (1.0 / geo.distance);
                 geo.overlap = sum_r - geo.distance;  // Eq 1
-                geo.inv_deff = 0.25 * (inv_ri + inv_radius[j]);  // (R1 + R2)/(4 R1 R2)
+                geo.inv_deff = 0.25 * (inv_ri + inv_rad[j]);  // (R1 + R2)/(4 R1 R2)
                 geo.lever_1 = ri_radius - 0.5 * geo.overlap;
-                geo.lever_2 = radius[j] - 0.5 * geo.overlap;
-                const PairVelocities<D> now{Vec<D>::load(v_now_, i), Vec<D>::load(v_now_, j),
-                                            Spin<D>::load(w_now_, i), Spin<D>::load(w_now_, j)};
+                geo.lever_2 = rad[j] - 0.5 * geo.overlap;
+                const PairVelocities<D> now{Vec<D>::load(v_now, i), Vec<D>::load(v_now, j),
+                                            Spin<D>::load(w_now, i), Spin<D>::load(w_now, j)};
                 PairVelocities<D> avg;
                 if constexpr (has_history)
-                    avg = {Vec<D>::load(v_avg_, i), Vec<D>::load(v_avg_, j),
-                           Spin<D>::load(w_avg_, i), Spin<D>::load(w_avg_, j)};
+                    avg = {Vec<D>::load(v_avg, i), Vec<D>::load(v_avg, j),
+                           Spin<D>::load(w_avg, i), Spin<D>::load(w_avg, j)};
                 Vec<D> dummy_history{};
                 Vec<D> tangential{};
-                Vec<D>& u = has_history ? history_[k] : dummy_history;
+                Vec<D>& u = has_history ? history[k] : dummy_history;
                 const Vec<D> f12 = contact_force<D, Law, Tangential>(c, dt, geo, now, avg, u,
                                                                      tangential);
                 force_i += f12;
