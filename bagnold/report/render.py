@@ -70,8 +70,9 @@ def _figure(scene: str, runs: list[tuple[str, pd.DataFrame, dict[str, Any]]]) ->
     axes[0].set_ylabel("height z / d")
     axes[1].set_xlabel("velocity v_x / √(gd)")
     axes[2].set_xlabel("σ_zz (compressive)")
-    axes[0].legend(frameon=False, fontsize=8)
-    axes[2].legend(frameon=False, fontsize=8)
+    for ax in (axes[0], axes[2]):
+        if ax.get_legend_handles_labels()[1]:
+            ax.legend(frameon=False, fontsize=8)
     fig.suptitle(scene, fontsize=10)
     fig.tight_layout()
     buffer = io.BytesIO()
