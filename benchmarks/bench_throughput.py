@@ -142,7 +142,9 @@ def write_lammps(case: dict, workdir: Path, steps: int) -> Path:
         pos = np.column_stack([pos[:, 0], pos[:, 2], np.zeros(len(pos))])
     lo = pos.min(axis=0) - 2.0
     hi = pos.max(axis=0) + 40.0
-    density = 6.0 / math.pi if dim == 3 else 4.0 / math.pi
+    # LAMMPS takes mass = density * pi d^3/6 in 2D too (checked by the adapters' tests), and
+    # the scene's particles have m = 1 at d = 1 (spheres d^3, disks d^2): density 6/pi.
+    density = 6.0 / math.pi
     data = workdir / "bench.data"
     with data.open("w") as f:
         f.write(f"bagnold benchmark {scene.name}\n\n{state.count} atoms\n2 atom types\n\n")
