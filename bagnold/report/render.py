@@ -42,7 +42,7 @@ def _agrees(a: float, ea: float, b: float, eb: float, sigmas: float = 2.0) -> bo
     values = [a, ea, b, eb]
     if any(v is None or not math.isfinite(float(v)) for v in values):
         return None
-    return abs(a - b) <= sigmas * math.hypot(ea, eb)
+    return bool(abs(a - b) <= sigmas * math.hypot(ea, eb))
 
 
 def _figure(scene: str, runs: list[tuple[str, pd.DataFrame, dict[str, Any]]]) -> bytes:
@@ -97,7 +97,7 @@ def render_report(study_dir: str | Path) -> tuple[Path, Path]:
         runs = []
         for _, row in group.iterrows():
             run_dir = Path(row["run_dir"])
-            if row.get("status") == "failed" or not (run_dir / "profiles.csv").exists():
+            if row.get("status") != "ok" or not (run_dir / "profiles.csv").exists():
                 continue
             runs.append((row["engine"], pd.read_csv(run_dir / "profiles.csv"),
                          json.loads((run_dir / "bulk.json").read_text())))
@@ -118,12 +118,15 @@ def render_report(study_dir: str | Path) -> tuple[Path, Path]:
         rows_html = ["<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in header)
                      + "</tr>"]
         for _, row in group.iterrows():
-            if row.get("status") == "failed":
-                cells = [row["engine"], "failed: " + str(row.get("error", ""))[:120]]
+            if row.get("status") in ("failed", "unsupported"):
+                cells = [row["engine"], f"{row['status']}: " + str(row.get("error", ""))[:160]]
                 cells += ["—"] * (len(header) - len(cells))
             else:
                 agree = None
-                if ref_row is not None and row["engine"] != "reference":
+                both_steady = (ref_row is not None and row.get("steady_regime") == "steady"
+                               and ref_row.get("steady_regime") == "steady")
+                if both_steady and row["engine"] != "reference":
+                    # steady averages only: transient runs of a chaotic flow need not agree
                     agree = _agrees(row["phi_bulk"], row["phi_bulk_err"],
                                     ref_row["phi_bulk"], ref_row["phi_bulk_err"])
                 pss = row.get("particle_steps_per_second")
@@ -135,9 +138,10 @@ def render_report(study_dir: str | Path) -> tuple[Path, Path]:
                     _fmt(row.get("normal_stress_anomaly"), row.get("normal_stress_anomaly_err")),
                     _verdict(row.get("eq10_holds")), _verdict(row.get("eq11_holds")),
                     "—" if row["engine"] == "reference" else
-                    ("agrees" if agree else ("DIFFERS" if agree is False else "—")),
+                    ("agrees" if agree else ("DIFFERS" if agree is False else
+                                             "— (not both steady)")),
                     _fmt(pss / 1e6 if isinstance(pss, float) and math.isfinite(pss) else None),
-                    str(row.get("deviations")),
+                    "—" if pd.isna(row.get("deviations")) else str(int(row["deviations"])),
                 ]
             rows_md.append("| " + " | ".join(str(c) for c in cells) + " |")
             rows_html.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in cells)
@@ -146,8 +150,9 @@ def render_report(study_dir: str | Path) -> tuple[Path, Path]:
         html_parts.append("".join(rows_html) + "</table>")
     md += ["Verdicts: Eq 10 (σ_zz = ρ g cos θ (z_top − z)) and Eq 11 (−σ_xz = σ_zz tan θ) are "
            "tested slice by slice within the analysis's own 95 % intervals; two engines agree "
-           "on φ when they differ by less than two combined standard errors. A run that is "
-           "not steady is flagged, never averaged silently.", ""]
+           "on φ when they differ by less than two combined standard errors, compared only when "
+           "both runs are steady. A run that is not steady is flagged, never averaged "
+           "silently.", ""]
     md_path = study_dir / "report.md"
     md_path.write_text("\n".join(md))
     style = ("<style>body{font-family:sans-serif;max-width:1150px;margin:2em auto;color:#222}"

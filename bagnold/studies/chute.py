@@ -12,7 +12,7 @@ from typing import Any
 
 import pandas as pd
 
-from bagnold.scene import Scene, build_initial_state
+from bagnold.scene import Scene, SceneError, build_initial_state
 
 # Sizes per preset: (2D: lx, count; 3D: lx, ly, count; steps; sample_every). The fill starts
 # loose and lands within ~5-10 time units; steady flow needs far longer (10^6-10^7 steps), so
@@ -105,6 +105,10 @@ def run_study(name: str = "chute", preset: str = "smoke", out_dir: str | Path = 
             try:
                 summary = _run_one(scene, engine, run_dir, state)
                 analysis = analyze_run_dir(run_dir)
+            except SceneError as exc:  # the engine cannot express this scene
+                row.update(status="unsupported", error=str(exc))
+                rows.append(row)
+                continue
             except Exception as exc:  # a failing engine is a result, not a crash
                 row.update(status="failed", error=f"{type(exc).__name__}: {exc}")
                 (run_dir / "study_error.txt").parent.mkdir(parents=True, exist_ok=True)
