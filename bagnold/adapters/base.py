@@ -388,9 +388,20 @@ class Adapter(ABC):
         if reason is not None:
             raise EngineUnavailableError(f"engine {self.name!r} is not available: {reason}")
 
-    @abstractmethod
+    # How to ask the engine its version: arguments after the executable, a regular expression
+    # whose first group is the version, and a prefix for the reported string.
+    version_arguments: tuple[str, ...] = ("--version",)
+    version_pattern: str = r"(\S+)"
+    version_prefix: str = ""
+    _versions: dict[str, str | None] = {}  # probed once per engine and process
+
     def version(self) -> str | None:
         """The installed engine's version string (None when not installed)."""
+        if self.name not in Adapter._versions:
+            found = run_version_command([self.executable, *self.version_arguments],
+                                        self.version_pattern)
+            Adapter._versions[self.name] = f"{self.version_prefix}{found}" if found else None
+        return Adapter._versions[self.name]
 
     @abstractmethod
     def deviations(self, scene: Scene) -> list[dict[str, str]]:

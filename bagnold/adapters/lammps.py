@@ -42,7 +42,6 @@ from bagnold.adapters.base import (
     engine_environment,
     mpi_prefix,
     require_integrator_note,
-    run_version_command,
 )
 from bagnold.scene import ParticleState, Scene
 
@@ -217,9 +216,6 @@ class LammpsFamilyAdapter(Adapter):
 
     atoms_header = "Atoms # sphere"
 
-    def version(self) -> str | None:
-        raise NotImplementedError
-
     def _engine_masses(self, scene: Scene, state: ParticleState) -> np.ndarray:
         """Scene masses for mobile particles; the mobile mass for fixed ones (m_eff = m/2)."""
         scales = mapping.particle_scales(scene)
@@ -288,16 +284,9 @@ class LammpsAdapter(LammpsFamilyAdapter):
     name = "lammps"
     executable = "lmp"
     install_hint = "apt-get install lammps"
-    _version: str | None = None
-    _version_probed = False
-
-    def version(self) -> str | None:
-        if not self._version_probed:
-            found = run_version_command([self.executable, "-h"],
-                                        r"Simulator - (.*?)\s*\n")
-            type(self)._version = f"LAMMPS {found}" if found else None
-            type(self)._version_probed = True
-        return self._version
+    version_arguments = ("-h",)
+    version_pattern = r"Simulator - (.*?)\s*\n"
+    version_prefix = "LAMMPS "
 
     def mapping(self, scene: Scene) -> dict[str, Any]:
         return mapping.lammps_parameters(scene.contact, mapping.particle_scales(scene))

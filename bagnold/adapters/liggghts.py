@@ -31,7 +31,6 @@ from bagnold.adapters.base import (
     engine_environment,
     mpi_prefix,
     require_integrator_note,
-    run_version_command,
     unsupported,
 )
 from bagnold.adapters.lammps import (
@@ -64,16 +63,9 @@ class LiggghtsAdapter(LammpsFamilyAdapter):
     executable = "liggghts"
     install_hint = "apt-get install liggghts"
     atoms_header = "Atoms"
-    _version: str | None = None
-    _version_probed = False
-
-    def version(self) -> str | None:
-        if not self._version_probed:
-            found = run_version_command([self.executable, "-log", "none", "-h"],
-                                        r"LIGGGHTS \(Version (.*?)[,)]")
-            type(self)._version = found
-            type(self)._version_probed = True
-        return self._version
+    version_arguments = ("-log", "none", "-h")
+    version_pattern = r"LIGGGHTS \(Version (.*?)[,)]"
+    version_prefix = ""
 
     def mapping(self, scene: Scene) -> dict[str, Any]:
         return mapping.liggghts_parameters(scene.contact, mapping.particle_scales(scene))

@@ -34,7 +34,6 @@ from bagnold.adapters.base import (
     EngineJob,
     engine_environment,
     require_integrator_note,
-    run_version_command,
     unsupported,
 )
 from bagnold.scene import ParticleState, Scene
@@ -66,16 +65,9 @@ class YadeAdapter(Adapter):
     name = "yade"
     executable = "yade"
     install_hint = "apt-get install yade"
-    _version: str | None = None
-    _version_probed = False
-
-    def version(self) -> str | None:
-        if not self._version_probed:
-            found = run_version_command([self.executable, "--version"],
-                                        r"Yade version:\s*(\S+)")
-            type(self)._version = f"YADE {found}" if found else None
-            type(self)._version_probed = True
-        return self._version
+    version_arguments = ("--version",)
+    version_pattern = r"Yade version:\s*(\S+)"
+    version_prefix = "YADE "
 
     def mapping(self, scene: Scene) -> dict[str, Any]:
         return mapping.yade_parameters(scene.contact, mapping.particle_scales(scene))
