@@ -12,9 +12,16 @@ if [ "${BAGNOLD_SKIP_ENGINES:-0}" != "1" ]; then
   if [ ${#missing[@]} -gt 0 ]; then
     SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
     echo "setup: installing engines: ${missing[*]}"
-    $SUDO apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq \
-      "${missing[@]}" openmpi-bin >/dev/null
+    installed=0
+    for attempt in 1 2; do
+      if $SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y \
+          -qq "${missing[@]}" openmpi-bin >/dev/null; then
+        installed=1; break
+      fi
+      echo "setup: apt-get failed (attempt $attempt)" >&2; sleep 10
+    done
+    # Without them the cross-engine tests skip, each saying which engine is missing.
+    [ "$installed" = 1 ] || echo "setup: WARNING: could not install ${missing[*]}" >&2
   fi
 fi
 
