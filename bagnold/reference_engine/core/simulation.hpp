@@ -487,6 +487,11 @@ private:
         double* w_pred = omega_aux.data();
         const double* x_built = build_position_.empty() ? x : build_position_.data();
         double max_d2 = 0.0;
+        bool nonfinite = false;
+        const int nthreads = threads();
+        (void)nthreads;
+#pragma omp parallel for num_threads(nthreads) if (nthreads > 1) schedule(static) \
+    reduction(max : max_d2) reduction(|| : nonfinite)
         for (long i = 0; i < count; ++i) {
             const double im = half * inv_mass[i], ii = half * inv_inertia[i];
             double d2 = 0.0;
@@ -505,13 +510,17 @@ private:
                 w[k] += dw;
                 w_pred[k] = w[k] + dw;
             }
-            if (!(d2 <= max_d2)) max_d2 = d2;  // NaN propagates into max_d2
+            nonfinite = nonfinite || !(d2 == d2);
+            max_d2 = std::max(max_d2, d2);
         }
-        note_displacement(max_d2);
+        note_displacement(nonfinite ? std::numeric_limits<double>::quiet_NaN() : max_d2);
     }
 
     void verlet_second_half() {
         const double half = 0.5 * settings.dt;
+        const int nthreads = threads();
+        (void)nthreads;
+#pragma omp parallel for num_threads(nthreads) if (nthreads > 1) schedule(static)
         for (long i = 0; i < count; ++i) {
             const double im = half * inv_mass[i], ii = half * inv_inertia[i];
             for (int c = 0; c < n_translation; ++c) {
@@ -583,6 +592,7 @@ private:
         const int nthreads = threads();
         const long n = count;
         const Vec<3> g{settings.gravity_x, 0.0, settings.gravity_z};
+#pragma omp parallel for num_threads(nthreads) if (nthreads > 1) schedule(static)
         for (long i = 0; i < n; ++i) {  // body force, Eq 7 (gravity_mass = 0 when fixed)
             force[3 * i] = gravity_mass[i] * g.x;
             force[3 * i + 1] = 0.0;
@@ -604,8 +614,14 @@ private:
 #ifdef _OPENMP
         // One force buffer per thread, summed in thread order: deterministic for a fixed
         // thread count.
-        thread_force_.assign(static_cast<size_t>(nthreads) * 3 * n, 0.0);
-        thread_torque_.assign(static_cast<size_t>(nthreads) * 3 * n, 0.0);
+        // Thread 0 accumulates into the force arrays themselves; threads 1..T-1 into their
+        // own buffers (each zeroes its own, in parallel), summed afterwards in thread order.
+        const long n3 = 3 * n;
+        const size_t buffer_size = static_cast<size_t>(nthreads - 1) * n3;
+        if (thread_force_.size() != buffer_size) {
+            thread_force_.resize(buffer_size);
+            thread_torque_.resize(buffer_size);
+        }
         std::vector<StepStats> stats(nthreads);
         std::vector<std::vector<std::int64_t>> ri(nthreads), rj(nthreads);
         std::vector<std::vector<double>> rf(nthreads), rb(nthreads), ro(nthreads);
@@ -613,17 +629,23 @@ private:
         {
             const int t = omp_get_thread_num();
             const long begin = n * t / nthreads, end = n * (t + 1) / nthreads;
-            stats[t] = pair_range<Record>(begin, end, &thread_force_[size_t(t) * 3 * n],
-                                          &thread_torque_[size_t(t) * 3 * n], ri[t], rj[t], rf[t],
-                                          rb[t], ro[t]);
+            double* f_out = force.data();
+            double* t_out = torque.data();
+            if (t > 0) {
+                f_out = &thread_force_[size_t(t - 1) * n3];
+                t_out = &thread_torque_[size_t(t - 1) * n3];
+                std::fill(f_out, f_out + n3, 0.0);
+                std::fill(t_out, t_out + n3, 0.0);
+            }
+            stats[t] = pair_range<Record>(begin, end, f_out, t_out, ri[t], rj[t], rf[t], rb[t],
+                                          ro[t]);
         }
-        const long n3 = 3 * n;
 #pragma omp parallel for num_threads(nthreads) schedule(static)
         for (long k = 0; k < n3; ++k) {
             double fs = force[k], ts = torque[k];
-            for (int t = 0; t < nthreads; ++t) {
-                fs += thread_force_[size_t(t) * n3 + k];
-                ts += thread_torque_[size_t(t) * n3 + k];
+            for (int t = 1; t < nthreads; ++t) {
+                fs += thread_force_[size_t(t - 1) * n3 + k];
+                ts += thread_torque_[size_t(t - 1) * n3 + k];
             }
             force[k] = fs;
             torque[k] = ts;
