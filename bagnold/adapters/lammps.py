@@ -216,6 +216,28 @@ class LammpsFamilyAdapter(Adapter):
 
     atoms_header = "Atoms # sphere"
 
+    @staticmethod
+    def _dump_and_run_lines(series: int, sample: int, total: int, contact_columns: str,
+                            atom_format: str, contact_format: str) -> list[str]:
+        """Per-atom dumps every ``series`` and ``sample`` steps, the contact dump every
+        ``sample`` steps, the run, and a final per-atom frame (both engines' syntax; only the
+        ``dump_modify`` format options differ)."""
+        return [
+            f"dump series all custom {series} {SERIES_DUMP} {ATOM_COLUMNS}",
+            f"dump_modify series sort id {atom_format}",
+            f"dump sample all custom {sample} {SAMPLE_DUMP} {ATOM_COLUMNS}",
+            f"dump_modify sample sort id {atom_format}",
+            f"dump contacts all local {sample} {CONTACT_DUMP} {contact_columns}",
+            f"dump_modify contacts {contact_format}",
+            f"run {total}",
+            "undump series",
+            "undump sample",
+            "undump contacts",
+            f"dump final all custom 1 {FINAL_DUMP} {ATOM_COLUMNS}",
+            f"dump_modify final sort id {atom_format}",
+            "run 0",
+        ]
+
     def _engine_masses(self, scene: Scene, state: ParticleState) -> np.ndarray:
         """Scene masses for mobile particles; the mobile mass for fixed ones (m_eff = m/2)."""
         scales = mapping.particle_scales(scene)
@@ -418,21 +440,10 @@ class LammpsAdapter(LammpsFamilyAdapter):
             f"dump_modify masses sort id {fmt}",
             "run 0",
             "undump masses",
-            f"dump series all custom {series} {SERIES_DUMP} {ATOM_COLUMNS}",
-            f"dump_modify series sort id {fmt}",
-            f"dump sample all custom {sample} {SAMPLE_DUMP} {ATOM_COLUMNS}",
-            f"dump_modify sample sort id {fmt}",
-            f"dump contacts all local {sample} {CONTACT_DUMP} c_contact_ids[1] "
-            f"c_contact_ids[2] {contact_columns}",
-            f"dump_modify contacts {fmt}",
-            f"run {total}",
-            "undump series",
-            "undump sample",
-            "undump contacts",
-            f"dump final all custom 1 {FINAL_DUMP} {ATOM_COLUMNS}",
-            f"dump_modify final sort id {fmt}",
-            "run 0",
         ]
+        lines += self._dump_and_run_lines(
+            series, sample, total,
+            f"c_contact_ids[1] c_contact_ids[2] {contact_columns}", fmt, fmt)
         return "\n".join(lines) + "\n"
 
     def _contact_force_columns(self, data: np.ndarray) -> np.ndarray:

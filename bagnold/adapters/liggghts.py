@@ -34,15 +34,10 @@ from bagnold.adapters.base import (
     unsupported,
 )
 from bagnold.adapters.lammps import (
-    ATOM_COLUMNS,
-    CONTACT_DUMP,
     DATA_FILE,
-    FINAL_DUMP,
     FIXED_TYPE,
     MASS_DUMP,
     MOBILE_TYPE,
-    SAMPLE_DUMP,
-    SERIES_DUMP,
     LammpsFamilyAdapter,
     ThermoProgress,
     _fmt,
@@ -232,21 +227,11 @@ class LiggghtsAdapter(LammpsFamilyAdapter):
             'dump_modify masses sort id format "%d %.17g"',
             "run 0",
             "undump masses",
-            f"dump series all custom {series} {SERIES_DUMP} {ATOM_COLUMNS}",
-            f"dump_modify series sort id format {ATOM_LINE_FORMAT}",
-            f"dump sample all custom {sample} {SAMPLE_DUMP} {ATOM_COLUMNS}",
-            f"dump_modify sample sort id format {ATOM_LINE_FORMAT}",
-            f"dump contacts all local {sample} {CONTACT_DUMP} c_contacts[1] c_contacts[2] "
-            "c_contacts[4] c_contacts[5] c_contacts[6]",
-            f"dump_modify contacts format {CONTACT_LINE_FORMAT}",
-            f"run {total}",
-            "undump series",
-            "undump sample",
-            "undump contacts",
-            f"dump final all custom 1 {FINAL_DUMP} {ATOM_COLUMNS}",
-            f"dump_modify final sort id format {ATOM_LINE_FORMAT}",
-            "run 0",
         ]
+        lines += self._dump_and_run_lines(
+            series, sample, total,
+            "c_contacts[1] c_contacts[2] c_contacts[4] c_contacts[5] c_contacts[6]",
+            f"format {ATOM_LINE_FORMAT}", f"format {CONTACT_LINE_FORMAT}")
         return "\n".join(lines) + "\n"
 
     def _contact_force_columns(self, data: np.ndarray) -> np.ndarray:
