@@ -15,32 +15,42 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.resume:
         run_dir = Path(args.resume)
         scene = load_scene(run_dir / "scene.toml")
+        if args.out and Path(args.out).resolve() != run_dir.resolve():
+            raise SceneError(f"--out {args.out} with --resume {run_dir}: a resumed run "
+                             "continues in its own directory; leave --out out")
         out = run_dir
+        recorded = _recorded_engine(run_dir)
+        if args.engine is not None and args.engine != recorded:
+            raise SceneError(f"--engine {args.engine}: the run in {run_dir} was made with "
+                             f"{recorded!r}; resume it with the same engine")
+        args.engine = recorded
     else:
         if not args.scene:
             raise SceneError("bagnold run: give a SCENE.toml (or --resume RUN_DIR)")
         scene = load_scene(args.scene)
         if out is None:
             raise SceneError("bagnold run: --out DIR is required")
-    if args.engine == "reference":
-        from bagnold.reference_engine import run_scene
+    from bagnold.adapters import get_adapter
 
-        summary = run_scene(scene, out, steps=args.steps, threads=args.threads,
-                            resume=bool(args.resume), progress=not args.quiet)
-    else:
-        from bagnold.adapters import get_adapter
-
-        if args.resume:
-            raise SceneError(f"--resume is supported by the reference engine only, not "
-                             f"{args.engine!r}")
-        adapter = get_adapter(args.engine)
-        summary = adapter.run_scene(scene, out, steps=args.steps, threads=args.threads,
-                                    progress=not args.quiet, mpi_ranks=args.mpi)
+    adapter = get_adapter(args.engine or "reference")
+    summary = adapter.run_scene(scene, out, steps=args.steps, threads=args.threads,
+                                progress=not args.quiet, mpi_ranks=args.mpi,
+                                resume=bool(args.resume))
     keys = ("engine", "engine_version", "particles", "steps", "dt", "wall_seconds",
             "particle_steps_per_second", "kinetic_energy", "max_overlap")
     print(json.dumps({k: summary.get(k) for k in keys}, indent=2))
     print(f"run directory: {out}")
     return 0
+
+
+def _recorded_engine(run_dir: Path) -> str:
+    from bagnold.rundir import read_summary
+
+    try:
+        return str(read_summary(run_dir)["engine"])
+    except FileNotFoundError:
+        raise FileNotFoundError(f"cannot resume: {run_dir / 'summary.json'} does not "
+                                "exist") from None
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:
@@ -70,8 +80,11 @@ def _cmd_study(args: argparse.Namespace) -> int:
     from bagnold.report import render_report
     from bagnold.studies import run_study
 
+    if args.workers is not None and args.workers < 1:
+        raise SceneError(f"--workers {args.workers}: must be >= 1")
     study_dir = run_study(args.name, preset=args.preset, out_dir=Path(args.out),
-                          engines=args.engines)
+                          engines=args.engines, workers=args.workers,
+                          dask_address=args.dask)
     md, page = render_report(study_dir)
     print(md.read_text())
     print(f"report: {page}")
@@ -85,8 +98,9 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run a scene on an engine and write a run directory")
     run.add_argument("scene", nargs="?", help="scene TOML file")
     run.add_argument("--out", help="run directory to write")
-    run.add_argument("--engine", default="reference",
-                     choices=["reference", "lammps", "liggghts", "yade"])
+    run.add_argument("--engine", default=None,
+                     choices=["reference", "lammps", "liggghts", "yade"],
+                     help="default: reference (on --resume: the engine that made the run)")
     run.add_argument("--steps", type=int, help="total steps (overrides [run] steps)")
     run.add_argument("--threads", type=int, help="threads (overrides [run] threads)")
     run.add_argument("--mpi", type=int, default=None, help="MPI ranks (lammps, liggghts)")
@@ -103,11 +117,17 @@ def build_parser() -> argparse.ArgumentParser:
     engines.set_defaults(func=_cmd_engines)
 
     study = sub.add_parser("study", help="run a study and write its report")
-    study.add_argument("name", nargs="?", default="chute", choices=["chute"])
+    study.add_argument("name", nargs="?", default="chute", choices=["chute", "tilt"])
     study.add_argument("--preset", default="smoke", choices=["smoke", "quick", "paper"])
     study.add_argument("--out", default="out")
     study.add_argument("--engines", nargs="*", default=None,
-                       help="engines besides the reference (default: every installed one)")
+                       help="engines besides the reference (default: the preset's, if "
+                       "installed)")
+    study.add_argument("--workers", type=int, default=None,
+                       help="parallel jobs (default: the number of cores)")
+    study.add_argument("--dask", metavar="ADDRESS", default=None,
+                       help="run the jobs on a Dask cluster (scheduler address, or 'local' "
+                       "for a LocalCluster of --workers processes)")
     study.set_defaults(func=_cmd_study)
     return parser
 

@@ -8,7 +8,7 @@ Contract (reduced units d = m = g = 1 throughout)::
                           particle_steps_per_second, kinetic_energy, max_overlap,
                           deviations, provenance ...
       series.csv          step, time, kinetic_energy, rotational_energy, mean_vx, mean_vz,
-                          max_overlap, contacts  (one row per sample)
+                          max_overlap, contacts  (one row per sample; :func:`series_row`)
       final_state.csv     id,x,y,z,vx,vy,vz,wx,wy,wz,diameter,fixed
       snapshots/snapshot_<step:010d>.npz   one Snapshot per sampled step
       checkpoint.npz      engine-specific restart data (reference engine)
@@ -19,6 +19,11 @@ contact list with, per contact, the force on particle ``i`` exerted by ``j`` and
 vector ``r_i - r_j`` (minimum image). Positions are unwrapped or wrapped, either is fine:
 analysis only uses ``z`` for binning and the branch vector for stresses.
 
+Every writer (the reference engine, each adapter) builds its ``summary.json`` as one
+:class:`RunSummary` and its series rows with :func:`series_row`, so the keys and their
+meanings are the same for every engine. ``mean_vx`` and ``mean_vz`` are **mass-weighted**
+means over the mobile particles: the centre-of-mass velocity of the flowing grains.
+
 This module imports nothing else from bagnold, so that engines (writers) and analysis
 (readers) both depend on it and on nothing of each other.
 """
@@ -26,8 +31,9 @@ This module imports nothing else from bagnold, so that engines (writers) and ana
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -241,8 +247,140 @@ class SeriesWriter:
         self._handle.close()
 
 
+def truncate_after(run_dir: Path, step: int) -> None:
+    """Drop the snapshots and series rows a run wrote after ``step`` (where it resumes), so
+    that an interrupted invocation leaves nothing that the resumed one would write twice."""
+    for snap in list_snapshots(run_dir):
+        if int(snap.stem.split("_")[-1]) > step:
+            snap.unlink()
+    series = Path(run_dir) / "series.csv"
+    if series.exists():
+        lines = series.read_text().splitlines()
+        kept = [lines[0]] + [ln for ln in lines[1:] if ln and int(float(ln.split(",")[0])) <= step]
+        series.write_text("\n".join(kept) + "\n")
+
+
 def read_series(run_dir: Path) -> dict[str, np.ndarray]:
     path = Path(run_dir) / "series.csv"
     data = np.genfromtxt(path, delimiter=",", names=True)
     data = np.atleast_1d(data)
     return {name: np.asarray(data[name]) for name in data.dtype.names}
+
+
+# ---- the series row and the summary: one definition for every writer ------------------------
+def series_row(step: int, time: float, velocities: np.ndarray, angular_velocities: np.ndarray,
+               masses: np.ndarray, inertia: np.ndarray, fixed: np.ndarray, max_overlap: float,
+               contacts: int) -> dict[str, float]:
+    """One row of ``series.csv`` from per-particle arrays (any row order).
+
+    Energies are summed over the mobile particles; ``mean_vx``/``mean_vz`` are their
+    mass-weighted means (centre-of-mass velocity). ``max_overlap`` is δ/d of the deepest
+    contact, ``contacts`` the number of touching pairs.
+    """
+    mobile = ~np.asarray(fixed, dtype=bool)
+    v = np.asarray(velocities)[mobile]
+    w = np.asarray(angular_velocities)[mobile]
+    m = np.asarray(masses, dtype=float)[mobile]
+    inertia_mobile = np.asarray(inertia, dtype=float)[mobile]
+    total_mass = float(m.sum())
+    if total_mass > 0:
+        momentum = m @ v
+        mean_vx, mean_vz = float(momentum[0] / total_mass), float(momentum[2] / total_mass)
+    else:
+        mean_vx = mean_vz = 0.0
+    return {
+        "step": int(step), "time": float(time),
+        "kinetic_energy": float(0.5 * np.sum(m * np.sum(v * v, axis=1))),
+        "rotational_energy": float(0.5 * np.sum(inertia_mobile * np.sum(w * w, axis=1))),
+        "mean_vx": mean_vx, "mean_vz": mean_vz,
+        "max_overlap": float(max_overlap), "contacts": int(contacts),
+    }
+
+
+def state_hash(ids: np.ndarray, positions: np.ndarray, velocities: np.ndarray,
+               angular_velocities: np.ndarray, diameters: np.ndarray, fixed: np.ndarray) -> str:
+    """sha256 (16 hex digits) of an initial state's arrays, in particle-id order, so that
+    "the same initial state for every engine" can be checked, not assumed."""
+    order = np.argsort(np.asarray(ids), kind="stable")
+    digest = hashlib.sha256()
+    for array, dtype in ((ids, np.int64), (positions, np.float64), (velocities, np.float64),
+                         (angular_velocities, np.float64), (diameters, np.float64),
+                         (fixed, np.uint8)):
+        digest.update(np.ascontiguousarray(np.asarray(array)[order], dtype=dtype).tobytes())
+    return digest.hexdigest()[:16]
+
+
+@dataclass
+class RunSummary:
+    """``summary.json``: what ran, how far, how fast and whether it completed.
+
+    ``steps`` is the run's total step count so far (all invocations), ``steps_this_invocation``
+    those of the last invocation (a resumed run continues where the previous one stopped);
+    ``invocations`` lists each invocation's first and last step and how it started
+    (``fresh``, ``checkpoint``: bit-for-bit, or ``final-state``: positions and velocities
+    only, contact history reset). ``particle_steps_per_second`` uses ``stepping_seconds``
+    (time spent stepping, without start-up and output).
+    """
+
+    engine: str
+    engine_version: str | None
+    engine_variant: str
+    scene: str
+    dimension: int
+    particles: int
+    mobile_particles: int
+    steps: int
+    steps_this_invocation: int
+    dt: float
+    time: float
+    integrator: str
+    wall_seconds: float
+    stepping_seconds: float
+    particle_steps_per_second: float | None
+    kinetic_energy: float | None
+    rotational_energy: float | None
+    max_overlap: float | None
+    contacts: int | None
+    deviations: list[dict[str, str]]
+    threads: int
+    completed: bool
+    failure: str | None
+    provenance: dict[str, Any]
+    initial_state_hash: str | None = None
+    mpi_ranks: int = 1
+    engine_parameters: dict[str, Any] | None = None
+    engine_command: str | None = None
+    engine_input: str | None = None
+    engine_seconds: float | None = None
+    invocations: list[dict[str, Any]] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def __getitem__(self, key: str) -> Any:
+        """``summary["steps"]`` reads like the JSON file it is written to."""
+        if key not in self._names():
+            raise KeyError(key)
+        return getattr(self, key)
+
+    def __contains__(self, key: object) -> bool:
+        return key in self._names()
+
+    def get(self, key: str, default: Any = None) -> Any:
+        return getattr(self, key) if key in self._names() else default
+
+    @classmethod
+    def _names(cls) -> set[str]:
+        return {f.name for f in fields(cls)}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> RunSummary:
+        known = cls._names()
+        return cls(**{k: v for k, v in data.items() if k in known})
+
+    def write(self, run_dir: Path) -> None:
+        write_summary(run_dir, self.to_dict())
+
+    @classmethod
+    def read(cls, run_dir: Path) -> RunSummary:
+        return cls.from_dict(read_summary(run_dir))

@@ -31,7 +31,8 @@ from bagnold.adapters.base import (
 from bagnold.adapters.lammps import LammpsAdapter
 from bagnold.adapters.liggghts import LiggghtsAdapter
 from bagnold.adapters.yade import YadeAdapter
-from bagnold.scene import Scene
+from bagnold.rundir import RunSummary
+from bagnold.scene import ParticleState, Scene
 
 __all__ = [
     "Adapter",
@@ -80,13 +81,17 @@ class ReferenceAdapter:
 
     def run_scene(self, scene: Scene, out_dir: str | Path, steps: int | None = None,
                   threads: int | None = None, progress: bool = False,
-                  mpi_ranks: int | None = None, timeout: float | None = None) -> dict[str, Any]:
+                  mpi_ranks: int | None = None, timeout: float | None = None, *,
+                  state: ParticleState | None = None, resume: bool = False) -> RunSummary:
+        """As :meth:`Adapter.run_scene`; a resume continues bit for bit from the run's
+        checkpoint (contact history included). ``timeout`` is not needed in-process."""
         if mpi_ranks not in (None, 1):
             raise ValueError(f"mpi_ranks = {mpi_ranks}: the reference engine runs on one "
                              "process (use threads)")
         from bagnold.reference_engine import run_scene
 
-        return run_scene(scene, out_dir, steps=steps, threads=threads, progress=progress)
+        return run_scene(scene, out_dir, steps=steps, threads=threads, progress=progress,
+                         state=state, resume=resume)
 
 
 _ADAPTERS: dict[str, type] = {

@@ -30,14 +30,19 @@ from scipy.spatial import cKDTree
 
 from bagnold.provenance import provenance
 from bagnold.rundir import (
+    RunSummary,
     SeriesWriter,
     Snapshot,
     list_snapshots,
+    read_summary,
+    state_hash,
+    truncate_after,
     write_final_state,
     write_snapshot,
-    write_summary,
 )
+from bagnold.rundir import series_row as rundir_series_row
 from bagnold.scene import ParticleState, Scene, build_initial_state
+from bagnold.scene.generate import read_state_file
 from bagnold.scene.model import SceneError
 
 ENGINE_LOG = "engine.log"
@@ -313,21 +318,12 @@ def overlapping_pairs(positions: np.ndarray, diameters: np.ndarray, fixed: np.nd
 
 
 def series_row(frame: AtomFrame, table: ParticleTable) -> dict[str, float]:
-    """The reference engine's series columns, computed from an engine's frame."""
-    mobile = ~table.fixed
-    v = frame.velocities[mobile]
-    w = frame.angular_velocities[mobile]
+    """The series row of an engine's frame (:func:`bagnold.rundir.series_row`), with overlaps
+    and contacts counted here from positions, the same way for every engine."""
     _, _, overlap = overlapping_pairs(frame.positions, table.diameters, table.fixed, table.scene)
-    return {
-        "step": int(frame.step),
-        "time": float(frame.step * table.scene.run.dt),
-        "kinetic_energy": float(0.5 * np.sum(table.masses[mobile] * np.sum(v * v, axis=1))),
-        "rotational_energy": float(0.5 * np.sum(table.inertia[mobile] * np.sum(w * w, axis=1))),
-        "mean_vx": float(v[:, 0].mean()) if len(v) else 0.0,
-        "mean_vz": float(v[:, 2].mean()) if len(v) else 0.0,
-        "max_overlap": float(overlap.max()) if overlap.size else 0.0,
-        "contacts": int(overlap.size),
-    }
+    return rundir_series_row(frame.step, frame.step * table.scene.run.dt, frame.velocities,
+                             frame.angular_velocities, table.masses, table.inertia,
+                             table.fixed, overlap.max() if overlap.size else 0.0, overlap.size)
 
 
 def build_snapshot(frame: AtomFrame, contacts: ContactFrame | None, table: ParticleTable
@@ -433,8 +429,16 @@ class Adapter(ABC):
     # -- the run --------------------------------------------------------------------------
     def run_scene(self, scene: Scene, out_dir: str | Path, steps: int | None = None,
                   threads: int | None = None, progress: bool = False,
-                  mpi_ranks: int | None = None, timeout: float | None = None) -> dict[str, Any]:
+                  mpi_ranks: int | None = None, timeout: float | None = None, *,
+                  state: ParticleState | None = None, resume: bool = False) -> RunSummary:
         """Run ``scene`` on this engine and write a run directory like the reference engine's.
+
+        ``state`` is the initial configuration (default: the scene's own,
+        :func:`build_initial_state`); the caller passes one object to every engine. With
+        ``resume``, a completed run in ``out_dir`` continues to ``steps`` in total from its
+        ``final_state.csv``: positions, velocities and spins carry over, the engine's contact
+        history starts again from zero (recorded as a ``final-state`` invocation in the
+        summary); series and snapshots are appended with steps counted on.
 
         Returns the summary. Raises :class:`EngineUnavailableError` when the engine is not
         installed, :class:`SceneError` for scenes it cannot express, and
@@ -449,75 +453,99 @@ class Adapter(ABC):
         threads = threads or scene.run.threads
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        for old in list_snapshots(out):
-            old.unlink()
-        for name in ("series.csv", "final_state.csv", FAILURE, "summary.json"):
-            (out / name).unlink(missing_ok=True)
+        wall0 = time.perf_counter()
+        offset = 0
+        invocations: list[dict[str, Any]] = []
+        if resume:
+            previous = self._resumable(out, total)
+            offset = int(previous["steps"])
+            invocations = list(previous.get("invocations") or [])
+            initial_hash = previous.get("initial_state_hash")
+            state = read_state_file(out / "final_state.csv")
+            truncate_after(out, offset)  # what an interrupted invocation left beyond it
+            for name in (FAILURE, "profiles.csv", "bulk.json"):
+                (out / name).unlink(missing_ok=True)
+        else:
+            for old in list_snapshots(out):
+                old.unlink()
+            for name in ("series.csv", "final_state.csv", FAILURE, "summary.json",
+                         "profiles.csv", "bulk.json"):
+                (out / name).unlink(missing_ok=True)
+            state = state if state is not None else build_initial_state(scene)
+            initial_hash = state_hash(state.ids, state.positions, state.velocities,
+                                      state.angular_velocities, state.diameters, state.fixed)
+            (out / "scene.toml").write_text(scene.to_toml())
         raw = out / ENGINE_OUTPUT
         if raw.exists():
             shutil.rmtree(raw)
         raw.mkdir()
-        wall0 = time.perf_counter()
-        state = build_initial_state(scene)
-        (out / "scene.toml").write_text(scene.to_toml())
         table = ParticleTable(scene, state)
-        job = self.prepare(scene, state, out, total, threads, mpi_ranks)
-        reporter = ProgressReporter(self.name, total, table.count, progress)
+        remaining = total - offset
+        job = self.prepare(scene, state, out, remaining, threads, mpi_ranks)
+        reporter = ProgressReporter(self.name, remaining, table.count, progress)
         outcome = run_engine_process(job.command, out, out / ENGINE_LOG, timeout=timeout,
                                      step_of_line=job.step_of_line,
                                      is_error_line=job.is_error_line, progress=reporter,
                                      env=job.env)
         failure = self._failure_message(outcome, timeout)
-        last_step, final, last_row, read_error = self._write_outputs(job, scene, out, table)
+        last_step, final, last_row, read_error = self._write_outputs(job, scene, out, table,
+                                                                     offset)
         if failure is None and read_error is not None:
             failure = read_error
         if failure is None and last_step != total:
             failure = (f"engine {self.name} stopped at step {last_step} of {total} without an "
                        f"error message; see {outcome.log_path}")
-        reporter.update(last_step, force=True)
+        reporter.update(last_step - offset, force=True)
         stepping = self.engine_timing(out) or outcome.wall_seconds
-        summary = {
-            "engine": self.name,
-            "engine_version": self.version(),
-            "engine_variant": job.variant,
-            "engine_parameters": self.mapping(scene),
-            "engine_command": " ".join(job.command),
-            "engine_input": job.input_file.name,
-            "scene": scene.name,
-            "dimension": scene.dimension,
-            "particles": table.count,
-            "mobile_particles": int((~table.fixed).sum()),
-            "steps": int(last_step),
-            "steps_this_invocation": int(last_step),
-            "dt": scene.run.dt,
-            "time": float(last_step * scene.run.dt),
-            "integrator": job.integrator,
-            "wall_seconds": time.perf_counter() - wall0,
-            "engine_seconds": outcome.wall_seconds,
-            "stepping_seconds": stepping,
-            "particle_steps_per_second": (table.count * last_step / stepping
-                                          if stepping > 0 and last_step > 0 else None),
-            "kinetic_energy": last_row.get("kinetic_energy") if last_row else None,
-            "rotational_energy": last_row.get("rotational_energy") if last_row else None,
-            "max_overlap": last_row.get("max_overlap") if last_row else None,
-            "contacts": last_row.get("contacts") if last_row else None,
-            "deviations": self.deviations(scene),
-            "threads": threads,
-            "mpi_ranks": mpi_ranks or 1,
-            "completed": failure is None,
-            "failure": failure,
-            "provenance": provenance(threads, scene.seed, scene.hash()),
-        }
+        done = last_step - offset
+        invocations.append({"first_step": offset, "last_step": int(last_step),
+                            "start": "final-state" if resume else "fresh"})
+        summary = RunSummary(
+            engine=self.name, engine_version=self.version(), engine_variant=job.variant,
+            scene=scene.name, dimension=scene.dimension, particles=table.count,
+            mobile_particles=int((~table.fixed).sum()), steps=int(last_step),
+            steps_this_invocation=int(done), dt=scene.run.dt,
+            time=float(last_step * scene.run.dt), integrator=job.integrator,
+            wall_seconds=time.perf_counter() - wall0, stepping_seconds=stepping,
+            particle_steps_per_second=(table.count * done / stepping
+                                       if stepping > 0 and done > 0 else None),
+            kinetic_energy=last_row.get("kinetic_energy") if last_row else None,
+            rotational_energy=last_row.get("rotational_energy") if last_row else None,
+            max_overlap=last_row.get("max_overlap") if last_row else None,
+            contacts=int(last_row["contacts"]) if last_row else None,
+            deviations=self.deviations(scene), threads=threads, completed=failure is None,
+            failure=failure, provenance=provenance(threads, scene.seed, scene.hash()),
+            initial_state_hash=initial_hash, mpi_ranks=mpi_ranks or 1,
+            engine_parameters=self.mapping(scene), engine_command=" ".join(job.command),
+            engine_input=job.input_file.name, engine_seconds=outcome.wall_seconds,
+            invocations=invocations,
+        )
         if failure is None and final is not None:
             write_final_state(out, final)
         else:
             (out / FAILURE).write_text(json.dumps(
                 {"message": failure, "step": int(last_step), "log": str(outcome.log_path)},
                 indent=2))
-        write_summary(out, summary)
+        summary.write(out)
         if failure is not None:
             raise EngineRunError(failure)
         return summary
+
+    def _resumable(self, out: Path, total: int) -> dict[str, Any]:
+        """The summary of the completed run in ``out`` that a resume continues."""
+        try:
+            previous = read_summary(out)
+        except FileNotFoundError:
+            raise FileNotFoundError(f"cannot resume: {out / 'summary.json'} does not "
+                                    "exist") from None
+        if not previous.get("completed") or not (out / "final_state.csv").exists():
+            raise EngineRunError(f"cannot resume {out}: its last invocation did not complete "
+                                 f"({previous.get('failure')}); an adapter resumes from the "
+                                 "final state of a completed invocation only")
+        if total < int(previous["steps"]):
+            raise ValueError(f"steps = {total}: below the {previous['steps']} steps the run "
+                             f"in {out} has already done")
+        return previous
 
     def _failure_message(self, outcome: ProcessOutcome, timeout: float | None) -> str | None:
         log = outcome.log_path
@@ -531,20 +559,22 @@ class Adapter(ABC):
             return f"engine {self.name} exited with status {outcome.returncode}; see {log}"
         return None
 
-    def _write_outputs(self, job: EngineJob, scene: Scene, out: Path, table: ParticleTable
+    def _write_outputs(self, job: EngineJob, scene: Scene, out: Path, table: ParticleTable,
+                       offset: int = 0
                        ) -> tuple[int, Snapshot | None, dict[str, float] | None, str | None]:
-        """Series, snapshots and the final frame from whatever the engine produced."""
-        series = SeriesWriter(out)
-        last_step, final, last_row = 0, None, None
+        """Series, snapshots and the final frame from whatever the engine produced; the
+        engine counts steps from 0, the run directory from ``offset`` (a resumed run)."""
+        series = SeriesWriter(out, append=offset > 0)
+        last_step, final, last_row = offset, None, None
         read_error: str | None = None
         try:
             series_frames, sample_frames, contacts = self.read_output(job, scene, out)
             seen: set[int] = set()
             for frame in _in_step_order(series_frames):
-                if frame.step in seen:
-                    continue
+                if frame.step in seen or (offset and frame.step == 0):
+                    continue  # a resumed run's step 0 is the row already written
                 seen.add(frame.step)
-                frame = table.in_scene_order(frame)
+                frame = _shifted(table.in_scene_order(frame), offset)
                 last_row = series_row(frame, table)
                 series.write(last_row)
                 if frame.step >= last_step:
@@ -554,13 +584,21 @@ class Adapter(ABC):
             for frame in _in_step_order(sample_frames):
                 if frame.step == 0 or frame.step % sample_every:
                     continue
-                frame = table.in_scene_order(frame)
-                write_snapshot(out, build_snapshot(frame, contacts.get(frame.step), table))
+                contact = contacts.get(frame.step)
+                frame = _shifted(table.in_scene_order(frame), offset)
+                write_snapshot(out, build_snapshot(frame, contact, table))
         except EngineRunError as exc:
             read_error = str(exc)
         finally:
             series.close()
         return last_step, final, last_row, read_error
+
+
+def _shifted(frame: AtomFrame, offset: int) -> AtomFrame:
+    if not offset:
+        return frame
+    return AtomFrame(frame.step + offset, frame.ids, frame.positions, frame.velocities,
+                     frame.angular_velocities)
 
 
 def _in_step_order(frames: Iterable[AtomFrame]) -> Iterator[AtomFrame]:

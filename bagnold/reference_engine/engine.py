@@ -15,14 +15,19 @@ import numpy as np
 from bagnold.provenance import provenance
 from bagnold.reference_engine import _core
 from bagnold.rundir import (
+    RunSummary,
     SeriesWriter,
     Snapshot,
     list_snapshots,
+    read_summary,
+    series_row,
+    state_hash,
+    truncate_after,
     write_final_state,
     write_snapshot,
-    write_summary,
 )
 from bagnold.scene import ParticleState, Scene, build_initial_state
+from bagnold.scene.contact_physics import moment_of_inertia
 
 ENGINE_NAME = "reference"
 CHECKPOINT = "checkpoint.npz"
@@ -164,17 +169,13 @@ class ReferenceEngine:
         )
 
     def series_row(self) -> dict[str, float]:
-        mobile = ~self.fixed
-        v = self.velocities[mobile]
-        return {
-            "step": int(self.step_count), "time": float(self.time),
-            "kinetic_energy": self.kinetic_energy(),
-            "rotational_energy": self.rotational_energy(),
-            "mean_vx": float(v[:, 0].mean()) if len(v) else 0.0,
-            "mean_vz": float(v[:, 2].mean()) if len(v) else 0.0,
-            "max_overlap": float(self.max_overlap),
-            "contacts": int(self.contact_count),
-        }
+        """This step's row of ``series.csv`` (:func:`bagnold.rundir.series_row`)."""
+        # I = c m d^2 with c fixed by the scene's inertia kind (disk 1/8, sphere 1/10).
+        factor = moment_of_inertia(1.0, 1.0, self.scene.inertia)
+        inertia = factor * self.masses * self.diameters**2
+        return series_row(self.step_count, self.time, self.velocities,
+                          self.angular_velocities, self.masses, inertia, self.fixed,
+                          self.max_overlap, self.contact_count)
 
     # ---- checkpoints --------------------------------------------------------------------
     def save_checkpoint(self, path: Path) -> None:
@@ -267,11 +268,13 @@ class _Progress:
 
 def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
               threads: int | None = None, resume: bool = False, progress: bool = False,
-              state: ParticleState | None = None) -> dict[str, Any]:
+              state: ParticleState | None = None) -> RunSummary:
     """Run a scene on the reference engine and write a run directory (bagnold.rundir).
 
-    ``steps`` overrides ``[run] steps`` (the total step count of the run). With ``resume``,
-    continue from ``out_dir/checkpoint.npz`` to that total. Returns the summary.
+    ``steps`` overrides ``[run] steps`` (the total step count of the run). ``state`` is the
+    initial configuration (default: the scene's own, :func:`build_initial_state`). With
+    ``resume``, continue bit for bit from ``out_dir/checkpoint.npz`` to that total.
+    Returns the summary.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -281,18 +284,31 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
     threads = threads or scene.run.threads
     checkpoint = out / CHECKPOINT
     wall0 = time.perf_counter()
+    invocations: list[dict[str, Any]] = []
+    initial_hash: str | None = None
     if resume:
         if not checkpoint.exists():
             raise FileNotFoundError(f"cannot resume: {checkpoint} does not exist")
         engine = ReferenceEngine.from_checkpoint(scene, checkpoint, threads)
         start = engine.step_count
-        _truncate_outputs(out, start)
+        truncate_after(out, start)
+        previous = _previous_summary(out)
+        if previous is not None:
+            invocations = list(previous.get("invocations") or [])
+            initial_hash = previous.get("initial_state_hash")
+        how = "checkpoint"
     else:
+        state = state if state is not None else build_initial_state(scene)
+        initial_hash = state_hash(state.ids, state.positions, state.velocities,
+                                  state.angular_velocities, state.diameters, state.fixed)
         engine = ReferenceEngine(scene, state=state, threads=threads)
         start = 0
         for old in list_snapshots(out):
             old.unlink()
+        for name in ("failure.json", "profiles.csv", "bulk.json"):
+            (out / name).unlink(missing_ok=True)
         (out / "scene.toml").write_text(scene.to_toml())
+        how = "fresh"
     series = SeriesWriter(out, append=resume)
     if not resume:
         series.write(engine.series_row())
@@ -326,52 +342,39 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
         series.close()
     bar.update(step, engine.kinetic_energy(), force=True)
     done = step - start
-    summary = {
-        "engine": ENGINE_NAME,
-        "engine_version": _engine_version(),
-        "engine_variant": engine.description,
-        "scene": scene.name,
-        "dimension": scene.dimension,
-        "particles": engine.count,
-        "mobile_particles": int((~engine.fixed).sum()),
-        "steps": int(step),
-        "steps_this_invocation": int(done),
-        "dt": scene.run.dt,
-        "time": float(engine.time),
-        "integrator": scene.run.integrator,
-        "wall_seconds": time.perf_counter() - wall0,
-        "stepping_seconds": stepping,
-        "particle_steps_per_second": engine.count * done / stepping if stepping > 0 else None,
-        "kinetic_energy": engine.kinetic_energy(),
-        "rotational_energy": engine.rotational_energy(),
-        "max_overlap": float(engine.max_overlap),
-        "contacts": int(engine.contact_count),
-        "deviations": [],
-        "completed": failure is None and step >= total,
-        "failure": failure,
-        "provenance": provenance(threads, scene.seed, scene.hash()),
-    }
+    invocations.append({"first_step": int(start), "last_step": int(step), "start": how})
+    last = engine.series_row()
+    summary = RunSummary(
+        engine=ENGINE_NAME, engine_version=_engine_version(),
+        engine_variant=engine.description, scene=scene.name, dimension=scene.dimension,
+        particles=engine.count, mobile_particles=int((~engine.fixed).sum()),
+        steps=int(step), steps_this_invocation=int(done), dt=scene.run.dt,
+        time=float(engine.time), integrator=scene.run.integrator,
+        wall_seconds=time.perf_counter() - wall0, stepping_seconds=stepping,
+        particle_steps_per_second=engine.count * done / stepping if stepping > 0 else None,
+        kinetic_energy=last["kinetic_energy"], rotational_energy=last["rotational_energy"],
+        max_overlap=last["max_overlap"], contacts=int(last["contacts"]), deviations=[],
+        threads=threads, completed=failure is None and step >= total, failure=failure,
+        provenance=provenance(threads, scene.seed, scene.hash()),
+        initial_state_hash=initial_hash, engine_parameters=None,
+        invocations=invocations,
+    )
     if failure is None:
         write_final_state(out, engine.snapshot())
     else:
         (out / "failure.json").write_text(json.dumps(
             {"message": failure, "step": int(step), "checkpoint": str(checkpoint)}, indent=2))
-    write_summary(out, summary)
+    summary.write(out)
     if failure is not None:
         raise BlowUpError(f"{failure}; the last good checkpoint is {checkpoint}")
     return summary
 
 
-def _truncate_outputs(out: Path, step: int) -> None:
-    """Drop what a run wrote after its checkpoint, so a resumed run rewrites it."""
-    for snap in list_snapshots(out):
-        if int(snap.stem.split("_")[-1]) > step:
-            snap.unlink()
-    series = out / "series.csv"
-    if series.exists():
-        lines = series.read_text().splitlines()
-        kept = [lines[0]] + [ln for ln in lines[1:] if int(float(ln.split(",")[0])) <= step]
-        series.write_text("\n".join(kept) + "\n")
+def _previous_summary(out: Path) -> dict[str, Any] | None:
+    try:
+        return read_summary(out)
+    except (FileNotFoundError, ValueError):
+        return None
 
 
 def _engine_version() -> str:

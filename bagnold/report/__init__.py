@@ -1,11 +1,38 @@
 """Report: a study directory rendered as Markdown and a self-contained HTML page.
 
-Takes ``OUT/<study>/`` (``table.csv``, ``study.json`` and each run's ``profiles.csv``,
-``bulk.json``, ``summary.json``); gives ``report.md`` and ``report.html`` with figures in the
-paper's style (profiles against height, Fig 1; stress against depth with Eq 10), tables and
-verdicts. Reads files only: it imports neither engines nor studies.
+Takes ``OUT/<study>-<preset>/`` (the study's tables -- ``table.csv`` or ``results.csv``,
+``fits.json``, ``claims.json`` -- ``study.json`` and each run's ``profiles.csv``,
+``bulk.json``); gives ``report.md`` and ``report.html`` with figures in the paper's style
+(Fig 1 profiles for the chute study; Figs 2 and 3 and the hysteresis for the tilt study),
+tables and verdicts. Reads files only: it imports neither engines nor studies. Each study's
+renderer is one entry of :data:`RENDERERS`, chosen by the ``study`` key of ``study.json``.
 """
 
-from bagnold.report.render import render_report
+from __future__ import annotations
 
-__all__ = ["render_report"]
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+from bagnold.report.render import render_report as render_chute_report
+from bagnold.report.tilt import render_tilt_report
+
+RENDERERS: dict[str, Callable[[str | Path], tuple[Path, Path]]] = {
+    "chute": render_chute_report,
+    "tilt": render_tilt_report,
+}
+
+
+def render_report(study_dir: str | Path) -> tuple[Path, Path]:
+    """``report.md`` and ``report.html`` of a study directory, by the study's own renderer."""
+    meta_file = Path(study_dir) / "study.json"
+    try:
+        study = json.loads(meta_file.read_text())["study"]
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{meta_file} does not exist: not a study directory") from None
+    if study not in RENDERERS:
+        raise ValueError(f"study.json study = {study!r}: no renderer; known: {sorted(RENDERERS)}")
+    return RENDERERS[study](study_dir)
+
+
+__all__ = ["RENDERERS", "render_chute_report", "render_report", "render_tilt_report"]

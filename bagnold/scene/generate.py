@@ -17,6 +17,7 @@ from the engines alone.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -248,15 +249,11 @@ def build_initial_state(scene: Scene) -> ParticleState:
     return state
 
 
-def _state_from_file(scene: Scene) -> ParticleState:
-    path = scene.resolve_path(scene.state_file or "")
-    if not path.exists():
-        raise SceneError(f"scene key [init] state_file = {scene.state_file!r}: file {path} "
-                         "does not exist")
-    try:
-        cols = read_state_csv(path)
-    except ValueError as exc:
-        raise SceneError(f"scene key [init] state_file = {scene.state_file!r}: {exc}") from None
+def read_state_file(path: str | Path) -> ParticleState:
+    """The particles of a ``final_state.csv``-style file (ValueError naming the file and the
+    fault: missing columns, non-positive diameters, repeated ids)."""
+    path = Path(path)
+    cols = read_state_csv(path)
     state = ParticleState(
         ids=cols["id"],
         positions=np.column_stack([cols["x"], cols["y"], cols["z"]]),
@@ -266,12 +263,21 @@ def _state_from_file(scene: Scene) -> ParticleState:
         fixed=cols["fixed"],
     )
     if np.any(state.diameters <= 0):
-        raise SceneError(f"scene key [init] state_file = {scene.state_file!r}: diameters must "
-                         "be > 0")
+        raise ValueError(f"state file {path}: diameters must be > 0")
     if len(np.unique(state.ids)) != state.count:
-        raise SceneError(f"scene key [init] state_file = {scene.state_file!r}: ids are not "
-                         "unique")
+        raise ValueError(f"state file {path}: ids are not unique")
     return state
+
+
+def _state_from_file(scene: Scene) -> ParticleState:
+    path = scene.resolve_path(scene.state_file or "")
+    if not path.exists():
+        raise SceneError(f"scene key [init] state_file = {scene.state_file!r}: file {path} "
+                         "does not exist")
+    try:
+        return read_state_file(path)
+    except ValueError as exc:
+        raise SceneError(f"scene key [init] state_file = {scene.state_file!r}: {exc}") from None
 
 
 def _check_planar(state: ParticleState) -> None:

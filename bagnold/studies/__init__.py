@@ -1,13 +1,43 @@
 """Studies: the paper's claims as runnable studies, engine against engine.
 
 Takes a study name, a preset (``smoke``: seconds, for CI; ``quick``: minutes on one machine;
-``paper``: the paper's sizes and durations, hours) and the engines to use; runs every scene on
-every engine into ``OUT/<study>/<scene>/<engine>/`` (run directories), analyses each one
-(``profiles.csv``, ``bulk.json``) and writes the study table ``OUT/<study>/table.csv`` (one
-row per scene x engine) and ``study.json``. It reads engines and analysis; it never imports
-the report, which reads the table.
+``paper``: the paper's sizes and durations, hours) and the engines to use; builds the study's
+jobs (:mod:`bagnold.studies.runner`: content-keyed, resumable, parallel on a process pool or a
+Dask cluster), runs them into ``OUT/<study>-<preset>/...`` (run directories, each analysed:
+``profiles.csv``, ``bulk.json``) and writes the study's tables (``table.csv`` or
+``results.csv``, ``fits.json``, ``claims.json``) and ``study.json``. It reads engines and
+analysis; it never imports the report, which reads the tables.
+
+A new study is one module with a ``run_*`` function of the signature below, added to
+:data:`STUDIES`.
 """
 
-from bagnold.studies.chute import PRESETS, chute_scenes, run_study
+from __future__ import annotations
 
-__all__ = ["PRESETS", "chute_scenes", "run_study"]
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from bagnold.studies.chute import PRESETS, chute_scenes
+from bagnold.studies.chute import run_study as run_chute_study
+from bagnold.studies.tilt import run_tilt_study
+
+STUDIES: dict[str, Callable[..., Path]] = {
+    "chute": lambda preset, out_dir, engines, workers, dask_address: run_chute_study(
+        "chute", preset, out_dir, engines, workers, dask_address),
+    "tilt": lambda preset, out_dir, engines, workers, dask_address: run_tilt_study(
+        preset, out_dir, engines, workers, dask_address),
+}
+
+
+def run_study(name: str = "chute", preset: str = "smoke", out_dir: str | Path = "out",
+              engines: list[str] | None = None, workers: int | None = None,
+              dask_address: str | None = None, **_: Any) -> Path:
+    """Run (or resume) study ``name``; returns its directory."""
+    if name not in STUDIES:
+        raise ValueError(f"study {name!r} is not one of {sorted(STUDIES)}")
+    return STUDIES[name](preset, out_dir, engines, workers, dask_address)
+
+
+__all__ = ["PRESETS", "STUDIES", "chute_scenes", "run_chute_study", "run_study",
+           "run_tilt_study"]

@@ -1,18 +1,29 @@
 """The chute study: Fig 1's profiles (2D linear, 3D Hertz) and the force balance Eqs 10-11,
-on the reference engine and on every installed engine, from the same initial state."""
+on the reference engine and on every installed engine, each from the scene's own initial state
+(the same for every engine: the generator is seeded, and each run records the state's hash),
+run through the job runner (parallel, skips finished runs, resumes interrupted ones)."""
 
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
-import traceback
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
-from bagnold.scene import Scene, SceneError, build_initial_state
+from bagnold.scene import Scene
+from bagnold.studies.runner import (
+    FAILED,
+    NOT_RUN,
+    UNSUPPORTED,
+    Job,
+    JobResult,
+    RunPolicy,
+    run_jobs,
+)
 
 # Sizes per preset: (2D: lx, count; 3D: lx, ly, count; steps; sample_every). The fill starts
 # loose and lands within ~5-10 time units; steady flow needs far longer (10^6-10^7 steps), so
@@ -24,7 +35,6 @@ PRESETS: dict[str, dict[str, Any]] = {
     "paper": {"2d": (100.0, 10000), "3d": (18.6, 9.3, 8000), "steps": 10_000_000,
               "sample_every": 10000},
 }
-STUDIES = ("chute",)
 
 
 def chute_scenes(preset: str) -> list[Scene]:
@@ -54,7 +64,53 @@ def chute_scenes(preset: str) -> list[Scene]:
     return [two, three]
 
 
-def _available_engines(requested: list[str] | None) -> list[str]:
+def chute_jobs(preset: str, study_dir: Path, engines: list[str]) -> list[Job]:
+    """One job per scene and engine, each from the scene's own initial state, for the preset's
+    fixed step count (short presets end transient or accelerating, and say so)."""
+    jobs = []
+    for scene in chute_scenes(preset):
+        for engine in engines:
+            policy = RunPolicy(scene.run.steps, scene.run.steps, 0, until_steady=False)
+            labels = {"scene": scene.name, "dimension": scene.dimension,
+                      "law": scene.contact.law, "tilt_deg": scene.gravity.tilt_deg,
+                      "engine": engine}
+            jobs.append(Job(f"{scene.name}/{engine}", engine, scene,
+                            study_dir / scene.name / engine, policy, labels=labels))
+    return jobs
+
+
+def run_study(name: str = "chute", preset: str = "smoke", out_dir: str | Path = "out",
+              engines: list[str] | None = None, workers: int | None = None,
+              dask_address: str | None = None) -> Path:
+    """Run (or resume) the chute study; returns its directory (table.csv, study.json)."""
+    if name != "chute":
+        raise ValueError(f"study {name!r}: this module runs 'chute'")
+    study_dir = Path(out_dir) / f"{name}-{preset}"
+    study_dir.mkdir(parents=True, exist_ok=True)
+    chosen = installed_engines(engines)
+    jobs = chute_jobs(preset, study_dir, chosen)
+    rows = []
+    for result in run_jobs(jobs, workers=workers, dask_address=dask_address):
+        row: dict[str, Any] = {**result.labels, "run_dir": result.run_dir}
+        if result.status in (UNSUPPORTED, FAILED, NOT_RUN):
+            row.update(status="unsupported" if result.status == UNSUPPORTED else "failed",
+                       error=result.reason)
+        else:
+            row.update(_row_from(result))
+        rows.append(row)
+    table = pd.DataFrame(rows)
+    table.to_csv(study_dir / "table.csv", index=False)
+    (study_dir / "study.json").write_text(json.dumps({
+        "study": name, "preset": preset, "engines": chosen,
+        "scenes": [s.name for s in chute_scenes(preset)],
+        "command": " ".join(sys.argv), "date": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }, indent=2) + "\n")
+    return study_dir
+
+
+def installed_engines(requested: list[str] | None) -> list[str]:
+    """The reference engine and the requested (default: every installed) engines that are
+    installed; the others are named on stderr with the reason."""
     from bagnold.adapters import list_engines
 
     engines = ["reference"]
@@ -72,95 +128,28 @@ def _available_engines(requested: list[str] | None) -> list[str]:
     return engines
 
 
-def _run_one(scene: Scene, engine: str, run_dir: Path, state: Any) -> dict[str, Any]:
-    if engine == "reference":
-        from bagnold.reference_engine import run_scene
-
-        return run_scene(scene, run_dir, progress=True, state=state)
-    from bagnold.adapters import get_adapter
-
-    return get_adapter(engine).run_scene(scene, run_dir, progress=True)
-
-
-def run_study(name: str = "chute", preset: str = "smoke", out_dir: str | Path = "out",
-              engines: list[str] | None = None) -> Path:
-    """Run a study; returns its directory (with table.csv and study.json)."""
-    if name not in STUDIES:
-        raise ValueError(f"study {name!r} is not one of {list(STUDIES)}")
-    from bagnold.analysis import analyze_run_dir
-
-    study_dir = Path(out_dir) / f"{name}-{preset}"
-    study_dir.mkdir(parents=True, exist_ok=True)
-    chosen = _available_engines(engines)
-    rows = []
-    for scene in chute_scenes(preset):
-        state = build_initial_state(scene)  # one configuration for every engine
-        for engine in chosen:
-            run_dir = study_dir / scene.name / engine
-            print(f"study: {scene.name} on {engine} -> {run_dir}", file=sys.stderr)
-            row: dict[str, Any] = {"scene": scene.name, "dimension": scene.dimension,
-                                   "law": scene.contact.law, "tilt_deg": scene.gravity.tilt_deg,
-                                   "engine": engine, "run_dir": str(run_dir)}
-            t0 = time.perf_counter()
-            try:
-                summary = _run_one(scene, engine, run_dir, state)
-                analysis = analyze_run_dir(run_dir)
-            except SceneError as exc:  # the engine cannot express this scene
-                row.update(status="unsupported", error=str(exc))
-                rows.append(row)
-                continue
-            except Exception as exc:  # a failing engine is a result, not a crash
-                row.update(status="failed", error=f"{type(exc).__name__}: {exc}")
-                (run_dir / "study_error.txt").parent.mkdir(parents=True, exist_ok=True)
-                (run_dir / "study_error.txt").write_text(traceback.format_exc())
-                rows.append(row)
-                continue
-            bulk = json.loads((run_dir / "bulk.json").read_text())
-            row.update(_row_from(summary, bulk, analysis))
-            row["study_seconds"] = time.perf_counter() - t0
-            rows.append(row)
-    table = pd.DataFrame(rows)
-    table.to_csv(study_dir / "table.csv", index=False)
-    (study_dir / "study.json").write_text(json.dumps({
-        "study": name, "preset": preset, "engines": chosen,
-        "scenes": [s.name for s in chute_scenes(preset)],
-        "command": " ".join(sys.argv), "date": time.strftime("%Y-%m-%d %H:%M:%S"),
-    }, indent=2) + "\n")
-    return study_dir
-
-
-def _value(d: dict[str, Any] | None, key: str = "value") -> float | None:
-    return None if d is None else d.get(key)
-
-
-def _row_from(summary: dict[str, Any], bulk: dict[str, Any], analysis: Any) -> dict[str, Any]:
-    b = bulk.get("bulk") or {}
-    ratios = b.get("stress_ratios") or {}
-    steady = bulk.get("steady_state") or {}
-    table = analysis.profiles.table
-    mobile = table[table["phi"] > 0]
+def _row_from(result: JobResult) -> dict[str, Any]:
+    r = result.row
     return {
-        "status": "ok" if summary.get("completed", True) else "incomplete",
-        "engine_version": summary.get("engine_version"),
-        "particles": summary.get("particles"),
-        "steps": summary.get("steps"),
-        "wall_seconds": summary.get("wall_seconds"),
-        "particle_steps_per_second": summary.get("particle_steps_per_second"),
-        "deviations": len(summary.get("deviations", [])),
-        "steady_regime": steady.get("regime"),
-        "bulk_found": (b.get("region") or {}).get("found"),
-        "phi_bulk": _value(b.get("phi")), "phi_bulk_err": _value(b.get("phi"), "error"),
-        "mean_vx": float((mobile["vx"] * mobile["rho"]).sum() / mobile["rho"].sum())
-        if len(mobile) else None,
-        "surface_velocity": _value(((b.get("bagnold") or {}).get("velocity_profile") or {})
-                                   .get("surface_velocity")),
-        "stress_ratio": _value(ratios.get("minus_sxz_over_szz")),
-        "stress_ratio_err": _value(ratios.get("minus_sxz_over_szz"), "error"),
-        "tan_theta": ratios.get("tan_theta"),
-        "normal_stress_anomaly": _value(ratios.get("normal_stress_anomaly")),
-        "normal_stress_anomaly_err": _value(ratios.get("normal_stress_anomaly"), "error"),
-        "syy_deficit": _value(ratios.get("syy_deficit")),
-        "eq10_holds": (b.get("eq10") or {}).get("holds"),
-        "eq11_holds": (b.get("eq11") or {}).get("holds"),
-        "z_top": _value((b.get("effective_surface") or {}).get("z_top")),
+        "status": "ok",
+        "engine_version": r.get("engine_version"),
+        "particles": r.get("particles"),
+        "steps": result.steps,
+        "wall_seconds": result.wall_seconds,
+        "particle_steps_per_second": r.get("particle_steps_per_second"),
+        "deviations": r.get("deviations"),
+        "steady_regime": result.regime,
+        "bulk_found": r.get("bulk_found"),
+        "phi_bulk": r.get("phi"), "phi_bulk_err": r.get("phi_err"),
+        "mean_vx": r.get("mean_vx"),
+        "surface_velocity": r.get("surface_vx"),
+        "stress_ratio": r.get("stress_ratio"),
+        "stress_ratio_err": r.get("stress_ratio_err"),
+        "tan_theta": math.tan(math.radians(result.labels["tilt_deg"])),
+        "normal_stress_anomaly": r.get("normal_stress_anomaly"),
+        "normal_stress_anomaly_err": r.get("normal_stress_anomaly_err"),
+        "syy_deficit": r.get("syy_deficit"),
+        "eq10_holds": r.get("eq10_holds"),
+        "eq11_holds": r.get("eq11_holds"),
+        "z_top": r.get("z_top"),
     }

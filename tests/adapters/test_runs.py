@@ -64,7 +64,7 @@ def test_run_directory_like_the_reference(engine, dimension, reference_runs, tmp
     require(engine)
     scene = small_pile(dimension)
     ref_dir = reference_runs[dimension]
-    summary = get_adapter(engine).run_scene(scene, tmp_path)
+    summary = get_adapter(engine).run_scene(scene, tmp_path).to_dict()
     for name in ("summary.json", "final_state.csv", "series.csv", "scene.toml", "engine.log",
                  INPUT_FILES[engine]):
         assert (tmp_path / name).is_file(), name
