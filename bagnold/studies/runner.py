@@ -29,6 +29,7 @@ import concurrent.futures as cf
 import hashlib
 import json
 import os
+import shutil
 import sys
 import time
 import traceback
@@ -192,7 +193,12 @@ def execute_job(job: Job, key: str, dependency: JobResult | None) -> JobResult:
         if dependency.state_regime in job.skip_after:
             why = (dependency.reason if dependency.status == NOT_RUN else
                    f"{dependency.name} ended {dependency.state_regime}")
-            return finish(NOT_RUN, None, 0, why, state_dir=dependency.state_dir,
+            # pass the state on as this job's own final state, so that the jobs after it
+            # start from a file their scene.toml names
+            run_dir.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(Path(dependency.state_dir) / "final_state.csv",
+                            run_dir / "final_state.csv")
+            return finish(NOT_RUN, None, 0, why, state_dir=str(run_dir),
                           state_regime=dependency.state_regime)
 
     from bagnold.adapters import get_adapter
@@ -356,6 +362,8 @@ def run_jobs(jobs: Sequence[Job], *, workers: int | None = None,
                 results[name] = result
                 progress.report(result, len(running), workers)
     finally:
-        executor.shutdown(wait=True, cancel_futures=True)
+        for future in running:  # interrupted: do not leave queued jobs behind
+            future.cancel()
+        executor.shutdown(wait=True)
         close()
     return [results[n] for n in names]

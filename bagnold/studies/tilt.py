@@ -81,12 +81,16 @@ PRESETS: dict[str, dict[str, SystemPreset]] = {
                                   sample_every=2000, series_every=500),
     },
     "quick": {
-        "3d-hertz": SystemPreset(3, "hertz", 10.3, 5.7, 1200, 24.0, 400000,
-                                 _angles(23.0, 19.0, 0.5), (), 200000, 400000, 1200000,
+        # ~17 layers (the notes' thin quick pile) on a smaller, non-commensurate cross-section;
+        # the steady window of such a pile is ~20-22 degrees, so it is swept in half degrees.
+        "3d-hertz": SystemPreset(3, "hertz", 8.3, 4.7, 800, 23.0, 300000,
+                                 _angles(22.5, 19.5, 0.5), (), 200000, 400000, 1400000,
                                  ("reference", "lammps"), compare_linear_at=21.0),
-        "2d-linear": SystemPreset(2, "linear", 40.0, 0.0, 1000, 22.0, 400000,
-                                  _angles(20.0, 15.0, 1.0), _angles(16.0, 24.0, -2.0),
-                                  200000, 400000, 1000000, ("reference",)),
+        # 25 layers: a fill poured at 20 degrees flows, at 16 it stops (measured); the steady
+        # 2D window is narrow, so the down-sweep is in half degrees.
+        "2d-linear": SystemPreset(2, "linear", 40.0, 0.0, 1000, 20.0, 300000,
+                                  _angles(19.0, 15.5, 0.5), _angles(17.0, 23.0, -1.0),
+                                  200000, 400000, 1400000, ("reference",)),
     },
     "paper": {
         "3d-hertz": SystemPreset(3, "hertz", 18.6, 9.3, 8000, 26.0, 5_000_000,

@@ -1,0 +1,155 @@
+"""The job runner: content keys, dependency chains, skip of finished jobs, resume of an
+interrupted one (bit for bit on the reference engine), and the Dask path equal to the pool."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bagnold.rundir import read_state_csv, read_summary
+from bagnold.scene import Scene
+from bagnold.studies.runner import NOT_RUN, Job, RunPolicy, job_keys, run_jobs
+
+
+def _scene(tilt: float, state_file: Path | None, name: str) -> Scene:
+    data = {
+        "name": name, "dimension": 2, "seed": 3, "box": {"lx": 20.0},
+        "gravity": {"tilt_deg": tilt},
+        "contact": {"law": "linear", "tau_n": 8.375e-5},
+        "run": {"dt": 1e-4, "steps": 1, "sample_every": 2000, "series_every": 500,
+                "checkpoint_every": 2000},
+    }
+    if state_file is None:
+        data |= {"bottom": {"kind": "regular-array", "diameter": 2.0}, "fill": {"count": 150}}
+    else:
+        data["init"] = {"state_file": str(state_file)}
+    return Scene.from_dict(data)
+
+
+def chain(root: Path, steps: int = 12000, chunk: int = 4000) -> list[Job]:
+    """start -> a -> b: three reference jobs, each from the previous one's final state."""
+    jobs: list[Job] = []
+    previous: Job | None = None
+    for name, tilt in (("start", 24.0), ("a", 22.0), ("b", 20.0)):
+        run_dir = root / name
+        state = None if previous is None else previous.run_dir / "final_state.csv"
+        policy = RunPolicy(steps, chunk, 0, until_steady=False)
+        job = Job(name, "reference", _scene(tilt, state, name), run_dir, policy,
+                  None if previous is None else previous.name, labels={"tilt_deg": tilt})
+        jobs.append(job)
+        previous = job
+    return jobs
+
+
+def test_keys_depend_on_content_and_on_the_dependency(tmp_path: Path) -> None:
+    jobs = chain(tmp_path)
+    keys = job_keys(jobs, versions={"reference": "v"})
+    assert len(set(keys.values())) == 3
+    longer = chain(tmp_path, steps=16000)
+    keys_longer = job_keys(longer, versions={"reference": "v"})
+    # a longer start changes every key downstream of it
+    assert all(keys_longer[n] != keys[n] for n in keys)
+    assert job_keys(chain(tmp_path), versions={"reference": "v"}) == keys
+    assert job_keys(jobs, versions={"reference": "w"}) != keys  # engine version is content
+
+
+def test_a_rerun_skips_finished_jobs(tmp_path: Path) -> None:
+    first = run_jobs(chain(tmp_path), workers=1)
+    assert [r.status for r in first] == ["done"] * 3 and not any(r.skipped for r in first)
+    stamps = {r.name: (Path(r.run_dir) / "final_state.csv").stat().st_mtime_ns for r in first}
+    again = run_jobs(chain(tmp_path), workers=1)
+    assert all(r.skipped for r in again)
+    assert stamps == {r.name: (Path(r.run_dir) / "final_state.csv").stat().st_mtime_ns
+                      for r in again}
+    # the continuation really started from its dependency's end state
+    b_scene = (tmp_path / "b" / "scene.toml").read_text()
+    assert str(tmp_path / "a" / "final_state.csv") in b_scene
+
+
+_DRIVER = """
+import sys
+from pathlib import Path
+sys.path.insert(0, {tests!r})
+from studies.test_runner import chain
+from bagnold.studies.runner import run_jobs
+run_jobs(chain(Path({root!r}), steps=24000, chunk=6000), workers=1)
+"""
+
+
+@pytest.mark.slow
+def test_killed_study_resumes_without_recomputing_and_bit_for_bit(tmp_path: Path) -> None:
+    killed, whole = tmp_path / "killed", tmp_path / "whole"
+    script = _DRIVER.format(tests=str(Path(__file__).resolve().parents[1]), root=str(killed))
+    proc = subprocess.Popen([sys.executable, "-c", script], start_new_session=True,
+                            stderr=subprocess.DEVNULL)
+    # kill -9 once the first job is done and the second has written a checkpoint
+    deadline = time.time() + 240
+    while time.time() < deadline:
+        first_done = (killed / "start" / "job.json").exists() and json.loads(
+            (killed / "start" / "job.json").read_text())["status"] == "done"
+        if first_done and (killed / "a" / "checkpoint.npz").exists():
+            break
+        time.sleep(0.05)
+    else:
+        pytest.fail("the study never reached its second job")
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert json.loads((killed / "a" / "job.json").read_text())["status"] == "running"
+    start_stamp = (killed / "start" / "final_state.csv").stat().st_mtime_ns
+
+    resumed = run_jobs(chain(killed, steps=24000, chunk=6000), workers=1)
+    by_name = {r.name: r for r in resumed}
+    assert by_name["start"].skipped and not by_name["a"].skipped
+    assert (killed / "start" / "final_state.csv").stat().st_mtime_ns == start_stamp
+    starts = [inv["start"] for inv in read_summary(killed / "a")["invocations"]]
+    assert "checkpoint" in starts  # resumed, not restarted
+    run_jobs(chain(whole, steps=24000, chunk=6000), workers=1)
+    for name in ("a", "b"):  # the reference engine resumes bit for bit
+        got, want = (read_state_csv(d / name / "final_state.csv") for d in (killed, whole))
+        for column in ("x", "z", "vx", "vz", "wy"):
+            assert np.array_equal(got[column], want[column]), (name, column)
+
+
+def test_jobs_below_a_stopped_angle_are_not_run_but_pass_the_state_on(tmp_path: Path) -> None:
+    jobs = chain(tmp_path, steps=4000, chunk=4000)
+    # pretend the start "stopped": everything after it is skipped, the state passed along
+    jobs[1] = Job(**{**jobs[1].__dict__, "skip_after": frozenset({"transient",
+                                                                    "accelerating",
+                                                                    "steady", "stopped"})})
+    results = run_jobs(jobs, workers=2)
+    assert results[0].status == "done"
+    assert results[1].status == NOT_RUN and "start ended" in results[1].reason
+    assert np.array_equal(read_state_csv(tmp_path / "a" / "final_state.csv")["x"],
+                          read_state_csv(tmp_path / "start" / "final_state.csv")["x"])
+    assert results[2].status == "done"  # b runs, from start's state (a passed it on)
+    assert str(tmp_path / "a" / "final_state.csv") in (tmp_path / "b" / "scene.toml").read_text()
+
+
+def test_unknown_dependency_and_bad_policy_are_refused(tmp_path: Path) -> None:
+    job = chain(tmp_path)[1]
+    with pytest.raises(ValueError, match="depends on 'start'"):
+        run_jobs([job], workers=1)
+    with pytest.raises(ValueError, match="chunk_steps = 0"):
+        RunPolicy(100, 0)
+    with pytest.raises(ValueError, match="min_steps = 200"):
+        RunPolicy(100, 10, 200)
+
+
+@pytest.mark.slow
+def test_dask_local_cluster_equals_the_process_pool(tmp_path: Path) -> None:
+    pytest.importorskip("distributed")
+    pool = run_jobs(chain(tmp_path / "pool"), workers=2)
+    dask = run_jobs(chain(tmp_path / "dask"), workers=2, dask_address="local")
+    for a, b in zip(pool, dask):
+        assert a.status == b.status == "done" and a.regime == b.regime
+        got = read_state_csv(Path(b.run_dir) / "final_state.csv")
+        want = read_state_csv(Path(a.run_dir) / "final_state.csv")
+        assert np.array_equal(got["x"], want["x"]) and np.array_equal(got["vx"], want["vx"])

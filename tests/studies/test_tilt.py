@@ -1,0 +1,142 @@
+"""The tilt study: its fits and verdicts on synthetic sweeps with known parameters, its job
+graph, and the smoke preset end to end with its report."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bagnold.report import render_report
+from bagnold.studies.tilt import PRESETS, analyse_table, fit_system, tilt_jobs
+
+
+def synthetic_sweep(dimension: int, phi_max: float, c: float, theta_r: float,
+                    tilts: list[float], stopped: list[float], sigma: float,
+                    seed: int = 0, engine: str = "reference") -> pd.DataFrame:
+    """A down-sweep whose steady angles follow Eq 8 (2D) or Eq 9 (3D) plus noise sigma."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for t in tilts:
+        x = (t - theta_r) ** 2 if dimension == 2 else t - theta_r
+        rows.append({"engine": engine, "system": f"{dimension}d", "dimension": dimension,
+                     "law": "linear" if dimension == 2 else "hertz", "sweep": "down",
+                     "tilt_deg": t, "status": "done", "regime": "steady",
+                     "phi": phi_max - c * x + rng.normal(0, sigma), "phi_err": sigma,
+                     "bagnold_offset": (1.5 if dimension == 2 else 0.0) + rng.normal(0, 0.1),
+                     "bagnold_offset_err": 0.1, "syy_deficit": 0.12, "syy_deficit_err": 0.01,
+                     "bagnold_coefficient_no_offset": 1.0})
+    for t in stopped:
+        rows.append({"engine": engine, "system": f"{dimension}d", "dimension": dimension,
+                     "law": "linear" if dimension == 2 else "hertz", "sweep": "down",
+                     "tilt_deg": t, "status": "done", "regime": "stopped", "phi": math.nan,
+                     "phi_err": math.nan})
+    return pd.DataFrame(rows)
+
+
+def test_eq9_fit_recovers_known_parameters_and_brackets_theta_r() -> None:
+    table = synthetic_sweep(3, 0.60, 0.004, 19.75, [20.0, 20.5, 21.0, 21.5, 22.0],
+                            [19.5], 2e-4)
+    fit = fit_system(table, 3)
+    assert fit["theta_r_bracket"]["highest_stopped_deg"] == 19.5
+    assert fit["theta_r_bracket"]["lowest_flowing_deg"] == 20.0
+    f = fit["fit"]
+    # Eq 9 at the bracket midpoint 19.75 (the true theta_r): within 3 sigma of the truth
+    assert abs(f["phi_max"]["value"] - 0.60) < 3 * f["phi_max"]["error"]
+    assert abs(f["c"]["value"] - 0.004) < 3 * f["c"]["error"]
+    assert f["dof"] == 3
+
+
+def test_eq8_fit_recovers_known_parameters() -> None:
+    tilts = [16.0, 17.0, 18.0, 19.0, 20.0, 21.0]
+    table = synthetic_sweep(2, 0.81, 0.002, 15.0, tilts, [14.0], 2e-4, seed=1)
+    f = fit_system(table, 2)["fit"]
+    for name, truth in (("phi_max", 0.81), ("c", 0.002), ("theta_r", 15.0)):
+        assert abs(f[name]["value"] - truth) < 3.5 * f[name]["error"], name
+    assert f["theta_r_fitted"]
+
+
+def test_too_few_steady_angles_is_inconclusive_with_the_reason() -> None:
+    table = synthetic_sweep(3, 0.60, 0.004, 19.75, [20.0, 20.5], [19.5], 2e-4)
+    fits, verdicts = analyse_table(table)
+    assert fits["reference/3d"]["fit"] is None
+    assert "2 steady angle(s), need >= 3" in fits["reference/3d"]["fit_reason"]
+    fig2 = [v for v in verdicts if v["claim"].startswith("phi falls")]
+    assert fig2[0]["verdict"] == "inconclusive"
+
+
+def test_verdicts_can_say_reproduced_and_not_reproduced() -> None:
+    good = synthetic_sweep(3, 0.60, 0.004, 19.75, [20.0, 20.5, 21.0, 21.5], [19.5], 2e-4)
+    _, verdicts = analyse_table(good)
+    by_claim = {v["claim"]: v["verdict"] for v in verdicts}
+    assert by_claim["phi falls as theta rises (Fig 2)"] == "reproduced"
+    assert by_claim["phi_max = 0.60(1) (Eq 9)"] == "reproduced"
+    assert by_claim["Bagnold offset: 2D needs ~1.5 sigma0, 3D none (Fig 3)"] == "reproduced"
+    # phi rising with theta, far from 0.60, and a 3D offset: each claim fails
+    bad = synthetic_sweep(3, 0.70, -0.004, 19.75, [20.0, 20.5, 21.0, 21.5], [19.5], 2e-4)
+    bad["bagnold_offset"] = 2.0
+    _, verdicts = analyse_table(bad)
+    by_claim = {v["claim"]: v["verdict"] for v in verdicts}
+    assert by_claim["phi falls as theta rises (Fig 2)"] == "not reproduced"
+    assert by_claim["phi_max = 0.60(1) (Eq 9)"] == "not reproduced"
+    assert by_claim["Bagnold offset: 2D needs ~1.5 sigma0, 3D none (Fig 3)"] == \
+        "not reproduced"
+
+
+def test_engine_against_reference_agreement_can_fail() -> None:
+    ref = synthetic_sweep(3, 0.60, 0.004, 19.75, [20.0, 20.5, 21.0], [19.5], 2e-4)
+    same = synthetic_sweep(3, 0.60, 0.004, 19.75, [20.0, 20.5, 21.0], [19.5], 2e-4, seed=5,
+                           engine="lammps")
+    off = same.copy()
+    off["phi"] += 0.01  # 35 combined sigma
+    for other, verdict in ((same, "reproduced"), (off, "not reproduced")):
+        _, verdicts = analyse_table(pd.concat([ref, other]))
+        [v] = [v for v in verdicts if v["claim"].startswith("agrees with the reference")]
+        assert v["verdict"] == verdict, v
+
+
+def test_job_graph_is_a_down_chain_with_the_2d_up_sweep_after_it(tmp_path: Path) -> None:
+    jobs = tilt_jobs("quick", tmp_path, ["reference"])
+    by_name = {j.name: j for j in jobs}
+    p3, p2 = PRESETS["quick"]["3d-hertz"], PRESETS["quick"]["2d-linear"]
+    down3 = [j for j in jobs if j.labels["system"] == "3d-hertz" and j.labels["sweep"] == "down"
+             and j.labels["law"] == "hertz"]
+    assert [j.labels["tilt_deg"] for j in down3] == list(p3.down)
+    assert all(by_name[j.depends_on].labels["tilt_deg"] > j.labels["tilt_deg"]
+               for j in down3)
+    assert all(j.skip_after == {"stopped"} for j in down3)
+    up2 = [j for j in jobs if j.labels["sweep"] == "up"]
+    assert [j.labels["tilt_deg"] for j in up2] == list(p2.up)
+    assert by_name[up2[0].depends_on].labels["tilt_deg"] == p2.down[-1]
+    linear = [j for j in jobs if j.labels["law"] == "linear" and j.labels["dimension"] == 3]
+    assert len(linear) == 1 and linear[0].labels["tilt_deg"] == p3.compare_linear_at
+    for j in jobs:  # continuation scenes start from their dependency's final state
+        if j.depends_on:
+            assert j.scene.state_file.endswith(f"{by_name[j.depends_on].run_dir.name}"
+                                               "/final_state.csv")
+
+
+@pytest.mark.slow
+def test_smoke_tilt_study_and_its_report(tmp_path: Path) -> None:
+    from bagnold.studies import run_study
+
+    study = run_study("tilt", preset="smoke", out_dir=tmp_path, engines=[], workers=2)
+    table = pd.read_csv(study / "results.csv")
+    for column in ("engine", "system", "dimension", "law", "tilt_deg", "regime", "phi",
+                   "phi_err", "mean_vx", "surface_vx", "stress_ratio", "stress_ratio_err",
+                   "normal_stress_anomaly", "normal_stress_anomaly_err", "syy_deficit",
+                   "syy_deficit_err", "bagnold_coefficient", "bagnold_coefficient_err",
+                   "steps", "wall_seconds", "run_dir"):
+        assert column in table, column
+    assert set(table["engine"]) == {"reference"}
+    assert set(table["regime"].dropna()) <= {"steady", "transient", "accelerating", "stopped"}
+    fits = json.loads((study / "fits.json").read_text())
+    assert set(fits) == {"reference/3d-hertz", "reference/2d-linear"}
+    md, page = render_report(study)
+    text = page.read_text()
+    assert text.count("data:image/png;base64,") >= 2 and "Verdicts" in text
+    assert "http://" not in text and "https://" not in text  # works offline
