@@ -206,3 +206,28 @@ def test_cli_run_and_engines(tmp_path, capsys):
     listing = capsys.readouterr().out
     for name in ("reference", "lammps", "liggghts", "yade"):
         assert name in listing
+
+
+@pytest.mark.parametrize("engine", ENGINES)
+def test_resume_continues_from_the_final_state_with_steps_counted_on(engine, tmp_path):
+    """A resumed adapter run appends to the same run directory: series steps continue,
+    snapshots keep their absolute step names, the summary lists both invocations."""
+    require(engine)
+    scene = small_pile(3, steps=24000)
+    first = get_adapter(engine).run_scene(scene, tmp_path, steps=12000)
+    assert first.steps == 12000
+    before = read_series(tmp_path)
+    summary = get_adapter(engine).run_scene(scene, tmp_path, steps=24000, resume=True)
+    series = read_series(tmp_path)
+    assert summary.steps == 24000 and summary.steps_this_invocation == 12000
+    assert [i["start"] for i in summary.invocations] == ["fresh", "final-state"]
+    assert summary.initial_state_hash == first.initial_state_hash
+    assert np.all(np.diff(series["step"]) > 0) and series["step"][-1] == 24000
+    assert np.array_equal(series["step"][: before["step"].size], before["step"])
+    assert [p.name for p in list_snapshots(tmp_path)] == [
+        f"snapshot_{s:010d}.npz" for s in (6000, 12000, 18000, 24000)]
+    # the row after the restart is one series interval (2000 steps) after the last one
+    k = before["step"].size
+    assert series["time"][k] == pytest.approx(series["time"][k - 1] + 0.2)
+    with pytest.raises(ValueError, match="below the 24000 steps"):
+        get_adapter(engine).run_scene(scene, tmp_path, steps=20000, resume=True)
