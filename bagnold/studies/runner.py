@@ -300,9 +300,41 @@ class _Progress:
               file=sys.stderr, flush=True)
 
 
-def _executor(workers: int, dask_address: str | None) -> tuple[cf.Executor, Callable[[], None]]:
+def _work(job: Job, by_name: dict[str, Job]) -> float:
+    """A rough cost of a job, for dispatch order only: particle count x step cap, a 3D
+    particle-step about 3x a 2D one, an external engine about 2x the reference engine
+    (the throughputs measured in benchmarks/RESULTS.md and the engine notes)."""
+    root = job
+    while root.depends_on is not None:
+        root = by_name[root.depends_on]
+    particles = max(root.scene.fill.count, 1)
+    return (particles * job.policy.max_steps * (3.0 if job.scene.dimension == 3 else 1.0)
+            * (1.0 if job.engine == "reference" else 2.0))
+
+
+def _remaining_work(jobs: Sequence[Job]) -> dict[str, float]:
+    """Each job's own work plus that of the longest chain of jobs depending on it."""
+    by_name = {j.name: j for j in jobs}
+    children: dict[str, list[str]] = {j.name: [] for j in jobs}
+    for j in jobs:
+        if j.depends_on in children:
+            children[j.depends_on].append(j.name)
+    memo: dict[str, float] = {}
+
+    def total(name: str) -> float:
+        if name not in memo:
+            memo[name] = _work(by_name[name], by_name) + max(
+                (total(c) for c in children[name]), default=0.0)
+        return memo[name]
+
+    return {j.name: total(j.name) for j in jobs}
+
+
+def _executor(workers: int, dask_address: str | None
+              ) -> tuple[cf.Executor, Callable[[], None], int]:
+    """The executor, its closer and how many jobs it runs at once."""
     if dask_address is None:
-        return cf.ProcessPoolExecutor(max_workers=workers), lambda: None
+        return cf.ProcessPoolExecutor(max_workers=workers), lambda: None, workers
     try:
         from distributed import Client, LocalCluster
     except ImportError as exc:
@@ -319,7 +351,8 @@ def _executor(workers: int, dask_address: str | None) -> tuple[cf.Executor, Call
     else:
         client = Client(dask_address)
         close = client.close
-    return client.get_executor(pure=False), close
+    slots = sum(w.get("nthreads", 1) for w in client.scheduler_info()["workers"].values())
+    return client.get_executor(pure=False), close, max(slots, 1)
 
 
 def run_jobs(jobs: Sequence[Job], *, workers: int | None = None,
@@ -336,12 +369,16 @@ def run_jobs(jobs: Sequence[Job], *, workers: int | None = None,
     results: dict[str, JobResult] = {}
     running: dict[cf.Future[JobResult], str] = {}
     progress = _Progress(len(jobs))
-    executor, close = _executor(workers, dask_address)
+    remaining = _remaining_work(jobs)
+    executor, close, workers = _executor(workers, dask_address)
     try:
         while pending or running:
             ready = [j for j in pending.values()
                      if j.depends_on is None or j.depends_on in results]
-            for job in ready:
+            # Dispatch at most one job per worker, longest remaining chain first, so that the
+            # slowest chain (the critical path) never waits behind a short one.
+            ready.sort(key=lambda j: -remaining[j.name])
+            for job in ready[:max(workers - len(running), 0)]:
                 del pending[job.name]
                 dependency = results.get(job.depends_on) if job.depends_on else None
                 future = executor.submit(execute_job, job, keys[job.name], dependency)
