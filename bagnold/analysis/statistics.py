@@ -112,6 +112,27 @@ def critical_value(confidence: float, dof: float = math.inf) -> float:
     return float(stats.t.ppf(tail, dof))
 
 
+def estimates_agree(a: Estimate, b: Estimate, confidence: float = 0.99) -> bool | None:
+    """Whether two independent estimates agree: ``|a - b|`` inside the two-sided
+    ``confidence`` interval of their difference, Student's t with the Welch-Satterthwaite
+    degrees of freedom (normal when both errors are exact). None when a number is missing.
+
+    The one agreement rule of bagnold: studies, reports and tests all call it.
+    """
+    require_in_range("confidence", confidence, low=0.0, high=1.0, low_inclusive=False,
+                     high_inclusive=False)
+    numbers = (a.value, a.error, b.value, b.error)
+    if any(x is None or not math.isfinite(float(x)) for x in numbers):
+        return None
+    va, vb = a.error**2, b.error**2
+    if va + vb == 0:
+        return bool(a.value == b.value)
+    terms = (va**2 / a.dof if math.isfinite(a.dof) else 0.0) + (
+        vb**2 / b.dof if math.isfinite(b.dof) else 0.0)
+    dof = (va + vb) ** 2 / terms if terms > 0 else math.inf
+    return bool(abs(a.value - b.value) <= critical_value(confidence, dof) * math.sqrt(va + vb))
+
+
 def _finite_or_none(value: float) -> float | None:
     value = float(value)
     return value if math.isfinite(value) else None

@@ -37,12 +37,16 @@ def _verdict(ok: Any) -> str:
     return "—"
 
 
-def _agrees(a: float, ea: float, b: float, eb: float, sigmas: float = 2.0) -> bool | None:
-    """|a - b| within ``sigmas`` combined standard errors (both errors from the analysis)."""
-    values = [a, ea, b, eb]
-    if any(v is None or not math.isfinite(float(v)) for v in values):
+def _agrees(a: float, ea: float, b: float, eb: float, confidence: float = 0.95
+            ) -> bool | None:
+    """Agreement within combined standard errors (both from the analysis), by the one rule
+    of :func:`bagnold.analysis.statistics.estimates_agree`."""
+    from bagnold.analysis.statistics import Estimate, estimates_agree
+
+    if any(v is None for v in (a, ea, b, eb)):
         return None
-    return bool(abs(a - b) <= sigmas * math.hypot(ea, eb))
+    return estimates_agree(Estimate(float(a), float(ea)), Estimate(float(b), float(eb)),
+                           confidence)
 
 
 def _figure(scene: str, runs: list[tuple[str, pd.DataFrame, dict[str, Any]]]) -> bytes:
@@ -150,9 +154,9 @@ def render_report(study_dir: str | Path) -> tuple[Path, Path]:
         html_parts.append("".join(rows_html) + "</table>")
     md += ["Verdicts: Eq 10 (σ_zz = ρ g cos θ (z_top − z)) and Eq 11 (−σ_xz = σ_zz tan θ) are "
            "tested slice by slice within the analysis's own 95 % intervals; two engines agree "
-           "on φ when they differ by less than two combined standard errors, compared only when "
-           "both runs are steady. A run that is not steady is flagged, never averaged "
-           "silently.", ""]
+           "on φ when their difference lies inside its 95 % interval (combined standard "
+           "errors), compared only when both runs are steady. A run that is not steady is "
+           "flagged, never averaged silently.", ""]
     md_path = study_dir / "report.md"
     md_path.write_text("\n".join(md))
     style = ("<style>body{font-family:sans-serif;max-width:1150px;margin:2em auto;color:#222}"

@@ -325,12 +325,11 @@ def _offset_needed(steady: pd.DataFrame) -> dict[str, Any]:
 
 def agreement(a: float, ea: float, b: float, eb: float, confidence: float = 0.99
               ) -> bool | None:
-    """Whether two estimates agree within combined errors (two-sided normal test)."""
-    from bagnold.analysis.statistics import critical_value
+    """Whether two estimates agree within combined errors
+    (:func:`bagnold.analysis.statistics.estimates_agree`, errors taken as exact)."""
+    from bagnold.analysis.statistics import Estimate, estimates_agree
 
-    if not all(math.isfinite(x) for x in (a, ea, b, eb)):
-        return None
-    return bool(abs(a - b) <= critical_value(confidence) * math.hypot(ea, eb))
+    return estimates_agree(Estimate(a, ea), Estimate(b, eb), confidence)
 
 
 def claims(table: pd.DataFrame, fits: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:

@@ -27,6 +27,7 @@ import pytest
 from scipy import stats
 
 from bagnold.adapters import get_adapter
+from bagnold.analysis.statistics import Estimate, estimates_agree
 from bagnold.rundir import read_series, read_snapshots
 from bagnold.scene import Scene
 
@@ -60,12 +61,12 @@ def mean_and_error(series: np.ndarray) -> tuple[float, float, float]:
 
 def agree(a: tuple[float, float, float], b: tuple[float, float, float]) -> tuple[bool, float]:
     """Whether two estimates agree within the CONFIDENCE interval of their difference
-    (Welch: dof from the Welch-Satterthwaite formula)."""
+    (bagnold's one rule: Welch, dof from the Welch-Satterthwaite formula); and that limit."""
     va, vb = a[1] ** 2, b[1] ** 2
-    sigma = math.sqrt(va + vb)
     dof = (va + vb) ** 2 / (va**2 / a[2] + vb**2 / b[2]) if va + vb > 0 else math.inf
-    limit = stats.t.ppf(0.5 + CONFIDENCE / 2, dof) * sigma
-    return abs(a[0] - b[0]) <= limit, limit
+    limit = stats.t.ppf(0.5 + CONFIDENCE / 2, dof) * math.sqrt(va + vb)
+    verdict = estimates_agree(Estimate(*a), Estimate(*b), CONFIDENCE)
+    return bool(verdict), limit
 
 
 def test_agree_can_fail():

@@ -175,3 +175,14 @@ def test_estimate_interval_uses_student_t() -> None:
 def test_bad_input_names_the_parameter(call, name: str) -> None:
     with pytest.raises(ValueError, match=name):
         call()
+
+
+def test_estimates_agree_is_welch_and_can_fail() -> None:
+    from bagnold.analysis.statistics import Estimate, estimates_agree
+
+    assert estimates_agree(Estimate(1.0, 0.01), Estimate(1.02, 0.01)) is True
+    assert estimates_agree(Estimate(1.0, 0.01), Estimate(1.05, 0.01)) is False  # 3.5 sigma
+    # few degrees of freedom widen the interval (Student's t): 3.0 sigma agrees with dof 3
+    assert estimates_agree(Estimate(1.0, 0.01, 3), Estimate(1.0424, 0.01, 3)) is True
+    assert estimates_agree(Estimate(1.0, 0.01), Estimate(1.0424, 0.01)) is False
+    assert estimates_agree(Estimate(1.0, float("nan")), Estimate(1.0, 0.1)) is None
