@@ -99,6 +99,10 @@ def run_study(name: str = "chute", preset: str = "smoke", out_dir: str | Path = 
             row.update(_row_from(result))
         rows.append(row)
     table = pd.DataFrame(rows)
+    if "initial_state_hash" in table:
+        # every engine of a scene must have started from the same configuration: checked
+        table["same_initial_state"] = table.groupby("scene")["initial_state_hash"].transform(
+            lambda h: h.dropna().nunique() <= 1)
     table.to_csv(study_dir / "table.csv", index=False)
     (study_dir / "study.json").write_text(json.dumps({
         "study": name, "preset": preset, "engines": chosen,
@@ -152,4 +156,5 @@ def _row_from(result: JobResult) -> dict[str, Any]:
         "eq10_holds": r.get("eq10_holds"),
         "eq11_holds": r.get("eq11_holds"),
         "z_top": r.get("z_top"),
+        "initial_state_hash": r.get("initial_state_hash"),
     }

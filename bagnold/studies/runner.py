@@ -250,6 +250,7 @@ def execute_job(job: Job, key: str, dependency: JobResult | None) -> JobResult:
         "run_wall_seconds": summary_dict.get("wall_seconds"),
         "particle_steps_per_second": summary_dict.get("particle_steps_per_second"),
         "deviations": len(summary_dict.get("deviations") or []),
+        "initial_state_hash": summary_dict.get("initial_state_hash"),
         "mean_vx": _mean_vx(analysis),
         "surface_vx": _surface_vx(analysis),
         "steady_reason": reason,

@@ -28,6 +28,7 @@ def test_smoke_study_and_report(tmp_path: Path) -> None:
     table = pd.read_csv(study / "table.csv")
     assert list(table["engine"]) == ["reference", "reference"]
     assert set(table["status"]) == {"ok"}
+    assert table["same_initial_state"].all() and table["initial_state_hash"].notna().all()
     for run_dir in table["run_dir"]:
         assert (Path(run_dir) / "profiles.csv").exists()
         assert (Path(run_dir) / "bulk.json").exists()
