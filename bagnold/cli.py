@@ -129,6 +129,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="run the jobs on a Dask cluster (scheduler address, or 'local' "
                        "for a LocalCluster of --workers processes)")
     study.set_defaults(func=_cmd_study)
+    from bagnold.interop.commands import register as register_interop  # import, export
+    register_interop(sub)
     return parser
 
 

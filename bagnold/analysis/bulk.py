@@ -476,6 +476,11 @@ class RunAnalysis:
     warnings: tuple[str, ...]
     profiles_path: Path | None = None
     bulk_path: Path | None = None
+    # Which parts the stress fields hold: {"kinetic": bool, "contact": bool, "reason": str}.
+    # Snapshots without any contact (e.g. dumps imported without a local dump) give a
+    # kinetic-only stress; bulk.json says so rather than reporting it as the full stress.
+    stress_contributions: Mapping[str, Any] = field(
+        default_factory=lambda: {"kinetic": True, "contact": True, "reason": ""})
 
     def to_dict(self) -> dict[str, Any]:
         p = self.profiles
@@ -497,6 +502,7 @@ class RunAnalysis:
             },
             "coarse_graining": dict(p.options),
             "bulk": self.bulk.to_dict(),
+            "stress_contributions": dict(self.stress_contributions),
             "warnings": list(self.warnings),
         }
 
@@ -548,6 +554,26 @@ def _steady_state_of(run_dir: Path, snapshots: Sequence[rundir.Snapshot],
                        "cannot test for a plateau: " + "; ".join(reasons), confidence)
 
 
+def _stress_contributions(run_dir: Path, window: Sequence[rundir.Snapshot]
+                          ) -> dict[str, Any]:
+    """Whether the window's snapshots carry contacts; if none does, why (summary.json's
+    ``contact_data`` when the run directory states it)."""
+    if any(s.contact_count > 0 for s in window):
+        return {"kinetic": True, "contact": True, "reason": ""}
+    reason = "no snapshot in the analysed window holds a contact"
+    summary_path = run_dir / "summary.json"
+    if summary_path.exists():
+        try:
+            stated = json.loads(summary_path.read_text()).get("contact_data")
+        except (json.JSONDecodeError, AttributeError):
+            stated = None
+        if stated:
+            reason += f" (summary.json contact_data: {stated})"
+    reason += ("; the contact part of the stress, dominant in a dense flow, is missing, so the "
+               "stresses, stress ratios and the Eq 10 / Eq 11 checks are not the full stress's")
+    return {"kinetic": True, "contact": False, "reason": reason}
+
+
 def analyze_run_dir(
     run_dir: str | Path,
     *,
@@ -593,6 +619,9 @@ def analyze_run_dir(
                         "analysed the last half of the snapshots")
     if len(window) < 2:
         warnings.append(f"only {len(window)} snapshot(s) in the window: no error bars")
+    stress_contributions = _stress_contributions(run_dir, window)
+    if not stress_contributions["contact"]:
+        warnings.append(f"stress is kinetic only: {stress_contributions['reason']}")
     z_min, z_max = height_range(window)
     if kernel == "slab":
         chosen: SlabKernel | GaussianKernel = SlabKernel.uniform(z_min, z_max, bin_width)
@@ -606,7 +635,8 @@ def analyze_run_dir(
                             min_surface_depth=min_surface_depth)
     warnings.extend(bulk.warnings)
     result = RunAnalysis(run_dir, steady, profiles, bulk,
-                         (profiles.time_first, profiles.time_last), tuple(warnings))
+                         (profiles.time_first, profiles.time_last), tuple(warnings),
+                         stress_contributions=stress_contributions)
     if write:
         profiles_path = profiles.to_csv(run_dir / PROFILES_FILE)
         bulk_path = run_dir / BULK_FILE
