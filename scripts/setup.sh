@@ -9,6 +9,7 @@ if [ "${BAGNOLD_SKIP_ENGINES:-0}" != "1" ]; then
   command -v lmp >/dev/null 2>&1 || missing+=(lammps)
   command -v liggghts >/dev/null 2>&1 || missing+=(liggghts)
   command -v yade >/dev/null 2>&1 || missing+=(yade)
+  command -v chromium >/dev/null 2>&1 || missing+=(chromium)  # the report's browser test
   if [ ${#missing[@]} -gt 0 ]; then
     SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
     echo "setup: installing engines: ${missing[*]}"
@@ -27,5 +28,5 @@ fi
 
 PYTHON=${PYTHON:-python3}
 "$PYTHON" -m pip install -q --upgrade pip >/dev/null 2>&1 || true
-"$PYTHON" -m pip install -q -e ".[test]"
+"$PYTHON" -m pip install -q -e ".[test,docs]"
 "$PYTHON" -c "import bagnold.reference_engine._core as c; print('setup: reference engine built, OpenMP:', c.openmp)"

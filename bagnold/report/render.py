@@ -20,6 +20,49 @@ import pandas as pd  # noqa: E402
 ENGINE_COLOURS = {"reference": "#222222", "lammps": "#1f77b4", "liggghts": "#2ca02c",
                   "yade": "#d62728"}
 
+# Click a column header to sort a table.sortable by it (again: reverse). Cells sort by their
+# leading number when they have one ("0.56 ± 0.01" -> 0.56), else as text; "—" sorts last.
+# Inline and dependency-free: the page stays self-contained and works offline.
+SORTABLE_TABLE_SCRIPT = """<script>
+document.querySelectorAll("table.sortable").forEach(function (table) {
+  table.querySelectorAll("thead th").forEach(function (th, column) {
+    th.style.cursor = "pointer";
+    th.title = "click to sort";
+    th.addEventListener("click", function () {
+      var ascending = th.getAttribute("aria-sort") !== "ascending";
+      table.querySelectorAll("thead th").forEach(function (other) {
+        other.removeAttribute("aria-sort");
+      });
+      th.setAttribute("aria-sort", ascending ? "ascending" : "descending");
+      var body = table.tBodies[0];
+      var rows = Array.prototype.slice.call(body.rows);
+      function key(row) {
+        var text = row.cells[column] ? row.cells[column].textContent.trim() : "";
+        var number = parseFloat(text.replace("\u2212", "-"));
+        return {empty: text === "" || text === "\u2014", number: number, text: text};
+      }
+      rows.sort(function (a, b) {
+        var x = key(a), y = key(b);
+        if (x.empty !== y.empty) { return x.empty ? 1 : -1; }
+        var order;
+        if (!isNaN(x.number) && !isNaN(y.number)) { order = x.number - y.number; }
+        else { order = x.text.localeCompare(y.text); }
+        return ascending ? order : -order;
+      });
+      rows.forEach(function (row) { body.appendChild(row); });
+    });
+  });
+});
+</script>"""
+
+
+def _sortable_table(header: list[str], rows: list[list[Any]]) -> str:
+    """An HTML table that :data:`SORTABLE_TABLE_SCRIPT` sorts by any column."""
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in row) + "</tr>"
+                   for row in rows)
+    return f'<table class="sortable"><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>'
+
 
 def _fmt(value: Any, err: Any = None, digits: int = 3) -> str:
     if value is None or (isinstance(value, float) and not math.isfinite(value)):
@@ -61,7 +104,8 @@ def _figure(scene: str, runs: list[tuple[str, pd.DataFrame, dict[str, Any]]]) ->
         region = (bulk.get("bulk") or {}).get("region") or {}
         if engine == "reference" and region.get("found"):
             for ax in axes:
-                ax.axhspan(region["z_low"], region["z_high"], color="0.92", zorder=0)
+                ax.axhspan(region["z_low"], region["z_high"], color="0.92", zorder=0,
+                           label="bulk region" if ax is axes[0] else None)
         surface = (bulk.get("bulk") or {}).get("effective_surface") or {}
         if engine == "reference" and surface.get("z_top"):
             z_top = surface["z_top"]["value"]
@@ -70,10 +114,12 @@ def _figure(scene: str, runs: list[tuple[str, pd.DataFrame, dict[str, Any]]]) ->
             zz = np.linspace(prof["z"].min(), z_top, 50)
             axes[2].plot(rho_m * math.cos(tilt) * (z_top - zz), zz, "k--", lw=0.8,
                          label="Eq 10")
-    axes[0].set_xlabel("packing fraction φ")
     axes[0].set_ylabel("height z / d")
     axes[1].set_xlabel("velocity v_x / √(gd)")
-    axes[2].set_xlabel("σ_zz (compressive)")
+    dimension = next((bulk.get("dimension") for _, _, bulk in runs if bulk.get("dimension")), 3)
+    axes[2].set_xlabel("σ_zz (compressive) / (mg/d²)" if dimension == 3 else
+                       "σ_zz (compressive) / (mg/d)")
+    axes[0].set_xlabel("packing fraction φ (dimensionless)")
     for ax in (axes[0], axes[2]):
         if ax.get_legend_handles_labels()[1]:
             ax.legend(frameon=False, fontsize=8)
@@ -113,14 +159,20 @@ def render_report(study_dir: str | Path) -> tuple[Path, Path]:
             md += [f"![{scene}]({scene}.png)", ""]
             html_parts.append(f'<img alt="{html.escape(str(scene))}" src="data:image/png;base64,'
                               f'{base64.b64encode(png).decode()}">')
+        kinetic_only = [engine for engine, _, bulk in runs
+                        if (bulk.get("stress_contributions") or {}).get("contact") is False]
+        if kinetic_only:  # bulk.json says the runs had no contact data (e.g. imported dumps)
+            note = (f"Stress of {', '.join(kinetic_only)} is kinetic only (no contact data): "
+                    "its σ and Eq 10 / Eq 11 verdicts do not describe the full stress.")
+            md += [f"**{note}**", ""]
+            html_parts.append(f"<p><strong>{html.escape(note)}</strong></p>")
         ref = group[group["engine"] == "reference"]
         ref_row = ref.iloc[0] if len(ref) else None
         header = ["engine", "status", "steady", "bulk φ", "−σxz/σzz (tan θ)",
                   "(σxx−σzz)/σzz", "Eq 10", "Eq 11", "φ vs reference", "M particle-steps/s",
                   "deviations"]
         rows_md = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-        rows_html = ["<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in header)
-                     + "</tr>"]
+        rows_html: list[list[Any]] = []
         for _, row in group.iterrows():
             if row.get("status") in ("failed", "unsupported"):
                 cells = [row["engine"], f"{row['status']}: " + str(row.get("error", ""))[:160]]
@@ -148,10 +200,9 @@ def render_report(study_dir: str | Path) -> tuple[Path, Path]:
                     "—" if pd.isna(row.get("deviations")) else str(int(row["deviations"])),
                 ]
             rows_md.append("| " + " | ".join(str(c) for c in cells) + " |")
-            rows_html.append("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in cells)
-                             + "</tr>")
+            rows_html.append(cells)
         md += rows_md + [""]
-        html_parts.append("".join(rows_html) + "</table>")
+        html_parts.append(_sortable_table(header, rows_html))
     md += ["Verdicts: Eq 10 (σ_zz = ρ g cos θ (z_top − z)) and Eq 11 (−σ_xz = σ_zz tan θ) are "
            "tested slice by slice within the analysis's own 95 % intervals; two engines agree "
            "on φ when their difference lies inside its 95 % interval (combined standard "
@@ -165,5 +216,5 @@ def render_report(study_dir: str | Path) -> tuple[Path, Path]:
     html_path = study_dir / "report.html"
     html_path.write_text("<!doctype html><html><head><meta charset='utf-8'><title>bagnold "
                          f"report</title>{style}</head><body>" + "\n".join(html_parts)
-                         + f"<p>{html.escape(md[-2])}</p></body></html>\n")
+                         + f"<p>{html.escape(md[-2])}</p>{SORTABLE_TABLE_SCRIPT}</body></html>\n")
     return md_path, html_path
