@@ -6,4 +6,4 @@ bash scripts/setup.sh
 python3 -m ruff check bagnold tests benchmarks
 [ "${BAGNOLD_SKIP_ENGINES:-0}" = 1 ] || export BAGNOLD_REQUIRE_BROWSER=1  # chromium came with the engines
 python3 -m pytest -q -ra "$@"
-python3 -m mkdocs build --strict --quiet --site-dir build/site  # API docs: warnings are errors
+python3 -m mkdocs build --strict --site-dir build/site  # API docs: warnings are errors

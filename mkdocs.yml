@@ -1,0 +1,42 @@
+site_name: bagnold
+site_description: Verification and analysis of dense granular chute flows across DEM engines
+docs_dir: docs
+site_dir: build/site
+strict: true
+theme: readthedocs
+nav:
+  - Quickstart: index.md
+  - Command line: cli.md
+  - Scene reference: scene.md
+  - Run directory: run-directory.md
+  - Import and export: interop.md
+  - Adapters: adapters.md
+  - Reference engine: reference_engine.md
+  - API:
+      - Scene: api/scene.md
+      - Run directory: api/rundir.md
+      - Analysis: api/analysis.md
+      - Interop: api/interop.md
+plugins:
+  - search
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [.]
+          options:
+            docstring_style: sphinx
+            show_source: false
+            show_root_heading: true
+            members_order: source
+            filters: ["!^_"]
+            heading_level: 2
+markdown_extensions:
+  - tables
+  - toc:
+      permalink: true
+validation:
+  links:
+    not_found: warn
+    absolute_links: warn
+    unrecognized_links: warn
