@@ -300,3 +300,25 @@ def test_cli_import_and_bad_input_without_traceback(tmp_path: Path) -> None:
     assert "needs tilt_deg (--tilt)" in bad.stderr
     missing = bagnold("import", "nope.dump", "--fixed-types", "2", "--out", "run3")
     assert missing.returncode == 2 and "'nope.dump' does not exist" in missing.stderr
+
+
+def test_report_accepts_an_imported_run_and_says_kinetic_only(tmp_path: Path) -> None:
+    import pandas as pd
+
+    from bagnold.report import render_report
+
+    frames = "".join(dump_text(100 * s, pile(s, n_mobile=60), STANDARD) for s in range(12))
+    run = tmp_path / "study" / "imported"
+    import_dumps([write(tmp_path / "a.dump", frames)], run, SETTINGS)
+    analysis = analyze_run_dir(run)
+    study = tmp_path / "study"
+    row = {"scene": "imported", "engine": "lammps", "run_dir": str(run), "status": "ok",
+           **analysis.to_row()}
+    pd.DataFrame([row]).to_csv(study / "table.csv", index=False)
+    (study / "study.json").write_text(json.dumps({
+        "study": "imported", "preset": "none", "engines": ["lammps"], "date": "today",
+        "command": "bagnold import"}))
+    md, page = render_report(study)
+    assert "Stress of lammps is kinetic only" in md.read_text()
+    assert "Stress of lammps is kinetic only" in page.read_text()
+    assert page.read_text().count("data:image/png;base64,") == 1
