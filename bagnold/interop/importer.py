@@ -38,6 +38,7 @@ only; the summary says so and ``bagnold analyze`` repeats it in bulk.json.
 from __future__ import annotations
 
 import shutil
+import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,8 +57,10 @@ from bagnold.adapters.base import (
 from bagnold.adapters.lammps import from_engine_axes, read_dump_blocks
 from bagnold.provenance import provenance
 from bagnold.rundir import (
+    RunSummary,
     SeriesWriter,
     list_snapshots,
+    state_hash,
     write_final_state,
     write_snapshot,
     write_summary,
@@ -524,6 +527,7 @@ def import_dumps(dumps: Sequence[str | Path], out_dir: str | Path, settings: Imp
                               "in (0, 1)")
     if not dumps:
         raise DumpImportError("no dump files given")
+    wall0 = time.perf_counter()
     report = _Report()
     frames = _all_frames([Path(p) for p in dumps], report)
     first = next(frames)
@@ -613,9 +617,29 @@ def import_dumps(dumps: Sequence[str | Path], out_dir: str | Path, settings: Imp
     (out / "scene.toml").write_text(scene.to_toml())
     contact_data = ("local dump: contact stress included" if contact_dumps else
                     "absent: no per-contact data, the stress of the analysis is kinetic only")
+    initial = read_state_columns(out / INITIAL_STATE)
+    common = RunSummary(
+        engine=settings.writer, engine_version=None,
+        engine_variant=f"imported {settings.writer} dump ({plane})", scene=scene.name,
+        dimension=dimension, particles=table.count,
+        mobile_particles=int((~table.fixed).sum()), steps=int(final.step),
+        steps_this_invocation=int(final.step - first.step), dt=scene.run.dt,
+        time=float(final.step * scene.run.dt), integrator="unknown (imported)",
+        wall_seconds=time.perf_counter() - wall0, stepping_seconds=0.0,
+        particle_steps_per_second=None,
+        kinetic_energy=last_row.get("kinetic_energy") if last_row else None,
+        rotational_energy=last_row.get("rotational_energy") if last_row else None,
+        max_overlap=last_row.get("max_overlap") if last_row else None,
+        contacts=int(last_row["contacts"]) if last_row else None,
+        deviations=[], threads=1, completed=True, failure=None,
+        provenance=provenance(1, scene.seed, scene.hash()),
+        initial_state_hash=state_hash(*initial),
+        invocations=[{"first_step": int(first.step), "last_step": int(final.step),
+                      "start": "import"}],
+    )
+    # RunSummary's keys, plus what only an import can say
     summary: dict[str, Any] = {
-        "engine": settings.writer,
-        "engine_version": None,
+        **common.to_dict(),
         "source": "import",
         "imported_from": report.files,
         "contact_files": report.contact_files,
@@ -624,33 +648,28 @@ def import_dumps(dumps: Sequence[str | Path], out_dir: str | Path, settings: Imp
         "spins_from": spins_from,
         "units": units,
         "dump_plane": plane,
-        "scene": scene.name,
-        "dimension": dimension,
-        "particles": table.count,
-        "mobile_particles": int((~table.fixed).sum()),
         "fixed_types": list(settings.fixed_types),
-        "steps": int(final.step),
         "first_step": int(first.step),
-        "dt": scene.run.dt,
-        "time": float(final.step * scene.run.dt),
         "snapshots": written,
         "frames": len(steps),
         "duplicate_frames_skipped": report.duplicate_frames,
         "duplicate_contacts_dropped": report.duplicate_contacts,
         "contact_steps_without_atom_frame": report.unmatched_contact_steps,
         "notes": report.notes,
-        "wall_seconds": None,
-        "particle_steps_per_second": None,
-        "kinetic_energy": last_row.get("kinetic_energy") if last_row else None,
-        "rotational_energy": last_row.get("rotational_energy") if last_row else None,
-        "max_overlap": last_row.get("max_overlap") if last_row else None,
-        "contacts": last_row.get("contacts") if last_row else None,
-        "deviations": [],
-        "completed": True,
-        "provenance": provenance(1, scene.seed, scene.hash()),
     }
     write_summary(out, summary)
     return summary
+
+
+def read_state_columns(path: Path) -> tuple[np.ndarray, ...]:
+    """(ids, positions, velocities, spins, diameters, fixed) of a state file, for
+    :func:`bagnold.rundir.state_hash`."""
+    from bagnold.rundir import read_state_csv
+
+    c = read_state_csv(path)
+    return (c["id"], np.column_stack([c["x"], c["y"], c["z"]]),
+            np.column_stack([c["vx"], c["vy"], c["vz"]]),
+            np.column_stack([c["wx"], c["wy"], c["wz"]]), c["diameter"], c["fixed"])
 
 
 def _chain(first: _Frame, rest: Iterator[_Frame]) -> Iterator[_Frame]:

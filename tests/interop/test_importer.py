@@ -316,7 +316,7 @@ def test_report_accepts_an_imported_run_and_says_kinetic_only(tmp_path: Path) ->
            **analysis.to_row()}
     pd.DataFrame([row]).to_csv(study / "table.csv", index=False)
     (study / "study.json").write_text(json.dumps({
-        "study": "imported", "preset": "none", "engines": ["lammps"], "date": "today",
+        "study": "chute", "preset": "none", "engines": ["lammps"], "date": "today",
         "command": "bagnold import"}))
     md, page = render_report(study)
     assert "Stress of lammps is kinetic only" in md.read_text()
