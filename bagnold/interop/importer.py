@@ -77,7 +77,10 @@ WRITERS = ("lammps", "liggghts")
 INITIAL_STATE = "initial_state.csv"
 # Table I contact times: the default tau_n of each law when no scene file gives one.
 DEFAULT_TAU_N = {"linear": 8.375e-5, "hertz": 1.25e-4}
-MASS_RELATIVE_TOLERANCE = 1e-6  # dumps print masses with at least 6 significant digits
+# Dumps print at least 6 significant digits (the engines' default %g): radius and mass are each
+# rounded to 5e-6 relative, d^3 to 1.5e-5. Wrong densities (1 instead of 6/pi: -48 %) or d^2
+# against d^3 (5 % at d = 0.95) are far outside.
+MASS_RELATIVE_TOLERANCE = 1e-4
 
 
 class DumpImportError(ValueError):
