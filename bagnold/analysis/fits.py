@@ -458,10 +458,12 @@ def fit_bagnold_stress(
     names: tuple[str, ...] = ("coefficient", "offset") if offset else ("coefficient",)
     if offset:
         slope, intercept = np.polyfit(tau, y, 1)
-        start: tuple[float, ...] = (1.0 / slope, -intercept / slope)
     else:
-        slope = float(np.sum(tau * y) / np.sum(tau * tau))
-        start = (1.0 / slope,)
+        slope, intercept = float(np.sum(tau * y) / np.sum(tau * tau)), 0.0
+    if slope == 0:
+        raise ValueError("shear_rate^2 does not grow with shear_stress (least-squares slope 0): "
+                         "nothing to fit Bagnold scaling to")
+    start: tuple[float, ...] = (1.0 / slope, -intercept / slope) if offset else (1.0 / slope,)
 
     def model(t: np.ndarray, coefficient: float, tau_0: float = 0.0) -> np.ndarray:
         return bagnold_shear_rate_squared(t, coefficient, tau_0)

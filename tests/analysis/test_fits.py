@@ -270,3 +270,9 @@ def test_balance_check_holds_for_consistent_data_and_fails_for_a_bias() -> None:
 def test_bad_input_names_the_parameter(call, name: str) -> None:
     with pytest.raises(ValueError, match=name):
         call()
+
+
+def test_bagnold_fit_without_correlation_is_refused_not_crashed() -> None:
+    # the shear rate is non-zero only where the stress is zero: slope 0 (was ZeroDivisionError)
+    with pytest.raises(ValueError, match="slope 0"):
+        fit_bagnold_stress([0.0, 0.0, 1.0], [1.0, 1.0, 0.0], offset=False)
