@@ -10,6 +10,7 @@ nav:
   - Scene reference: scene.md
   - Run directory: run-directory.md
   - Import and export: interop.md
+  - Studies: studies.md
   - Adapters: adapters.md
   - Reference engine: reference_engine.md
   - API:
