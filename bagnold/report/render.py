@@ -17,59 +17,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-ENGINE_COLOURS = {"reference": "#222222", "lammps": "#1f77b4", "liggghts": "#2ca02c",
-                  "yade": "#d62728"}
-
-# Click a column header to sort a table.sortable by it (again: reverse). Cells sort by their
-# leading number when they have one ("0.56 ± 0.01" -> 0.56), else as text; "—" sorts last.
-# Inline and dependency-free: the page stays self-contained and works offline.
-SORTABLE_TABLE_SCRIPT = """<script>
-document.querySelectorAll("table.sortable").forEach(function (table) {
-  table.querySelectorAll("thead th").forEach(function (th, column) {
-    th.style.cursor = "pointer";
-    th.title = "click to sort";
-    th.addEventListener("click", function () {
-      var ascending = th.getAttribute("aria-sort") !== "ascending";
-      table.querySelectorAll("thead th").forEach(function (other) {
-        other.removeAttribute("aria-sort");
-      });
-      th.setAttribute("aria-sort", ascending ? "ascending" : "descending");
-      var body = table.tBodies[0];
-      var rows = Array.prototype.slice.call(body.rows);
-      function key(row) {
-        var text = row.cells[column] ? row.cells[column].textContent.trim() : "";
-        var number = parseFloat(text.replace("\u2212", "-"));
-        return {empty: text === "" || text === "\u2014", number: number, text: text};
-      }
-      rows.sort(function (a, b) {
-        var x = key(a), y = key(b);
-        if (x.empty !== y.empty) { return x.empty ? 1 : -1; }
-        var order;
-        if (!isNaN(x.number) && !isNaN(y.number)) { order = x.number - y.number; }
-        else { order = x.text.localeCompare(y.text); }
-        return ascending ? order : -order;
-      });
-      rows.forEach(function (row) { body.appendChild(row); });
-    });
-  });
-});
-</script>"""
-
-
-def _sortable_table(header: list[str], rows: list[list[Any]]) -> str:
-    """An HTML table that :data:`SORTABLE_TABLE_SCRIPT` sorts by any column."""
-    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
-    body = "".join("<tr>" + "".join(f"<td>{html.escape(str(c))}</td>" for c in row) + "</tr>"
-                   for row in rows)
-    return f'<table class="sortable"><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>'
-
-
-def _fmt(value: Any, err: Any = None, digits: int = 3) -> str:
-    if value is None or (isinstance(value, float) and not math.isfinite(value)):
-        return "—"
-    if err is None or (isinstance(err, float) and not math.isfinite(err)):
-        return f"{value:.{digits}g}"
-    return f"{value:.{digits}g} ± {err:.2g}"
+from bagnold.report.common import (  # noqa: E402
+    ENGINE_COLOURS,
+    SORTABLE_TABLE_SCRIPT,
+)
+from bagnold.report.common import fmt as _fmt
+from bagnold.report.common import sortable_table as _sortable_table
 
 
 def _verdict(ok: Any) -> str:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import base64
 import html
-import io
 import json
 import math
 from pathlib import Path
@@ -23,19 +22,21 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-ENGINE_COLOURS = {"reference": "#222222", "lammps": "#1f77b4", "liggghts": "#2ca02c",
-                  "yade": "#d62728"}
+from bagnold.report.common import (  # noqa: E402
+    ENGINE_COLOURS,
+    SORTABLE_TABLE_SCRIPT,
+    fmt,  # noqa: E402
+    png_bytes,
+    sortable_table,
+)
+
 REGIME_MARKERS = {"steady": "o", "transient": "^", "accelerating": ">", "stopped": "s"}
 VERDICT_STYLE = {"reproduced": "#1a7f37", "not reproduced": "#b42318",
                  "inconclusive": "#9a6700"}
 
 
-def _png(fig: Any) -> bytes:
-    buffer = io.BytesIO()
-    fig.tight_layout()
-    fig.savefig(buffer, format="png", dpi=110)
-    plt.close(fig)
-    return buffer.getvalue()
+def _fmt(value: Any, err: Any = None, digits: int = 4) -> str:
+    return fmt(value, err, digits)  # bulk phi needs four digits
 
 
 def _fig2(table: pd.DataFrame, fits: dict[str, Any], system: str, paper: dict[str, Any]
@@ -76,7 +77,7 @@ def _fig2(table: pd.DataFrame, fits: dict[str, Any], system: str, paper: dict[st
     ax_nsa.set_xlabel("tilt θ (degrees)")
     ax_phi.legend(fontsize=7, frameon=False)
     ax_phi.set_title(f"Fig 2 — {system}", fontsize=10)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def _fig3(table: pd.DataFrame, system: str, paper: dict[str, Any]) -> bytes | None:
@@ -119,7 +120,7 @@ def _fig3(table: pd.DataFrame, system: str, paper: dict[str, Any]) -> bytes | No
     ax.set_ylabel("(∂v_x/∂z)² (g/d)")
     ax.set_title(f"Fig 3 — {system}: Bagnold scaling in the bulk", fontsize=10)
     ax.legend(fontsize=6.5, frameon=False, ncol=2)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def _fig_hysteresis(table: pd.DataFrame, system: str) -> bytes | None:
@@ -139,29 +140,13 @@ def _fig_hysteresis(table: pd.DataFrame, system: str) -> bytes | None:
     ax.set_ylabel("mean v_x (√(gd))")
     ax.set_title(f"{system}: hysteresis (down, then up from the stopped pile)", fontsize=10)
     ax.legend(fontsize=7, frameon=False)
-    return _png(fig)
-
-
-def _fmt(value: Any, err: Any = None, digits: int = 4) -> str:
-    def finite(x: Any) -> bool:
-        return x is not None and not (isinstance(x, float) and not math.isfinite(x))
-
-    if not finite(value):
-        return "—"
-    if not finite(err):
-        return f"{value:.{digits}g}"
-    return f"{value:.{digits}g} ± {err:.2g}"
+    return png_bytes(fig)
 
 
 def _table(header: list[str], rows: list[list[str]]) -> tuple[list[str], str]:
     md = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     md += ["| " + " | ".join(r) + " |" for r in rows]
-    page = ("<table class='sortable'><thead><tr>" + "".join(f"<th>{html.escape(h)}</th>"
-                                                          for h in header)
-            + "</tr></thead><tbody>" + "".join(
-                "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>"
-                for r in rows) + "</tbody></table>")
-    return md, page
+    return md, sortable_table(header, rows)
 
 
 def render_tilt_report(study_dir: str | Path) -> tuple[Path, Path]:
@@ -246,12 +231,12 @@ def render_tilt_report(study_dir: str | Path) -> tuple[Path, Path]:
     md_path.write_text("\n".join(md) + "\n")
     style = ("<style>body{font-family:sans-serif;max-width:1150px;margin:2em auto;color:#222}"
              "table{border-collapse:collapse;font-size:12px;margin:0.5em 0}td,th{border:1px "
-             "solid #ccc;padding:3px 6px}th{background:#f4f4f4;cursor:pointer}"
+             "solid #ccc;padding:3px 6px}th{background:#f4f4f4}"
              "img{max-width:49%;vertical-align:top}.note{color:#666;font-size:12px}</style>")
     page = study_dir / "report.html"
     page.write_text("<!doctype html><html><head><meta charset='utf-8'><title>"
                     f"{html.escape(title)}</title>{style}</head><body>" + "\n".join(parts)
-                    + _SORT_SCRIPT + "</body></html>\n")
+                    + SORTABLE_TABLE_SCRIPT + "</body></html>\n")
     return md_path, page
 
 
@@ -280,20 +265,3 @@ def _fit_summary(fit: dict[str, Any]) -> str:
         pieces.append(f"Bagnold offset {_fmt(o['value'], o['error'], 3)} σ0: "
                       f"{'needed' if offset['needed'] else 'not needed'} at 99 %")
     return "; ".join(pieces) + "."
-
-
-# Click a header to sort its table (numbers by value); no external script, works offline.
-_SORT_SCRIPT = """<script>
-document.querySelectorAll('table.sortable th').forEach(function (th, col) {
-  th.addEventListener('click', function () {
-    var body = th.closest('table').tBodies[0];
-    var rows = Array.from(body.rows), asc = th.dataset.asc !== '1';
-    th.dataset.asc = asc ? '1' : '0';
-    var key = function (r) { var t = r.cells[th.cellIndex].textContent;
-      var n = parseFloat(t); return isNaN(n) ? t : n; };
-    rows.sort(function (a, b) { var x = key(a), y = key(b);
-      return (x > y ? 1 : x < y ? -1 : 0) * (asc ? 1 : -1); });
-    rows.forEach(function (r) { body.appendChild(r); });
-  });
-});
-</script>"""

@@ -209,3 +209,35 @@ def test_figure_labels_have_units() -> None:
     legends = [ax.get_legend() for ax in axes if ax.get_legend() is not None]
     texts = {t.get_text() for legend in legends for t in legend.get_texts()}
     assert {"reference", "bulk region", "Eq 10"} <= texts
+
+
+@pytest.fixture(scope="module")
+def tilt_page(tmp_path_factory) -> Path:
+    """The main job's report (the tilt study), at smoke size on the reference engine."""
+    browser()
+    from bagnold.report import render_report
+    from bagnold.studies import run_study
+
+    study = run_study("tilt", preset="smoke", out_dir=tmp_path_factory.mktemp("tilt"),
+                      engines=[], workers=2)
+    _, page = render_report(study)
+    return page
+
+
+def test_tilt_report_is_offline_quiet_and_its_figures_visible(tilt_page: Path,
+                                                              tmp_path: Path) -> None:
+    assert external_urls(tilt_page.read_text()) == []
+    found = probe(tilt_page, tmp_path / "profile")
+    done = run_browser(tilt_page, tmp_path / "profile2", "--dump-dom",
+                       f"--window-size={WIDTH},1000")
+    assert console_messages(done.stderr) == []
+    images = found["images"]
+    assert len(images) >= 3  # Fig 2 of each system and the 2D hysteresis
+    for image in images:
+        assert image["complete"] and image["natural"] > 0 and image["visible"], image
+        assert image["width"] >= 400 and image["height"] >= 250, image
+    # the first sortable table is the verdicts table: its engine column sorts as text, the
+    # probe's numbers first, "—" last
+    ascending = found["sorted"]["ascending"]
+    assert ascending[:3] == ["9", "10 m", "100"] and ascending[-1] == "\u2014"
+    assert ascending[3:-1] == sorted(ascending[3:-1])
