@@ -14,8 +14,9 @@ Contract: takes the step-resolved scalar series of a run (``series.csv``: ``time
     the pile has come to rest: ``|mean_vx|`` stays below ``rest_velocity`` (in ``sqrt(g d)``)
     over the last ``tail_fraction`` of the run (theta < theta_r, or not yet failed);
 ``accelerating``
-    no plateau, and the mean velocity is still growing at a rate that is not decreasing -- the
-    unstable acceleration of a pile above theta_max (or a run stopped much too early to tell);
+    no plateau, the mean velocity still growing at a rate that is not decreasing, and faster
+    than ever before in the run -- the unstable acceleration of a pile above theta_max (or a
+    run stopped much too early to tell);
 ``transient``
     none of the above: still relaxing towards a plateau (e.g. an approach from rest that has
     not finished), or too short to tell.
@@ -303,12 +304,19 @@ def detect_steady_state(
 
 def _still_accelerating(time: np.ndarray, values: np.ndarray, confidence: float) -> bool:
     """Growth over the last quarter significantly positive and not slower than over the one
-    before (a relaxing approach to a plateau decelerates)."""
+    before (a relaxing approach to a plateau decelerates), and the flow faster than ever
+    before (the last quarter's mean above every earlier quarter's): a pile near theta_r that
+    almost stops and then starts again grows for a while, but is not running away."""
     n = values.size
     quarter = max(3, n // 4)
     if 2 * quarter > n:
         return False
     sign = 1.0 if np.mean(values[n - quarter:]) >= 0 else -1.0
+    last_mean = float(np.mean(sign * values[n - quarter:]))
+    earlier = [float(np.mean(sign * values[k:k + quarter]))
+               for k in range(0, n - quarter - quarter + 1, quarter)]
+    if earlier and last_mean <= max(earlier):
+        return False
     previous, _, _ = _trend(time[n - 2 * quarter:n - quarter], sign * values[n - 2 * quarter:
                                                                                n - quarter])
     last, _, _ = _trend(time[n - quarter:], sign * values[n - quarter:])

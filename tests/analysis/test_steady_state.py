@@ -155,3 +155,19 @@ def test_bad_input_names_the_parameter(kwargs: dict, name: str) -> None:
         detect_steady_state(series, **kwargs)
     with pytest.raises(ValueError, match="at least 8"):
         detect_steady_state(relaxation(5, 1.0, 1.0, np.zeros(5)))
+
+
+def test_pile_that_almost_stops_and_restarts_is_not_accelerating() -> None:
+    """Near theta_r a pile can slow to nearly nothing and start again (seen in the quick tilt
+    sweep at 20.5 degrees): growing at the end, but slower than it ever was, so transient."""
+    rng = np.random.default_rng(26)
+    t = np.arange(700, dtype=float)
+    velocity = np.where(t < 500, 0.9 * (1 - t / 520), 0.9 * (1 - 500 / 520) + 0.0015 * (t - 500))
+    velocity = velocity + 0.01 * rng.standard_normal(t.size)
+    series = pd.DataFrame({"time": t, "mean_vx": velocity, "kinetic_energy": 400 * velocity**2})
+    result = detect_steady_state(series)
+    assert result.regime is FlowRegime.TRANSIENT, result.reason
+    # growth that sets new highs is a runaway
+    runaway = 0.2 + 0.004 * t + 0.01 * rng.standard_normal(t.size)
+    series = pd.DataFrame({"time": t, "mean_vx": runaway, "kinetic_energy": 400 * runaway**2})
+    assert detect_steady_state(series).regime is FlowRegime.ACCELERATING
