@@ -104,13 +104,13 @@ PRESETS: dict[str, dict[str, SystemPreset]] = {
 }
 
 
-def _contact(law: str) -> dict[str, Any]:
-    # Table I: the 2D linear and 3D Hertz rows; Hertz tau_n also for 3D linear comparisons
-    # would change restitution, so a law swap keeps kn, kt/kn, mu and tau_n of Table I.
+def _contact(law: str, dimension: int) -> dict[str, Any]:
+    """Table I: the 2D linear and 3D Hertz rows. The paper's 3D linear runs keep "all other
+    parameters fixed", so a 3D scene with the linear law keeps the 3D row's tau_n."""
     from bagnold.scene.model import Contact
 
     defaults = Contact()
-    tau_n = 1.25e-4 if law == "hertz" else 8.375e-5
+    tau_n = 1.25e-4 if dimension == 3 else 8.375e-5
     return {"law": law, "kn": defaults.kn, "kt_over_kn": 2.0 / 7.0, "tau_n": tau_n, "mu": 0.5}
 
 
@@ -121,7 +121,7 @@ def _scene(system: str, p: SystemPreset, tilt: float, law: str, name: str,
         box["ly"] = p.ly
     data: dict[str, Any] = {
         "name": name, "dimension": p.dimension, "seed": 1, "box": box,
-        "gravity": {"tilt_deg": tilt}, "contact": _contact(law),
+        "gravity": {"tilt_deg": tilt}, "contact": _contact(law, p.dimension),
         "run": {"dt": 1e-4, "steps": p.max_steps, "sample_every": p.sample_every,
                 "series_every": p.series_every},
     }
@@ -287,7 +287,21 @@ def fit_system(table: pd.DataFrame, dimension: int) -> dict[str, Any]:
         return out
     try:
         if dimension == 2:
-            fit = fit_phi_tilt_2d(theta, phi, errors)
+            # theta_r from the bracket when there is one (the free vertex of a parabola
+            # through a few noisy points is poorly determined); the free fit is kept beside
+            if theta_r_bracket is not None:
+                fit = fit_phi_tilt_2d(theta, phi, errors, theta_r_deg=theta_r_bracket.value,
+                                      theta_r_err=theta_r_bracket.error)
+                try:
+                    free = fit_phi_tilt_2d(theta, phi, errors)
+                    out["fit_theta_r_free"] = {
+                        "phi_max": _est(free.phi_max.value, free.phi_max.error),
+                        "c": _est(free.coefficient.value, free.coefficient.error),
+                        "theta_r": _est(free.theta_r_deg.value, free.theta_r_deg.error)}
+                except (ValueError, RuntimeError) as exc:
+                    out["fit_theta_r_free"] = {"reason": str(exc)}
+            else:
+                fit = fit_phi_tilt_2d(theta, phi, errors)
         else:
             if theta_r_bracket is None:
                 out["fit"] = None
@@ -309,18 +323,79 @@ def fit_system(table: pd.DataFrame, dimension: int) -> dict[str, Any]:
     return out
 
 
+# A fit is acceptable when its chi-square p-value is at least this (the errors are the
+# jackknife errors of the profiles, so a worse fit means the form does not describe the data).
+ACCEPTABLE_P = 1e-3
+DELTA_CHI2_99 = 6.635  # chi-square with 1 dof at 99 %: the offset is one extra parameter
+
+
+def _bagnold_fits(run_dir: Path) -> dict[str, Any] | None:
+    try:
+        bulk = json.loads((Path(run_dir) / "bulk.json").read_text())["bulk"]["bagnold"]
+    except (FileNotFoundError, KeyError, TypeError, json.JSONDecodeError):
+        return None
+    return bulk
+
+
 def _offset_needed(steady: pd.DataFrame) -> dict[str, Any]:
-    """Whether the Bagnold fits need the stress offset: the weighted mean offset over the
-    steady angles and its Wald test at 99 % (|offset| > 2.58 sigma)."""
-    data = steady[["bagnold_offset", "bagnold_offset_err"]].dropna()
-    data = data[data["bagnold_offset_err"] > 0]
-    if data.empty:
-        return {"offset": None, "needed": None, "reason": "no Bagnold fit with errors"}
-    w = 1.0 / data["bagnold_offset_err"] ** 2
-    mean = float((w * data["bagnold_offset"]).sum() / w.sum())
-    err = float(1.0 / math.sqrt(w.sum()))
-    return {"offset": _est(mean, err), "needed": bool(abs(mean) > 2.58 * err),
-            "n_angles": len(data)}
+    """Which form of Bagnold scaling the bulk of each steady angle needs (Fig 3):
+    ``tau = A gamma_dot^2`` or ``tau = A gamma_dot^2 + tau_0``, by their chi-square. A form is
+    acceptable when A > 0 and its p-value is at least :data:`ACCEPTABLE_P`; the offset is
+    needed when adding it lowers chi-square by more than :data:`DELTA_CHI2_99` and the
+    offset form is acceptable. Reports the weighted mean offset over the angles that need it.
+    """
+    per_angle = []
+    for _, row in steady.iterrows():
+        fits = _bagnold_fits(Path(row["run_dir"]))
+        if not fits or not fits.get("with_offset") or not fits.get("without_offset"):
+            continue
+        with_fit, without_fit = fits["with_offset"], fits["without_offset"]
+
+        def acceptable(f: dict[str, Any]) -> bool:
+            a = f["coefficient"]["value"]
+            p_value = f["fit"].get("p_value")
+            return bool(a is not None and a > 0 and p_value is not None
+                        and p_value >= ACCEPTABLE_P)
+
+        chi_with, chi_without = with_fit["fit"]["chi2"], without_fit["fit"]["chi2"]
+        offset = (with_fit.get("offset") or {})
+        needed = bool(acceptable(with_fit) and chi_with is not None and chi_without is not None
+                      and chi_without - chi_with > DELTA_CHI2_99
+                      and (offset.get("value") or 0) > 0)
+        per_angle.append({
+            "tilt_deg": float(row["tilt_deg"]),
+            "acceptable_without_offset": acceptable(without_fit),
+            "acceptable_with_offset": acceptable(with_fit), "offset_needed": needed,
+            "offset": offset.get("value"), "offset_err": offset.get("error"),
+            "reduced_chi2_without": (chi_without / without_fit["fit"]["dof"]
+                                     if without_fit["fit"]["dof"] else None),
+            "reduced_chi2_with": (chi_with / with_fit["fit"]["dof"]
+                                  if with_fit["fit"]["dof"] else None),
+        })
+    if not per_angle:
+        return {"offset": None, "needed": None, "reason": "no Bagnold fit in the steady runs",
+                "angles": []}
+    fitting = [a for a in per_angle if a["acceptable_with_offset"]
+               or a["acceptable_without_offset"]]
+    if not fitting:
+        worst = sorted(x for a in per_angle for x in (a["reduced_chi2_without"],
+                                                      a["reduced_chi2_with"]) if x)
+        return {"offset": None, "needed": None, "angles": per_angle,
+                "reason": f"the Bagnold form fits the bulk of none of the {len(per_angle)} "
+                          f"steady angle(s) (chi2/dof {worst[0]:.1f} to {worst[-1]:.1f}, "
+                          "or A < 0)"}
+    needing = [a for a in fitting if a["offset_needed"]]
+    result: dict[str, Any] = {"needed": len(needing) > len(fitting) / 2, "angles": per_angle,
+                              "n_angles": len(fitting), "n_needing_offset": len(needing)}
+    weighted = [(a["offset"], a["offset_err"]) for a in needing
+                if a["offset_err"] and a["offset_err"] > 0]
+    if weighted:
+        w = np.array([1 / e**2 for _, e in weighted])
+        v = np.array([o for o, _ in weighted])
+        result["offset"] = _est(float((w * v).sum() / w.sum()), float(1 / math.sqrt(w.sum())))
+    else:
+        result["offset"] = None
+    return result
 
 
 def agreement(a: float, ea: float, b: float, eb: float, confidence: float = 0.99
@@ -359,7 +434,15 @@ def claims(table: pd.DataFrame, fits: dict[str, dict[str, Any]]) -> list[dict[st
                 f"{n} steady angle(s), need >= 3")
         paper_phi, paper_err = PAPER["phi_max_2d" if dimension == 2 else "phi_max_3d"]
         f = fit.get("fit")
-        if f and f["phi_max"]["value"] is not None and f["phi_max"]["error"] is not None:
+        informative = (f and f["phi_max"]["value"] is not None
+                       and f["phi_max"]["error"] is not None
+                       and f["phi_max"]["error"] <= 5 * paper_err)
+        if f and not informative:
+            add(f"phi_max = {paper_phi:.2f}({round(paper_err * 100)}) ({fit['equation']})",
+                engine, system, "inconclusive",
+                f"the fit does not constrain phi_max (error {f['phi_max']['error']:.2g}, "
+                f"more than 5x the paper's {paper_err})")
+        elif f:
             ok = agreement(f["phi_max"]["value"], f["phi_max"]["error"], paper_phi, paper_err)
             add(f"phi_max = {paper_phi:.2f}({round(paper_err * 100)}) ({fit['equation']})",
                 engine, system, "reproduced" if ok else "not reproduced",
@@ -369,16 +452,21 @@ def claims(table: pd.DataFrame, fits: dict[str, dict[str, Any]]) -> list[dict[st
                 engine, system, "inconclusive", fit.get("fit_reason", "no fit"))
         offset = fit.get("bagnold_offset_test") or {}
         wanted = dimension == 2
+        claim = "Bagnold scaling in the bulk; 2D needs a ~1.5 sigma0 offset, 3D none (Fig 3)"
         if offset.get("needed") is None:
-            add("Bagnold offset: 2D needs ~1.5 sigma0, 3D none (Fig 3)", engine, system,
-                "inconclusive", offset.get("reason", "no steady angle"))
+            add(claim, engine, system, "inconclusive",
+                offset.get("reason", "no steady angle"))
         else:
-            o = offset["offset"]
-            add("Bagnold offset: 2D needs ~1.5 sigma0, 3D none (Fig 3)", engine, system,
-                "reproduced" if offset["needed"] == wanted else "not reproduced",
-                f"mean offset {o['value']:.3g} ± {o['error']:.2g} over "
-                f"{offset['n_angles']} steady angle(s): "
-                f"{'needed' if offset['needed'] else 'not needed'}")
+            o = offset.get("offset")
+            size = (f"; mean offset {o['value']:.3g} ± {o['error']:.2g} sigma0"
+                    if o and o.get("value") is not None else "")
+            verdict = "reproduced" if offset["needed"] == wanted else "not reproduced"
+            if verdict == "reproduced" and wanted and o and o.get("value") is not None \
+                    and not 0.5 * PAPER["offset_2d"] <= o["value"] <= 2 * PAPER["offset_2d"]:
+                verdict = "not reproduced"  # needed, but not of the paper's size
+            add(claim, engine, system, verdict,
+                f"the offset is needed at {offset['n_needing_offset']} of the "
+                f"{offset['n_angles']} steady angles the Bagnold form fits{size}")
         if dimension == 3:
             d = steady[["syy_deficit", "syy_deficit_err"]].dropna()
             if len(d):
@@ -413,7 +501,8 @@ def claims(table: pd.DataFrame, fits: dict[str, dict[str, Any]]) -> list[dict[st
         add("agrees with the reference engine (bulk phi, common steady angles)", engine, system,
             "reproduced" if not bad else "not reproduced",
             f"{len(verdicts) - len(bad)}/{len(verdicts)} angles within combined errors "
-            f"(99 %): {detail}")
+            f"(99 %; each run's time-average error, not the spread between realisations): "
+            f"{detail}")
     # 3D linear against Hertz (the paper: same phi, strain rates differ by ~1.35)
     lin = table[(table["law"] == "linear") & (table["dimension"] == 3)]
     for _, row in lin.iterrows():
@@ -430,8 +519,10 @@ def claims(table: pd.DataFrame, fits: dict[str, dict[str, Any]]) -> list[dict[st
                           / row["bagnold_coefficient_no_offset"]) \
             if h["bagnold_coefficient_no_offset"] > 0 \
             and row["bagnold_coefficient_no_offset"] > 0 else math.nan
+        factor = max(ratio, 1 / ratio) if ratio > 0 else math.nan  # the paper gives no sign
         add("3D linear vs Hertz: same phi, strain rates differ by ~1.35", row["engine"],
-            row["system"], "reproduced" if same_phi and 1.1 < ratio < 1.6 else "not reproduced",
+            row["system"], "reproduced" if same_phi and 1.1 < factor < 1.6
+            else "not reproduced",
             f"at {row['tilt_deg']:g}°: phi {row['phi']:.4f} (linear) vs {h['phi']:.4f} "
             f"(Hertz); strain-rate ratio linear/Hertz at equal stress {ratio:.2f}")
     # 2D hysteresis

@@ -15,26 +15,46 @@ from bagnold.report import render_report
 from bagnold.studies.tilt import PRESETS, analyse_table, fit_system, tilt_jobs
 
 
+def write_bagnold(run_dir: Path, offset: float, rng: np.random.Generator) -> None:
+    """A bulk.json whose Bagnold fits come from synthetic slices obeying
+    tau = A gamma_dot^2 + offset (A = 2) with 2 % noise on gamma_dot, fitted by the
+    analysis's own fit_bagnold_stress, both forms."""
+    from bagnold.analysis import fit_bagnold_stress
+
+    tau = np.linspace(3.0, 20.0, 12)
+    rate = np.sqrt((tau - offset) / 2.0)
+    rate_err = 0.02 * rate
+    rate = rate + rate_err * rng.standard_normal(tau.size)
+    fits = {"with_offset": fit_bagnold_stress(tau, rate, rate_err, offset=True).to_dict(),
+            "without_offset": fit_bagnold_stress(tau, rate, rate_err, offset=False).to_dict()}
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "bulk.json").write_text(json.dumps({"bulk": {"bagnold": fits}}))
+
+
 def synthetic_sweep(dimension: int, phi_max: float, c: float, theta_r: float,
                     tilts: list[float], stopped: list[float], sigma: float,
-                    seed: int = 0, engine: str = "reference") -> pd.DataFrame:
-    """A down-sweep whose steady angles follow Eq 8 (2D) or Eq 9 (3D) plus noise sigma."""
+                    seed: int = 0, engine: str = "reference", root: Path | None = None,
+                    offset: float = 0.0) -> pd.DataFrame:
+    """A down-sweep whose steady angles follow Eq 8 (2D) or Eq 9 (3D) plus noise sigma;
+    with ``root``, each steady angle gets a run directory with Bagnold fits of ``offset``."""
     rng = np.random.default_rng(seed)
     rows = []
     for t in tilts:
         x = (t - theta_r) ** 2 if dimension == 2 else t - theta_r
+        run_dir = "" if root is None else str(root / f"{engine}-{dimension}d-{t}")
+        if root is not None:
+            write_bagnold(Path(run_dir), offset, rng)
         rows.append({"engine": engine, "system": f"{dimension}d", "dimension": dimension,
                      "law": "linear" if dimension == 2 else "hertz", "sweep": "down",
                      "tilt_deg": t, "status": "done", "regime": "steady",
                      "phi": phi_max - c * x + rng.normal(0, sigma), "phi_err": sigma,
-                     "bagnold_offset": (1.5 if dimension == 2 else 0.0) + rng.normal(0, 0.1),
-                     "bagnold_offset_err": 0.1, "syy_deficit": 0.12, "syy_deficit_err": 0.01,
-                     "bagnold_coefficient_no_offset": 1.0})
+                     "syy_deficit": 0.12, "syy_deficit_err": 0.01,
+                     "bagnold_coefficient_no_offset": 1.0, "run_dir": run_dir})
     for t in stopped:
         rows.append({"engine": engine, "system": f"{dimension}d", "dimension": dimension,
                      "law": "linear" if dimension == 2 else "hertz", "sweep": "down",
                      "tilt_deg": t, "status": "done", "regime": "stopped", "phi": math.nan,
-                     "phi_err": math.nan})
+                     "phi_err": math.nan, "run_dir": ""})
     return pd.DataFrame(rows)
 
 
@@ -54,10 +74,15 @@ def test_eq9_fit_recovers_known_parameters_and_brackets_theta_r() -> None:
 def test_eq8_fit_recovers_known_parameters() -> None:
     tilts = [16.0, 17.0, 18.0, 19.0, 20.0, 21.0]
     table = synthetic_sweep(2, 0.81, 0.002, 15.0, tilts, [14.0], 2e-4, seed=1)
-    f = fit_system(table, 2)["fit"]
-    for name, truth in (("phi_max", 0.81), ("c", 0.002), ("theta_r", 15.0)):
+    fit = fit_system(table, 2)
+    # theta_r from the bracket (14, 16): 15 +- 2/sqrt(12), its error propagated
+    f = fit["fit"]
+    assert not f["theta_r_fitted"] and f["theta_r"]["value"] == 15.0
+    for name, truth in (("phi_max", 0.81), ("c", 0.002)):
         assert abs(f[name]["value"] - truth) < 3.5 * f[name]["error"], name
-    assert f["theta_r_fitted"]
+    free = fit["fit_theta_r_free"]  # and the vertex of the parabola, fitted freely
+    for name, truth in (("phi_max", 0.81), ("c", 0.002), ("theta_r", 15.0)):
+        assert abs(free[name]["value"] - truth) < 3.5 * free[name]["error"], name
 
 
 def test_too_few_steady_angles_is_inconclusive_with_the_reason() -> None:
@@ -69,22 +94,40 @@ def test_too_few_steady_angles_is_inconclusive_with_the_reason() -> None:
     assert fig2[0]["verdict"] == "inconclusive"
 
 
-def test_verdicts_can_say_reproduced_and_not_reproduced() -> None:
-    good = synthetic_sweep(3, 0.60, 0.004, 19.75, [20.0, 20.5, 21.0, 21.5], [19.5], 2e-4)
+BAGNOLD = "Bagnold scaling in the bulk; 2D needs a ~1.5 sigma0 offset, 3D none (Fig 3)"
+
+
+def test_verdicts_can_say_reproduced_and_not_reproduced(tmp_path: Path) -> None:
+    good = synthetic_sweep(3, 0.60, 0.004, 19.75, [20.0, 20.5, 21.0, 21.5], [19.5], 2e-4,
+                           root=tmp_path / "good", offset=0.0)
     _, verdicts = analyse_table(good)
     by_claim = {v["claim"]: v["verdict"] for v in verdicts}
     assert by_claim["phi falls as theta rises (Fig 2)"] == "reproduced"
     assert by_claim["phi_max = 0.60(1) (Eq 9)"] == "reproduced"
-    assert by_claim["Bagnold offset: 2D needs ~1.5 sigma0, 3D none (Fig 3)"] == "reproduced"
-    # phi rising with theta, far from 0.60, and a 3D offset: each claim fails
-    bad = synthetic_sweep(3, 0.70, -0.004, 19.75, [20.0, 20.5, 21.0, 21.5], [19.5], 2e-4)
-    bad["bagnold_offset"] = 2.0
+    assert by_claim[BAGNOLD] == "reproduced"
+    # phi rising with theta, far from 0.60, and a 3D stress offset of 1.5: each claim fails
+    bad = synthetic_sweep(3, 0.70, -0.004, 19.75, [20.0, 20.5, 21.0, 21.5], [19.5], 2e-4,
+                          root=tmp_path / "bad", offset=1.5)
     _, verdicts = analyse_table(bad)
     by_claim = {v["claim"]: v["verdict"] for v in verdicts}
     assert by_claim["phi falls as theta rises (Fig 2)"] == "not reproduced"
     assert by_claim["phi_max = 0.60(1) (Eq 9)"] == "not reproduced"
-    assert by_claim["Bagnold offset: 2D needs ~1.5 sigma0, 3D none (Fig 3)"] == \
-        "not reproduced"
+    assert by_claim[BAGNOLD] == "not reproduced"
+
+
+def test_bagnold_offset_test_finds_the_2d_offset_and_its_size(tmp_path: Path) -> None:
+    tilts = [16.0, 17.0, 18.0, 19.0]
+    table = synthetic_sweep(2, 0.81, 0.002, 15.0, tilts, [15.0], 2e-4, root=tmp_path / "a",
+                            offset=1.5)
+    fits, verdicts = analyse_table(table)
+    test = fits["reference/2d"]["bagnold_offset_test"]
+    assert test["needed"] and test["n_needing_offset"] == 4
+    assert abs(test["offset"]["value"] - 1.5) < 3 * test["offset"]["error"]
+    assert {v["claim"]: v["verdict"] for v in verdicts}[BAGNOLD] == "reproduced"
+    # no offset in 2D: the claim fails
+    table = synthetic_sweep(2, 0.81, 0.002, 15.0, tilts, [15.0], 2e-4, root=tmp_path / "b")
+    _, verdicts = analyse_table(table)
+    assert {v["claim"]: v["verdict"] for v in verdicts}[BAGNOLD] == "not reproduced"
 
 
 def test_engine_against_reference_agreement_can_fail() -> None:
