@@ -386,7 +386,12 @@ def _offset_needed(steady: pd.DataFrame) -> dict[str, Any]:
                           "or A < 0)"}
     needing = [a for a in fitting if a["offset_needed"]]
     result: dict[str, Any] = {"needed": len(needing) > len(fitting) / 2, "angles": per_angle,
-                              "n_angles": len(fitting), "n_needing_offset": len(needing)}
+                              "n_angles": len(fitting), "n_steady": len(per_angle),
+                              "n_needing_offset": len(needing)}
+    if len(fitting) < max(2, math.ceil(len(per_angle) / 2)):
+        result["needed"] = None
+        result["reason"] = (f"the Bagnold form fits only {len(fitting)} of the "
+                            f"{len(per_angle)} steady angles' bulk (need at least half, and 2)")
     weighted = [(a["offset"], a["offset_err"]) for a in needing
                 if a["offset_err"] and a["offset_err"] > 0]
     if weighted:
