@@ -83,14 +83,16 @@ PRESETS: dict[str, dict[str, SystemPreset]] = {
     "quick": {
         # ~17 layers (the notes' thin quick pile) on a smaller, non-commensurate cross-section;
         # the steady window of such a pile is ~20-22 degrees, so it is swept in half degrees.
+        # Measured: steady from 22.5 to 20.5 degrees, stopped at 20, stop-and-go at 20.5;
+        # quarter degrees put at least four steady angles in that window on each engine.
         "3d-hertz": SystemPreset(3, "hertz", 8.3, 4.7, 800, 23.0, 300000,
-                                 _angles(22.5, 19.5, 0.5), (), 200000, 400000, 1400000,
+                                 _angles(22.5, 19.75, 0.25), (), 200000, 400000, 1000000,
                                  ("reference", "lammps"), compare_linear_at=21.0),
         # 25 layers: a fill poured at 20 degrees flows, at 16 it stops (measured); the steady
         # 2D window is narrow, so the down-sweep is in half degrees.
         "2d-linear": SystemPreset(2, "linear", 40.0, 0.0, 1000, 20.0, 300000,
                                   _angles(19.0, 15.5, 0.5), _angles(17.0, 23.0, -1.0),
-                                  200000, 400000, 1400000, ("reference",)),
+                                  200000, 400000, 1200000, ("reference",)),
     },
     "paper": {
         "3d-hertz": SystemPreset(3, "hertz", 18.6, 9.3, 8000, 26.0, 5_000_000,
