@@ -26,3 +26,14 @@ endif()
 nanobind_add_module(_core NB_STATIC bagnold/reference_engine/binding.cpp)
 target_link_libraries(_core PRIVATE bagnold_core)
 install(TARGETS _core LIBRARY DESTINATION bagnold/reference_engine)
+
+# Type stubs of the binding (nanobind's stubgen imports the built module), installed next
+# to it with a py.typed marker, so that the Python API of _core is typed.
+nanobind_add_stub(_core_stub
+  MODULE _core
+  OUTPUT _core.pyi
+  MARKER_FILE py.typed
+  PYTHON_PATH $<TARGET_FILE_DIR:_core>
+  DEPENDS _core)
+install(FILES ${CMAKE_CURRENT_BINARY_DIR}/_core.pyi ${CMAKE_CURRENT_BINARY_DIR}/py.typed
+  DESTINATION bagnold/reference_engine)
