@@ -5,12 +5,14 @@
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
 #include <nanobind/stl/string.h>
+#include <nanobind/stl/vector.h>
 
 #include "core/simulation.hpp"
 
 namespace nb = nanobind;
 using namespace nb::literals;
 using bagnold::EngineSettings;
+using bagnold::NamedArray;
 using bagnold::SimulationBase;
 
 namespace {
@@ -29,11 +31,23 @@ struct Engine {
     Engine(const EngineSettings& s, const std::string& law)
         : sim(bagnold::make_simulation(s, law)) {}
     SimulationBase& get() { return *sim; }
+    bagnold::Particles& particles() { return sim->particles; }
 };
 
 // Read-only views over engine memory; they keep the engine alive (reference_internal).
 Rows3Out rows(std::vector<double>& v, long n) { return Rows3Out(v.data(), {size_t(n), 3}); }
 ColumnOut column(std::vector<double>& v, long n) { return ColumnOut(v.data(), {size_t(n)}); }
+
+// Checkpoint names of the integrator arrays, in set_integrator_state's argument order.
+constexpr const char* checkpoint_names[] = {"accel", "jerk", "angular_accel", "angular_jerk"};
+
+using bagnold::Particles;
+Rows3Out particle_rows(Engine& e, std::vector<double> Particles::*array) {
+    return rows(e.particles().*array, e.particles().count);
+}
+ColumnOut particle_column(Engine& e, std::vector<double> Particles::*array) {
+    return column(e.particles().*array, e.particles().count);
+}
 
 template <class T>
 nb::ndarray<nb::numpy, T> owned(std::vector<T>&& data, std::initializer_list<size_t> shape) {
@@ -46,6 +60,14 @@ nb::ndarray<nb::numpy, T> owned(std::vector<T>&& data, std::initializer_list<siz
 
 NB_MODULE(_core, m) {
     m.doc() = "Compiled core of the bagnold reference engine (see bagnold.reference_engine).";
+
+    nb::enum_<bagnold::RunOutcome>(m, "RunOutcome", nb::is_arithmetic(),
+                                   "How a run ended; `run()['code']` (0: completed).")
+        .value("completed", bagnold::RunOutcome::completed)
+        .value("non_finite_state", bagnold::RunOutcome::non_finite_state)
+        .value("overlap_beyond_bound", bagnold::RunOutcome::overlap_beyond_bound)
+        .value("particle_escaped", bagnold::RunOutcome::particle_escaped)
+        .value("box_too_small", bagnold::RunOutcome::box_too_small);
 
     nb::class_<bagnold::ContactParameters>(m, "ContactParameters")
         .def(nb::init<>())
@@ -109,7 +131,7 @@ NB_MODULE(_core, m) {
         .def(
             "restore_build_reference",
             [](Engine& e, Rows3 reference) {
-                if (reference.shape(0) != size_t(e.get().count))
+                if (reference.shape(0) != size_t(e.particles().count))
                     throw std::invalid_argument("restore_build_reference: wrong array length");
                 e.get().restore_build_reference(reference.data());
             },
@@ -118,18 +140,23 @@ NB_MODULE(_core, m) {
             "run",
             [](Engine& e, long steps, bool record_last) {
                 bagnold::RunStatus st;
+                const auto recording = record_last ? bagnold::ContactRecording::last_step
+                                                   : bagnold::ContactRecording::off;
                 {
                     nb::gil_scoped_release release;
-                    st = e.get().run(steps, record_last);
+                    st = e.get().run(steps, recording);
                 }
                 nb::dict out;
                 out["steps_done"] = st.steps_done;
-                out["code"] = st.code;
+                out["code"] = st.outcome;
                 out["message"] = st.message;
                 return out;
             },
-            "steps"_a, "record_last"_a = false)
-        .def_prop_ro("count", [](Engine& e) { return e.get().count; })
+            "steps"_a, "record_last"_a = false,
+            nb::sig("def run(self, steps: int, record_last: bool = False) -> dict[str, int | str]"),
+            "Advance `steps` steps. Returns {'steps_done': int, 'code': RunOutcome, 'message': "
+            "str}; with record_last, contacts() holds the contacts of the last step.")
+        .def_prop_ro("count", [](Engine& e) { return e.particles().count; })
         .def_prop_rw(
             "step", [](Engine& e) { return e.get().step; },
             [](Engine& e, long v) { e.get().step = v; })
@@ -146,75 +173,79 @@ NB_MODULE(_core, m) {
         .def("rotational_energy", [](Engine& e) { return e.get().rotational_energy(); })
         .def("gravitational_energy", [](Engine& e) { return e.get().gravitational_energy(); })
         .def("contact_energy", [](Engine& e) { return e.get().contact_energy(); })
-        .def_prop_ro("positions", [](Engine& e) { return rows(e.get().position, e.get().count); },
+        .def_prop_ro("positions", [](Engine& e) { return particle_rows(e, &Particles::position); },
                      nb::rv_policy::reference_internal)
-        .def_prop_ro("velocities", [](Engine& e) { return rows(e.get().velocity, e.get().count); },
+        .def_prop_ro("velocities", [](Engine& e) { return particle_rows(e, &Particles::velocity); },
                      nb::rv_policy::reference_internal)
         .def_prop_ro("angular_velocities",
-                     [](Engine& e) { return rows(e.get().omega, e.get().count); },
+                     [](Engine& e) { return particle_rows(e, &Particles::omega); },
                      nb::rv_policy::reference_internal)
-        .def_prop_ro("forces", [](Engine& e) { return rows(e.get().force, e.get().count); },
+        .def_prop_ro("forces", [](Engine& e) { return particle_rows(e, &Particles::force); },
                      nb::rv_policy::reference_internal)
-        .def_prop_ro("torques", [](Engine& e) { return rows(e.get().torque, e.get().count); },
+        .def_prop_ro("torques", [](Engine& e) { return particle_rows(e, &Particles::torque); },
                      nb::rv_policy::reference_internal)
         .def_prop_ro("diameters",
-                     [](Engine& e) { return column(e.get().diameter, e.get().count); },
+                     [](Engine& e) { return particle_column(e, &Particles::diameter); },
                      nb::rv_policy::reference_internal)
-        .def_prop_ro("masses", [](Engine& e) { return column(e.get().mass, e.get().count); },
+        .def_prop_ro("masses", [](Engine& e) { return particle_column(e, &Particles::mass); },
                      nb::rv_policy::reference_internal)
         .def_prop_ro("ids",
-                     [](Engine& e) { return IdsOut(e.get().ids.data(), {size_t(e.get().count)}); },
+                     [](Engine& e) { return IdsOut(e.particles().ids.data(), {size_t(e.particles().count)}); },
                      nb::rv_policy::reference_internal)
         .def_prop_ro(
             "fixed",
-            [](Engine& e) { return FlagsOut(e.get().fixed.data(), {size_t(e.get().count)}); },
+            [](Engine& e) { return FlagsOut(e.particles().fixed.data(), {size_t(e.particles().count)}); },
             nb::rv_policy::reference_internal)
-        .def(
-            "integrator_state",
-            [](Engine& e) {
-                SimulationBase& s = e.get();
-                nb::dict out;
-                const long n = s.count;
-                out["velocity_aux"] = rows(s.velocity_aux, n);
-                out["omega_aux"] = rows(s.omega_aux, n);
-                out["accel"] = rows(s.accel, n);
-                out["jerk"] = rows(s.jerk, n);
-                out["angular_accel"] = rows(s.angular_accel, n);
-                out["angular_jerk"] = rows(s.angular_jerk, n);
-                return out;
-            },
-            nb::rv_policy::reference_internal)
+        // The integrator's checkpoint arrays under the names the checkpoint file uses. An
+        // integrator without one of them (velocity Verlet has none) reports zeros for it,
+        // and set_integrator_state ignores what it does not hold.
+        .def("integrator_state",
+             [](Engine& e) {
+                 SimulationBase& s = e.get();
+                 const long n = s.particles.count;
+                 nb::dict out;
+                 for (const char* name : checkpoint_names)
+                     out[name] = owned(std::vector<double>(3 * size_t(n), 0.0), {size_t(n), 3});
+                 for (const NamedArray& a : s.integrator_state()) out[a.name] = rows(*a.values, n);
+                 return out;
+             },
+             nb::rv_policy::reference_internal,
+             nb::sig("def integrator_state(self) -> dict[str, numpy.typing.NDArray[numpy.float64]]"))
         .def(
             "set_integrator_state",
             [](Engine& e, Rows3 force, Rows3 torque, Rows3 accel, Rows3 jerk, Rows3 ang_accel,
                Rows3 ang_jerk) {
                 SimulationBase& s = e.get();
-                const size_t n3 = 3 * size_t(s.count);
+                const size_t n = size_t(s.particles.count), n3 = 3 * n;
+                const Rows3* given[] = {&accel, &jerk, &ang_accel, &ang_jerk};
                 for (auto* a : {&force, &torque, &accel, &jerk, &ang_accel, &ang_jerk})
-                    if (a->shape(0) != size_t(s.count))
+                    if (a->shape(0) != n)
                         throw std::invalid_argument("set_integrator_state: wrong array length");
-                std::copy(force.data(), force.data() + n3, s.force.begin());
-                std::copy(torque.data(), torque.data() + n3, s.torque.begin());
-                std::copy(accel.data(), accel.data() + n3, s.accel.begin());
-                std::copy(jerk.data(), jerk.data() + n3, s.jerk.begin());
-                std::copy(ang_accel.data(), ang_accel.data() + n3, s.angular_accel.begin());
-                std::copy(ang_jerk.data(), ang_jerk.data() + n3, s.angular_jerk.begin());
+                std::copy(force.data(), force.data() + n3, s.particles.force.begin());
+                std::copy(torque.data(), torque.data() + n3, s.particles.torque.begin());
+                for (const NamedArray& a : s.integrator_state())
+                    for (int k = 0; k < 4; ++k)
+                        if (std::string(a.name) == checkpoint_names[k])
+                            std::copy(given[k]->data(), given[k]->data() + n3, a.values->begin());
             },
             "forces"_a, "torques"_a, "accel"_a, "jerk"_a, "angular_accel"_a, "angular_jerk"_a)
         .def("contacts",
              [](Engine& e) {
                  // Contacts recorded on the last step of run(record_last=True).
-                 SimulationBase& s = e.get();
-                 const size_t m = s.record_i.size();
+                 bagnold::ContactRecords& r = e.get().recorded;
+                 const size_t m = r.i.size();
                  nb::dict out;
-                 out["i"] = IdsOut(s.record_i.data(), {m});
-                 out["j"] = IdsOut(s.record_j.data(), {m});
-                 out["force"] = Rows3Out(s.record_force.data(), {m, 3});
-                 out["branch"] = Rows3Out(s.record_branch.data(), {m, 3});
-                 out["overlap"] = ColumnOut(s.record_overlap.data(), {m});
+                 out["i"] = IdsOut(r.i.data(), {m});
+                 out["j"] = IdsOut(r.j.data(), {m});
+                 out["force"] = Rows3Out(r.force.data(), {m, 3});
+                 out["branch"] = Rows3Out(r.branch.data(), {m, 3});
+                 out["overlap"] = ColumnOut(r.overlap.data(), {m});
                  return out;
              },
-             nb::rv_policy::reference_internal)
+             nb::rv_policy::reference_internal,
+             nb::sig("def contacts(self) -> dict[str, numpy.typing.NDArray[numpy.int64] | numpy.typing.NDArray[numpy.float64]]"),
+             "Contacts of the last step of run(record_last=True): i, j (rows), force (on i by "
+             "j), branch (r_i - r_j), overlap.")
         .def("neighbor_pairs",
              [](Engine& e) {
                  SimulationBase& s = e.get();
@@ -223,7 +254,9 @@ NB_MODULE(_core, m) {
                  s.neighbor_pairs(i.data(), j.data());
                  return nb::make_tuple(owned(std::move(i), {size_t(m)}),
                                        owned(std::move(j), {size_t(m)}));
-             })
+             },
+             nb::sig("def neighbor_pairs(self) -> tuple[numpy.typing.NDArray[numpy.int64], numpy.typing.NDArray[numpy.int64]]"),
+             "Rows (i, j) of every neighbour-list entry, j > i.")
         .def("history",
              [](Engine& e) {
                  SimulationBase& s = e.get();
@@ -234,7 +267,9 @@ NB_MODULE(_core, m) {
                  return nb::make_tuple(owned(std::move(i), {size_t(m)}),
                                        owned(std::move(j), {size_t(m)}),
                                        owned(std::move(u), {size_t(m), 3}));
-             })
+             },
+             nb::sig("def history(self) -> tuple[numpy.typing.NDArray[numpy.int64], numpy.typing.NDArray[numpy.int64], numpy.typing.NDArray[numpy.float64]]"),
+             "Active contacts' rows (i, j) and tangential displacement u_t of i (Eq 4).")
         .def(
             "set_history",
             [](Engine& e, Ids i, Ids j, Rows3 u) {
@@ -243,6 +278,9 @@ NB_MODULE(_core, m) {
                 e.get().set_history(i.data(), j.data(), u.data(), long(i.shape(0)));
             },
             "i"_a, "j"_a, "u"_a);
+
+    // The force laws compiled in (force_laws.hpp): the values `Engine(settings, law)` takes.
+    m.attr("force_laws") = nb::tuple(nb::cast(bagnold::force_law_names()));
 
     m.attr("openmp") =
 #ifdef _OPENMP

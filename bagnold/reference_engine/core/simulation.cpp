@@ -1,23 +1,44 @@
-// Every instantiation of the engine, listed in one place: dimension x law x tangential model.
+// Every instantiation of the engine, made in one place: dimension x force law (the list
+// in force_laws.hpp) x tangential model x integrator.
 #include "simulation.hpp"
+
+#include "force_laws.hpp"
 
 namespace bagnold {
 
 namespace {
 
+template <int D, class Law, class Tangential>
+SimulationBase* make_with_tangential(const EngineSettings& s) {
+    if (s.integrator == Integrator::gear3) return new Simulation<D, Law, Tangential, GearFourValue>(s);
+    return new Simulation<D, Law, Tangential, VelocityVerlet>(s);
+}
+
+// The tangential policy follows from the constants: no force without both mu and ks, the
+// damping term of Eq 6 only with tau_s.
 template <int D, class Law>
 SimulationBase* make_with_law(const EngineSettings& s) {
     const ContactParameters& c = s.contact;
-    if (c.mu == 0.0 || c.ks == 0.0) return new Simulation<D, Law, Frictionless>(s);
-    if (c.tau_s == 0.0) return new Simulation<D, Law, ElasticFriction<false>>(s);
-    return new Simulation<D, Law, ElasticFriction<true>>(s);
+    if (c.mu == 0.0 || c.ks == 0.0) return make_with_tangential<D, Law, Frictionless>(s);
+    if (c.tau_s == 0.0) return make_with_tangential<D, Law, ElasticFriction<false>>(s);
+    return make_with_tangential<D, Law, ElasticFriction<true>>(s);
 }
 
 template <int D>
 SimulationBase* make_with_dimension(const EngineSettings& s, const std::string& law) {
-    if (law == "linear") return make_with_law<D, LinearLaw>(s);
-    if (law == "hertz") return make_with_law<D, HertzLaw>(s);
-    throw std::invalid_argument("contact law '" + law + "' is not one of 'linear', 'hertz'");
+    SimulationBase* made = nullptr;
+    const bool known = visit_law_named(ForceLaws{}, law, [&](auto law_policy) {
+        made = make_with_law<D, decltype(law_policy)>(s);
+    });
+    if (!known)
+        throw std::invalid_argument("contact law '" + law + "' is not one of " +
+                                    quoted_law_names(ForceLaws{}));
+    return made;
+}
+
+template <class... Laws>
+std::vector<std::string> names_of(LawList<Laws...>) {
+    return {Laws::name...};
 }
 
 }  // namespace
@@ -28,5 +49,7 @@ SimulationBase* make_simulation(const EngineSettings& settings, const std::strin
     throw std::invalid_argument("dimension " + std::to_string(settings.dimension) +
                                 " is not 2 or 3");
 }
+
+std::vector<std::string> force_law_names() { return names_of(ForceLaws{}); }
 
 }  // namespace bagnold

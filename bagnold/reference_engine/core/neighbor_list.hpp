@@ -1,0 +1,267 @@
+// Neighbour search of the reference engine: cell lists feeding a half Verlet list with a
+// skin, rebuilt when some particle has moved more than skin/2 since the last build.
+//
+// Geometry: periodic in x (and y in 3D) with lengths lx (, ly), open in z.
+//   1. CellGrid::bin wraps every position into the box, x <- x - lx floor(x/lx) (exact for
+//      x in [lx, 2 lx): the subtraction has no rounding), and bins particles into cells of
+//      side >= d_max + skin (counting sort). It refuses a non-finite position, a box
+//      shorter than two cells, and a pile spanning more than 5e7 cells in z (an escaped
+//      particle).
+//   2. Every `sort_every` builds the rows are re-sorted by cell (CellGrid::spatial_order,
+//      applied by the caller to every per-particle array) for cache locality.
+//   3. NeighborList::build lists each pair (i, j) with j > i once, under i, j sorted, when
+//      |r_ij| < (d_i + d_j)/2 + skin with the minimum image; fixed-fixed pairs are never
+//      listed (bases may overlap). Each entry keeps the periodic image shift of its pair.
+// Positions are wrapped only at builds and r12 = x_i - x_j + shift * L is formed from the
+// stored shift, so r12 is continuous between builds.
+// Rebuild trigger: max_i |x_i - x_i(build)|^2 > (skin/2)^2, with the displacement
+// accumulated by the integrator while it drifts (no extra pass over the particles).
+#pragma once
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <limits>
+#include <numeric>
+#include <string>
+#include <vector>
+
+#include "particles.hpp"
+#include "vec.hpp"
+
+namespace bagnold {
+
+// Why a state could not be binned (none: it could).
+enum class BinningFailure { none, non_finite_position, particle_escaped, box_too_small };
+
+struct PeriodicBox {
+    double lx, ly;  // ly unused in 2D
+};
+
+template <int D>
+class CellGrid {
+public:
+    std::vector<long> particle_cell;  // cell of each row
+    long ncx = 1, ncy = 1, ncz = 1;
+
+    struct Result {
+        BinningFailure failure = BinningFailure::none;
+        std::string message;
+    };
+
+    // Wraps p.position into the box and bins it; on failure the positions may be partly
+    // wrapped (a harmless change of image) and nothing else is touched.
+    Result bin(Particles& p, const PeriodicBox& box, double skin, long step) {
+        const long n = p.count;
+        const double lx = box.lx, ly = box.ly;
+        double zmin = std::numeric_limits<double>::infinity(), zmax = -zmin, rmax = 0.0;
+        for (long i = 0; i < n; ++i) {
+            double* x = &p.position[3 * i];
+            if (!std::isfinite(x[0]) || !std::isfinite(x[1]) || !std::isfinite(x[2]))
+                return {BinningFailure::non_finite_position,
+                        "non-finite position of particle id " + std::to_string(p.ids[i]) +
+                            " at step " + std::to_string(step)};
+            x[0] -= lx * std::floor(x[0] / lx);
+            if (x[0] >= lx) x[0] = 0.0;
+            if constexpr (D == 3) {
+                x[1] -= ly * std::floor(x[1] / ly);
+                if (x[1] >= ly) x[1] = 0.0;
+            }
+            zmin = std::min(zmin, x[2]);
+            zmax = std::max(zmax, x[2]);
+            rmax = std::max(rmax, p.radius[i]);
+        }
+        if (n == 0) zmin = zmax = 0.0;
+        const double cell = 2.0 * rmax + skin;
+        if (lx < 2.0 * cell || (D == 3 && ly < 2.0 * cell))
+            return {BinningFailure::box_too_small,
+                    "box too small: lx = " + std::to_string(lx) +
+                        (D == 3 ? ", ly = " + std::to_string(ly) : std::string()) +
+                        " must be at least 2 (d_max + skin) = " + std::to_string(2.0 * cell)};
+        ncx = std::max(1L, static_cast<long>(std::floor(lx / cell)));
+        ncy = D == 3 ? std::max(1L, static_cast<long>(std::floor(ly / cell))) : 1;
+        const double zspan = zmax - zmin;
+        if (zspan / cell > 5e7)
+            return {BinningFailure::particle_escaped,
+                    "a particle escaped: the pile spans z = " + std::to_string(zmin) + " to " +
+                        std::to_string(zmax) + " at step " + std::to_string(step)};
+        ncz = static_cast<long>(std::floor(zspan / cell)) + 1;
+        const double wx = lx / ncx, wy = ly / ncy;
+        particle_cell.resize(n);
+        for (long i = 0; i < n; ++i) {
+            const double* x = &p.position[3 * i];
+            const long cx = std::min(ncx - 1, static_cast<long>(x[0] / wx));
+            long cy = 0;
+            if constexpr (D == 3) cy = std::min(ncy - 1, static_cast<long>(x[1] / wy));
+            const long cz = std::min(ncz - 1, static_cast<long>((x[2] - zmin) / cell));
+            particle_cell[i] = (cz * ncy + cy) * ncx + cx;
+        }
+        return {};
+    }
+
+    long cells() const { return ncx * ncy * ncz; }
+
+    // Rows ordered by cell (stable); empty when that order is the present one.
+    std::vector<long> spatial_order() const {
+        const long n = static_cast<long>(particle_cell.size());
+        std::vector<long> order(n);
+        std::iota(order.begin(), order.end(), 0L);
+        std::stable_sort(order.begin(), order.end(),
+                         [&](long a, long b) { return particle_cell[a] < particle_cell[b]; });
+        for (long i = 0; i < n; ++i)
+            if (order[i] != i) return order;
+        return {};
+    }
+
+    void permute(const std::vector<long>& order) { apply_order(particle_cell, order, 1); }
+
+    // Unique neighbour cells of cell c (periodic in x, y; open in z), sorted; returns count.
+    int neighbour_cells(long c, long* out) const {
+        const long cx = c % ncx, cy = (c / ncx) % ncy, cz = c / (ncx * ncy);
+        int m = 0;
+        for (long dz = -1; dz <= 1; ++dz) {
+            const long z = cz + dz;
+            if (z < 0 || z >= ncz) continue;
+            for (long dy = (D == 3 ? -1 : 0); dy <= (D == 3 ? 1 : 0); ++dy) {
+                const long y = ((cy + dy) % ncy + ncy) % ncy;
+                for (long dx = -1; dx <= 1; ++dx) {
+                    const long xx = ((cx + dx) % ncx + ncx) % ncx;
+                    out[m++] = (z * ncy + y) * ncx + xx;
+                }
+            }
+        }
+        std::sort(out, out + m);
+        return static_cast<int>(std::unique(out, out + m) - out);
+    }
+};
+
+// The half Verlet list: for row i, entries [offsets[i], offsets[i + 1]) hold partners
+// j > i in increasing order and the periodic image shift of each pair.
+template <int D>
+class NeighborList {
+public:
+    std::vector<long> offsets{0};
+    std::vector<std::int32_t> partner;
+    std::vector<std::int8_t> shift_x, shift_y;  // r12 = x_i - x_j + (shift_x lx, shift_y ly)
+
+    long entries() const { return static_cast<long>(partner.size()); }
+    bool built() const { return !build_position_.empty(); }
+    // Positions (wrapped) at the last build.
+    const std::vector<double>& build_position() const { return build_position_; }
+    // Where displacements are measured from: the last build, or `current` before any.
+    const double* displacement_origin(const double* current) const {
+        return build_position_.empty() ? current : build_position_.data();
+    }
+    bool needs_rebuild() const { return moved_beyond_half_skin_; }
+
+    // max_displacement2: the integrator's largest squared displacement from
+    // displacement_origin() (NaN when it met a non-finite one).
+    void note_displacement(double max_displacement2, double skin) {
+        const double limit = 0.25 * skin * skin;  // (skin/2)^2
+        moved_beyond_half_skin_ = build_position_.empty() || !(max_displacement2 <= limit);
+    }
+
+    void clear(long count) {
+        offsets.assign(count + 1, 0);
+        partner.clear();
+        shift_x.clear();
+        shift_y.clear();
+        build_position_.clear();
+        moved_beyond_half_skin_ = true;
+    }
+
+    // After a build from `reference` (wrapped positions of an earlier build), measure
+    // displacements from it rather than from the positions the build was given.
+    void set_build_position(const double* reference, long count) {
+        build_position_.assign(reference, reference + 3 * count);
+        moved_beyond_half_skin_ = false;
+    }
+
+    void build(const CellGrid<D>& grid, const Particles& p, const PeriodicBox& box,
+               double skin) {
+        const long n = p.count;
+        const long ncells = grid.cells();
+        // Cell binning (counting sort).
+        std::vector<long> cell_start(ncells + 1, 0), cell_items(n);
+        for (long i = 0; i < n; ++i) ++cell_start[grid.particle_cell[i] + 1];
+        for (long c = 0; c < ncells; ++c) cell_start[c + 1] += cell_start[c];
+        {
+            std::vector<long> fill(cell_start.begin(), cell_start.end() - 1);
+            for (long i = 0; i < n; ++i) cell_items[fill[grid.particle_cell[i]]++] = i;
+        }
+
+        offsets.assign(n + 1, 0);
+        partner.clear();
+        shift_x.clear();
+        shift_y.clear();
+        const double lx = box.lx, ly = box.ly;
+        const double half_lx = 0.5 * lx, half_ly = 0.5 * ly;
+        long stencil[27];
+        long stencil_cell = -1;
+        int stencil_size = 0;
+        struct Entry {
+            std::int32_t j;
+            std::int8_t sx, sy;
+        };
+        std::vector<Entry> row;
+        for (long i = 0; i < n; ++i) {
+            const long c = grid.particle_cell[i];
+            if (c != stencil_cell) {
+                stencil_size = grid.neighbour_cells(c, stencil);
+                stencil_cell = c;
+            }
+            row.clear();
+            const double* pi = &p.position[3 * i];
+            for (int s = 0; s < stencil_size; ++s) {
+                const long cc = stencil[s];
+                for (long q = cell_start[cc]; q < cell_start[cc + 1]; ++q) {
+                    const long j = cell_items[q];
+                    if (j <= i) continue;
+                    if (p.fixed[i] && p.fixed[j]) continue;  // fixed particles never interact
+                    const double* pj = &p.position[3 * j];
+                    double dx = pi[0] - pj[0];
+                    std::int8_t sx = 0, sy = 0;
+                    if (dx > half_lx) sx = -1;
+                    else if (dx < -half_lx) sx = 1;
+                    dx += sx * lx;
+                    double dy = 0.0;
+                    if constexpr (D == 3) {
+                        dy = pi[1] - pj[1];
+                        if (dy > half_ly) sy = -1;
+                        else if (dy < -half_ly) sy = 1;
+                        dy += sy * ly;
+                    }
+                    const double dz = pi[2] - pj[2];
+                    const double cutoff = p.radius[i] + p.radius[j] + skin;
+                    if (dx * dx + dy * dy + dz * dz < cutoff * cutoff)
+                        row.push_back({static_cast<std::int32_t>(j), sx, sy});
+                }
+            }
+            std::sort(row.begin(), row.end(),
+                      [](const Entry& a, const Entry& b) { return a.j < b.j; });
+            for (const Entry& e : row) {
+                partner.push_back(e.j);
+                shift_x.push_back(e.sx);
+                shift_y.push_back(e.sy);
+            }
+            offsets[i + 1] = static_cast<long>(partner.size());
+        }
+        build_position_ = p.position;
+        moved_beyond_half_skin_ = false;
+    }
+
+    // r12 = x_i - x_j with the image shift of entry k.
+    Vec<D> separation(const double* x, const Vec<D>& xi, long j, long k,
+                      const PeriodicBox& box) const {
+        Vec<D> r12 = xi - Vec<D>::load(x, j);
+        r12.x += shift_x[k] * box.lx;
+        if constexpr (D == 3) r12.y += shift_y[k] * box.ly;
+        return r12;
+    }
+
+private:
+    std::vector<double> build_position_;
+    bool moved_beyond_half_skin_ = true;
+};
+
+}  // namespace bagnold
