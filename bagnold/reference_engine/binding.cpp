@@ -190,11 +190,15 @@ NB_MODULE(_core, m) {
         .def_prop_ro("masses", [](Engine& e) { return particle_column(e, &Particles::mass); },
                      nb::rv_policy::reference_internal)
         .def_prop_ro("ids",
-                     [](Engine& e) { return IdsOut(e.particles().ids.data(), {size_t(e.particles().count)}); },
+                     [](Engine& e) {
+                         return IdsOut(e.particles().ids.data(), {size_t(e.particles().count)});
+                     },
                      nb::rv_policy::reference_internal)
         .def_prop_ro(
             "fixed",
-            [](Engine& e) { return FlagsOut(e.particles().fixed.data(), {size_t(e.particles().count)}); },
+            [](Engine& e) {
+                return FlagsOut(e.particles().fixed.data(), {size_t(e.particles().count)});
+            },
             nb::rv_policy::reference_internal)
         // The integrator's checkpoint arrays under the names the checkpoint file uses. An
         // integrator without one of them (velocity Verlet has none) reports zeros for it,
@@ -210,7 +214,8 @@ NB_MODULE(_core, m) {
                  return out;
              },
              nb::rv_policy::reference_internal,
-             nb::sig("def integrator_state(self) -> dict[str, numpy.typing.NDArray[numpy.float64]]"))
+             nb::sig("def integrator_state(self) -> "
+                     "dict[str, numpy.typing.NDArray[numpy.float64]]"))
         .def(
             "set_integrator_state",
             [](Engine& e, Rows3 force, Rows3 torque, Rows3 accel, Rows3 jerk, Rows3 ang_accel,
@@ -243,7 +248,9 @@ NB_MODULE(_core, m) {
                  return out;
              },
              nb::rv_policy::reference_internal,
-             nb::sig("def contacts(self) -> dict[str, numpy.typing.NDArray[numpy.int64] | numpy.typing.NDArray[numpy.float64]]"),
+             nb::sig("def contacts(self) -> "
+                     "dict[str, numpy.typing.NDArray[numpy.int64] | "
+                     "numpy.typing.NDArray[numpy.float64]]"),
              "Contacts of the last step of run(record_last=True): i, j (rows), force (on i by "
              "j), branch (r_i - r_j), overlap.")
         .def("neighbor_pairs",
@@ -255,7 +262,8 @@ NB_MODULE(_core, m) {
                  return nb::make_tuple(owned(std::move(i), {size_t(m)}),
                                        owned(std::move(j), {size_t(m)}));
              },
-             nb::sig("def neighbor_pairs(self) -> tuple[numpy.typing.NDArray[numpy.int64], numpy.typing.NDArray[numpy.int64]]"),
+             nb::sig("def neighbor_pairs(self) -> "
+                     "tuple[numpy.typing.NDArray[numpy.int64], numpy.typing.NDArray[numpy.int64]]"),
              "Rows (i, j) of every neighbour-list entry, j > i.")
         .def("history",
              [](Engine& e) {
@@ -268,7 +276,9 @@ NB_MODULE(_core, m) {
                                        owned(std::move(j), {size_t(m)}),
                                        owned(std::move(u), {size_t(m), 3}));
              },
-             nb::sig("def history(self) -> tuple[numpy.typing.NDArray[numpy.int64], numpy.typing.NDArray[numpy.int64], numpy.typing.NDArray[numpy.float64]]"),
+             nb::sig("def history(self) -> "
+                     "tuple[numpy.typing.NDArray[numpy.int64], numpy.typing.NDArray[numpy.int64], "
+                     "numpy.typing.NDArray[numpy.float64]]"),
              "Active contacts' rows (i, j) and tangential displacement u_t of i (Eq 4).")
         .def(
             "set_history",

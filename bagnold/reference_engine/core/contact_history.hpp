@@ -53,7 +53,8 @@ public:
         const long n = static_cast<long>(list.offsets.size()) - 1;
         for (long i = 0; i < n; ++i)
             for (long k = list.offsets[i]; k < list.offsets[i + 1]; ++k)
-                if (!displacement[k].is_zero()) out.push_back({i, list.partner[k], displacement[k]});
+                if (!displacement[k].is_zero())
+                    out.push_back({i, list.partner[k], displacement[k]});
         return out;
     }
 

@@ -10,7 +10,8 @@ namespace {
 
 template <int D, class Law, class Tangential>
 SimulationBase* make_with_tangential(const EngineSettings& s) {
-    if (s.integrator == Integrator::gear3) return new Simulation<D, Law, Tangential, GearFourValue>(s);
+    if (s.integrator == Integrator::gear3)
+        return new Simulation<D, Law, Tangential, GearFourValue>(s);
     return new Simulation<D, Law, Tangential, VelocityVerlet>(s);
 }
 

@@ -166,7 +166,7 @@ public:
     }
 
     void rebuild() override {
-        throw_on_failure(rebuild_neighbor_list(RebuildTrigger::always, SortCounting::does_not_count));
+        extra_build();
     }
 
     const std::vector<double>& build_reference() const override {
@@ -177,7 +177,7 @@ public:
         const std::vector<double> current = particles.position;
         particles.position.assign(reference, reference + 3 * particles.count);
         // wraps nothing: the reference is wrapped
-        throw_on_failure(rebuild_neighbor_list(RebuildTrigger::always, SortCounting::does_not_count));
+        extra_build();
         particles.position = current;
         neighbors_.set_build_position(reference, particles.count);
     }
@@ -257,12 +257,11 @@ public:
     void set_history(const std::int64_t* i_in, const std::int64_t* j_in, const double* u_in,
                      long n) override {
         if constexpr (has_history) {
-            if (!neighbors_.built())
-                throw_on_failure(
-                    rebuild_neighbor_list(RebuildTrigger::always, SortCounting::does_not_count));
+            if (!neighbors_.built()) extra_build();
             std::vector<typename ContactHistory<D>::Record> records;
             records.reserve(n);
-            for (long r = 0; r < n; ++r) records.push_back({i_in[r], j_in[r], Vec<D>::load(u_in, r)});
+            for (long r = 0; r < n; ++r)
+                records.push_back({i_in[r], j_in[r], Vec<D>::load(u_in, r)});
             const long matched = history_.carry_over(std::move(records), neighbors_);
             if (matched != n)
                 throw std::invalid_argument(
@@ -299,6 +298,12 @@ private:
         if (r.outcome != RunOutcome::completed) throw std::runtime_error(r.message);
     }
 
+    // A build outside a time step (see rebuild()).
+    void extra_build() {
+        throw_on_failure(
+            rebuild_neighbor_list(RebuildTrigger::always, SortCounting::does_not_count));
+    }
+
     int threads() const {
 #ifdef _OPENMP
         return std::max(1, settings.threads);
@@ -313,7 +318,8 @@ private:
     void evaluate_forces() {
         const ForceInputs in{settings.contact, box(), settings.gravity_x, settings.gravity_z,
                              history_dt_, integrator_.force_velocities(particles), threads()};
-        last_stats = forces_.template compute<Record>(particles, neighbors_, history_, in, recorded);
+        last_stats =
+            forces_.template compute<Record>(particles, neighbors_, history_, in, recorded);
     }
 
     // Bins, maybe re-sorts, builds the list and carries the contact history over.
