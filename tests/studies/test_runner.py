@@ -144,12 +144,23 @@ def test_unknown_dependency_and_bad_policy_are_refused(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_dask_local_cluster_equals_the_process_pool(tmp_path: Path) -> None:
+def test_dask_local_cluster_runs_the_smoke_preset_like_the_process_pool(tmp_path: Path) -> None:
+    """The tilt study's smoke preset on a Dask LocalCluster gives the local pool's results."""
     pytest.importorskip("distributed")
-    pool = run_jobs(chain(tmp_path / "pool"), workers=2)
-    dask = run_jobs(chain(tmp_path / "dask"), workers=2, dask_address="local")
-    for a, b in zip(pool, dask):
-        assert a.status == b.status == "done" and a.regime == b.regime
-        got = read_state_csv(Path(b.run_dir) / "final_state.csv")
-        want = read_state_csv(Path(a.run_dir) / "final_state.csv")
-        assert np.array_equal(got["x"], want["x"]) and np.array_equal(got["vx"], want["vx"])
+    import pandas as pd
+
+    from bagnold.studies.tilt import run_tilt_study
+
+    tables = {}
+    for name, dask in (("pool", None), ("dask", "local")):
+        study = run_tilt_study("smoke", tmp_path / name, engines=[], workers=2,
+                               dask_address=dask)
+        table = pd.read_csv(study / "results.csv")
+        tables[name] = table.sort_values(["system", "law", "sweep", "tilt_deg"]).reset_index(
+            drop=True)
+    pool, dask = tables["pool"], tables["dask"]
+    assert len(pool) == len(dask) > 0
+    assert list(pool["regime"].fillna("")) == list(dask["regime"].fillna(""))
+    for column in ("phi", "mean_vx", "stress_ratio", "steps"):
+        assert np.array_equal(pool[column].to_numpy(float), dask[column].to_numpy(float),
+                              equal_nan=True), column
