@@ -39,7 +39,8 @@ from typing import Any
 
 import numpy as np
 
-FINAL_STATE_COLUMNS = ("id", "x", "y", "z", "vx", "vy", "vz", "wx", "wy", "wz", "diameter", "fixed")
+from bagnold.scene.state_file import FINAL_STATE_COLUMNS, read_state_csv  # noqa: F401 (re-export)
+
 SERIES_COLUMNS = (
     "step",
     "time",
@@ -197,35 +198,6 @@ def write_final_state(run_dir: Path, snapshot: Snapshot) -> None:
             writer.writerow(
                 [int(row[0])] + [repr(float(v)) for v in row[1:11]] + [int(row[11])]
             )
-
-
-def read_state_csv(path: Path) -> dict[str, np.ndarray]:
-    """Read a ``final_state.csv``-style file into named columns (missing velocities are 0)."""
-    path = Path(path)
-    with path.open(newline="") as handle:
-        reader = csv.DictReader(handle)
-        if reader.fieldnames is None:
-            raise ValueError(
-                f"state file {path}: empty file, expected header {FINAL_STATE_COLUMNS}"
-            )
-        missing = {"x", "y", "z", "diameter"} - set(reader.fieldnames)
-        if missing:
-            raise ValueError(
-                f"state file {path}: missing required columns {sorted(missing)}; "
-                f"allowed columns are {list(FINAL_STATE_COLUMNS)}"
-            )
-        rows = list(reader)
-    columns: dict[str, np.ndarray] = {}
-    for name in FINAL_STATE_COLUMNS:
-        if rows and name in rows[0]:
-            columns[name] = np.array([float(r[name]) for r in rows])
-        else:
-            columns[name] = np.zeros(len(rows))
-    if not rows or "id" not in rows[0]:
-        columns["id"] = np.arange(len(rows), dtype=float)
-    columns["id"] = columns["id"].astype(np.int64)
-    columns["fixed"] = columns["fixed"].astype(bool)
-    return columns
 
 
 class SeriesWriter:

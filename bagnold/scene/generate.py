@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from bagnold.rundir import read_state_csv
 from bagnold.scene import contact_physics
 from bagnold.scene.model import Scene, SceneError
+from bagnold.scene.state_file import read_state_csv
 
 # Overlap tolerated between mobile particles of an input configuration (units of d): a state
 # written by an engine carries contact overlaps of order mg depth/kn.
