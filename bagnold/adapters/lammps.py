@@ -43,7 +43,7 @@ from bagnold.adapters.base import (
     mpi_prefix,
     require_integrator_note,
 )
-from bagnold.scene import ParticleState, Scene
+from bagnold.scene import ParticleState, Scene, laws
 
 ATOM_COLUMNS = "id x y z vx vy vz omegax omegay omegaz"
 DATA_FILE = f"{ENGINE_OUTPUT}/data.lammps"
@@ -359,7 +359,7 @@ class LammpsAdapter(LammpsFamilyAdapter):
                 "the Coulomb cap acts on the total tangential force including its damping "
                 "(as the reference engine), and the stored shear is reset to the capped "
                 "elastic part", "none beyond the reference engine's convention"))
-        if c.law == "hertz" and len(set(scales.base_effective_diameters())
+        if c.force_law is laws.HERTZ and len(set(scales.base_effective_diameters())
                                     | {scales.effective_diameter}) > 1:
             d_ref = scales.effective_diameter
             ratios = ", ".join(f"{d / d_ref:.3g}" for d in scales.base_effective_diameters())
@@ -379,7 +379,7 @@ class LammpsAdapter(LammpsFamilyAdapter):
         return out
 
     def check_scene(self, scene: Scene, mpi_ranks: int | None) -> None:
-        return None
+        mapping.require_mapping(self.name, scene.contact)
 
     def prepare(self, scene: Scene, state: ParticleState, out: Path, total_steps: int,
                 threads: int, mpi_ranks: int | None) -> EngineJob:

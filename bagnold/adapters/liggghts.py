@@ -44,7 +44,7 @@ from bagnold.adapters.lammps import (
     is_lammps_error,
     write_data_file,
 )
-from bagnold.scene import ParticleState, Scene
+from bagnold.scene import ParticleState, Scene, laws
 
 # LIGGGHTS formats a whole dump line at once; %.17g keeps doubles exact.
 ATOM_LINE_FORMAT = '"%d' + " %.17g" * 9 + '"'
@@ -104,13 +104,13 @@ class LiggghtsAdapter(LammpsFamilyAdapter):
                 "2D runs as a periodic slab one particle thick in y with spheres "
                 "(I = m d^2/10); motion stays in the x-z plane exactly",
                 "none for inertia = 'sphere' scenes (the only 2D scenes LIGGGHTS accepts)"))
-        if c.law == "hertz" and len(scales.base_effective_diameters()) > 1:
+        if c.force_law is laws.HERTZ and len(scales.base_effective_diameters()) > 1:
             out.append(Deviation(
                 "hertz-size-factor-two-sizes", "Eqs 5-6 (f = sqrt(delta/d_eff))",
                 "per type pair coefficients are exact for one fixed-particle size; other "
                 "fixed sizes use the first one's factor",
                 "forces at those contacts scaled by the ratio of effective diameters"))
-        if not scales.uniform_mobile and c.law == "hertz":
+        if not scales.uniform_mobile and c.force_law is laws.HERTZ:
             out.append(Deviation(
                 "single-effective-mass-damping", "Eq 5",
                 "hertz/stiffness damps per effective mass: exact only for pairs with m_eff = "
@@ -126,6 +126,7 @@ class LiggghtsAdapter(LammpsFamilyAdapter):
         return [d.to_dict() for d in out]
 
     def check_scene(self, scene: Scene, mpi_ranks: int | None) -> None:
+        mapping.require_mapping(self.name, scene.contact)
         if scene.dimension == 2 and scene.inertia != "sphere":
             raise unsupported("inertia", scene.inertia, self.name,
                               "LIGGGHTS integrates spheres only (I = m d^2/10); set inertia = "

@@ -29,16 +29,16 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
-import numpy as np
-from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
-from bagnold.rundir import read_state_csv
-from bagnold.scene import contact_physics
-from bagnold.scene.model import Contact, Scene
+from bagnold.scene import contact_physics, laws
+from bagnold.scene.model import Contact, Scene, SceneError
+from bagnold.scene.state_file import read_state_csv
 
 # Impact speed (units of sqrt(g d)) at which YADE's Hertz-Mindlin damping is matched to the
 # paper's Hertz restitution. Relative normal speeds in the paper's dense chute flows are of
@@ -137,38 +137,6 @@ def damping_per_effective_mass(kn: float, tau: float, m_eff: float) -> float:
     return contact_physics.damping_per_effective_mass(kn, tau, m_eff)
 
 
-# ---- the linear law with a clamped normal force (closed form) -------------------------------
-@dataclass(frozen=True)
-class ClampedLinearCollision:
-    """Head-on collision under Eq 5 (f = 1) with the normal force clamped at zero."""
-
-    force_end_time: float  # the force reaches zero: delta + tau_n delta' = 0
-    contact_time: float  # the overlap reaches zero (free flight after force_end_time)
-    restitution: float
-
-
-def clamped_linear_collision(kn: float, tau_n: float, m_eff: float) -> ClampedLinearCollision:
-    """Closed form for engines that forbid attractive normal forces (YADE; LIGGGHTS
-    ``limitForce``; LAMMPS ``limit_damping``).
-
-    With delta(t) = (v0/w_d) exp(-g t) sin(w_d t), g = kn tau_n/(2 m_eff), the repulsive force
-    kn (delta + tau_n delta') vanishes when tan(w_d t) = -tau_n w_d / (1 - tau_n g), i.e. at
-    w_d t* = pi - atan(tau_n w_d/(1 - tau_n g)), before the overlap does. From then on the
-    particles fly apart freely with delta'(t*), so e = -delta'(t*)/v0 and the overlap closes
-    tau_n later (delta(t*) = -tau_n delta'(t*)).
-    """
-    free = contact_physics.linear_collision(kn, tau_n, m_eff)
-    g, wd = free.decay_rate, free.omega_damped
-    if tau_n == 0.0:
-        return ClampedLinearCollision(free.contact_time, free.contact_time, free.restitution)
-    if tau_n * g >= 1.0:
-        raise ValueError(f"tau_n = {tau_n:g}: the clamped law needs kn tau_n^2/(2 m_eff) < 1")
-    phase = math.pi - math.atan(tau_n * wd / (1.0 - tau_n * g))
-    t_star = phase / wd
-    exit_rate = math.exp(-g * t_star) * (math.cos(phase) - (g / wd) * math.sin(phase))
-    return ClampedLinearCollision(t_star, t_star + tau_n, -exit_rate)
-
-
 # ---- YADE Hertz-Mindlin --------------------------------------------------------------------
 def mindlin_poisson_ratio(kt_over_kn: float) -> float:
     """nu such that Mindlin's kt/kn = 3(1 - nu)/(2 - nu) equals the paper's ks/kn.
@@ -195,25 +163,19 @@ def mindlin_restitution(damping_ratio: float) -> float:
 
     m delta'' = -max(0, k delta^(3/2) + eta delta^(1/4) delta'), with YADE's
     eta = 2 beta_n sqrt(3/2 k m). Scaling delta and t shows that e depends on
-    ``damping_ratio`` = eta/sqrt(k m) only (not on the impact speed). Integrated with DOP853.
+    ``damping_ratio`` = eta/sqrt(k m) only (not on the impact speed); integrated in those
+    units (k = m = v = 1) with the package's collision ODE.
     """
 
-    def rhs(_t: float, y: np.ndarray) -> list[float]:
-        delta, rate = y
-        x = max(delta, 0.0)
-        force = x**1.5 + damping_ratio * x**0.25 * rate
-        return [rate, -max(force, 0.0)]
+    def force(delta: float, rate: float) -> float:
+        return delta**1.5 + damping_ratio * delta**0.25 * rate
 
-    def separated(_t: float, y: np.ndarray) -> float:
-        return y[0]
-
-    separated.terminal = True  # type: ignore[attr-defined]
-    separated.direction = -1  # type: ignore[attr-defined]
-    sol = solve_ivp(rhs, (0.0, 50.0), [0.0, 1.0], method="DOP853", rtol=1e-11, atol=1e-14,
-                    events=separated, first_step=1e-6)
-    if sol.t_events[0].size == 0:
-        raise RuntimeError("Mindlin collision did not end")
-    return -float(sol.y_events[0][-1][1])
+    # undamped contact time in these units: 3.2181 (m^2/(k^2 v))^(1/5) = 3.2181. At the
+    # root bracket's damping_ratio 20 (e = 3e-3) the slow exit lasts 11 such times.
+    time_scale = contact_physics.hertz_undamped_contact_time(1.0, 1.0, 1.0)
+    return contact_physics.integrate_head_on_collision(force, 1.0, 1.0, time_scale,
+                                                       clamp_attractive=True, rtol=1e-11,
+                                                       horizon=20.0).restitution
 
 
 @dataclass(frozen=True)
@@ -227,6 +189,7 @@ class MindlinDamping:
     beta_n_fixed: float  # betan against a fixed body (YADE uses mbar = mobile mass there)
 
 
+@lru_cache(maxsize=64)
 def mindlin_damping(kn: float, tau_n: float, m_eff: float, m_frozen: float, d_eff: float = 1.0,
                     match_speed: float = HERTZ_MATCH_SPEED) -> MindlinDamping:
     """beta_n for Law2_ScGeom_MindlinPhys_Mindlin (linear-damping branch).
@@ -238,7 +201,7 @@ def mindlin_damping(kn: float, tau_n: float, m_eff: float, m_frozen: float, d_ef
     reduced by sqrt(m_eff/m_frozen) to give the same damping force law (Eq 5 is mass free).
     """
     k = kn / math.sqrt(d_eff)  # kno = paper's kn/sqrt(d_eff)
-    target = contact_physics.hertz_collision(kn, tau_n, m_eff, match_speed, d_eff).restitution
+    target = laws.HERTZ.restitution(kn, tau_n, m_eff, match_speed, d_eff)
     if tau_n == 0.0:
         ratio = 0.0
     else:
@@ -249,197 +212,322 @@ def mindlin_damping(kn: float, tau_n: float, m_eff: float, m_frozen: float, d_ef
     return MindlinDamping(match_speed, target, ratio, beta_mobile, beta_fixed)
 
 
-# ---- per-engine parameter sets ----------------------------------------------------------
-def _lines(*rows: str) -> str:
-    return "\n".join(rows)
+# ---- mapping tables: one structured row per engine parameter -------------------------------
+class UnmappedLawError(SceneError):
+    """The scene's contact law has no mapping table for this engine."""
 
 
+@dataclass(frozen=True)
+class MappingRow:
+    """One engine parameter: which of our quantities it expresses, how, and why.
+
+    ``ours`` is the Scene quantity in the paper's terms (a ``[contact]`` key or a derived
+    quantity), ``theirs`` the engine's parameter (the key in the engine's parameter dict),
+    ``formula`` how theirs follows from ours, ``reason`` the physics that makes it right.
+    """
+
+    ours: str
+    theirs: str
+    formula: str
+    reason: str
+    value: Callable[[Contact, ParticleScales], Any]
+
+
+@dataclass(frozen=True)
+class EngineMapping:
+    """An engine's mapping tables, one per law it can express (keyed by law name)."""
+
+    engine: str
+    tables: dict[str, tuple[MappingRow, ...]]
+
+    @property
+    def laws(self) -> tuple[str, ...]:
+        return tuple(self.tables)
+
+    def rows(self, contact: Contact) -> tuple[MappingRow, ...]:
+        """The table of the scene's law; :class:`UnmappedLawError` if there is none."""
+        if contact.law not in self.tables:
+            raise UnmappedLawError(
+                f"scene key [contact] law = {contact.law!r}: engine {self.engine!r} cannot "
+                f"express it (no mapping table for this law; {self.engine} maps "
+                f"{list(self.tables)}); run it on the reference engine"
+            )
+        return self.tables[contact.law]
+
+    def evaluate(self, contact: Contact, scales: ParticleScales) -> dict[str, Any]:
+        return {row.theirs: row.value(contact, scales) for row in self.rows(contact)}
+
+
+def _number_text(value: Any) -> str:
+    if isinstance(value, bool) or isinstance(value, str):
+        return str(value)
+    if isinstance(value, list):
+        return " / ".join(_number_text(v) for v in value)
+    return f"{value:.10g}"
+
+
+def derivation_text(header: str, rows: tuple[MappingRow, ...], params: dict[str, Any]) -> str:
+    """One line per row, ``theirs = formula = value``, after a line of context."""
+    lines = [header] + [f"{r.theirs} = {r.formula} = {_number_text(params[r.theirs])}"
+                        for r in rows]
+    return "\n".join(lines)
+
+
+def _friction(contact: Contact) -> float:
+    return contact.mu if contact.has_friction else 0.0
+
+
+def _no_size_factor(scales: ParticleScales) -> float:
+    return 1.0
+
+
+def _mobile_size_factor(scales: ParticleScales) -> float:
+    return hertz_scale(scales.effective_diameter)
+
+
+# LAMMPS: F_n = K [kn delta - m_eff gamma_n v_n], F_t = K [-kt s - m_eff gamma_t v_t],
+# K = 1 (gran/hooke/history) or sqrt(delta R_eff) (gran/hertz/history).
+def _lammps_table(style: str, style_reason: str, size_factor: Callable[[ParticleScales], float],
+                  factor_text: str, factor_reason: str) -> tuple[MappingRow, ...]:
+    return (
+        MappingRow("law", "pair_style", style, style_reason, lambda c, s: style),
+        MappingRow("kn", "kn", f"kn{factor_text}", f"K kn delta = kn f delta (Eq 5){factor_reason}",
+                   lambda c, s: c.kn * size_factor(s)),
+        MappingRow("kt_over_kn", "kt", f"kn kt_over_kn{factor_text}",
+                   f"K kt s = ks f u_t (Eq 6){factor_reason}",
+                   lambda c, s: c.kt * size_factor(s)),
+        MappingRow("tau_n", "gamma_n", f"kn tau_n / m_eff{factor_text}",
+                   "LAMMPS damps per effective mass: m_eff gamma_n v_n = kn tau_n v_n (Eq 5 is "
+                   "mass free); exact for m_eff = m/2, kept at base contacts by leaving the base "
+                   "out of the integrator with the mobile mass",
+                   lambda c, s: damping_per_effective_mass(c.kn, c.tau_n, s.effective_mass)
+                   * size_factor(s)),
+        MappingRow("tau_t_over_tau_n", "gamma_t", f"kn kt_over_kn tau_n tau_t_over_tau_n / m_eff"
+                   f"{factor_text}", "m_eff gamma_t v_t = ks tau_s v_t (Eq 6), as gamma_n",
+                   lambda c, s: damping_per_effective_mass(c.kt, c.tau_t, s.effective_mass)
+                   * size_factor(s)),
+        MappingRow("tau_t_over_tau_n", "dampflag", "1 if gamma_t > 0 else 0",
+                   "dampflag 0 switches LAMMPS's tangential damping off (tau_s = 0, Table I)",
+                   lambda c, s: 1 if c.tau_t > 0 else 0),
+        MappingRow("mu", "xmu", "mu (0 if kt or mu is 0)",
+                   "the Coulomb cap |F_t| <= xmu |F_n| on the total tangential force (Eq 6)",
+                   lambda c, s: _friction(c)),
+        MappingRow("clamp_attractive", "limit_damping", "clamp_attractive",
+                   "limit_damping drops attractive normal forces; off keeps Eq 5 as written",
+                   lambda c, s: c.clamp_attractive),
+    )
+
+
+_HERTZ_FACTOR_REASON = (": sqrt(delta R_eff) = (d_eff/2) sqrt(delta/d_eff), so the paper's "
+                        "coefficient times 2/d_eff")
+LAMMPS = EngineMapping("lammps", {
+    laws.LINEAR.name: _lammps_table(
+        "gran/hooke/history", "K = 1: the linear law's f = 1", _no_size_factor, "", ", K = 1"),
+    laws.HERTZ.name: _lammps_table(
+        "gran/hertz/history", "K = sqrt(delta R_eff): the Hertz law's f = sqrt(delta/d_eff) up to "
+        "the constant d_eff/2", _mobile_size_factor, " * 2/d_eff", _HERTZ_FACTOR_REASON),
+})
+
+
+def _per_type_pair(value_mobile: float, value_base: float) -> list[float]:
+    """LIGGGHTS ``peratomtypepair 2`` order: (1,1) (1,2) (2,1) (2,2); type 1 mobile, 2 fixed."""
+    return [value_mobile, value_base, value_base, value_mobile]
+
+
+def _base_effective_diameter(scales: ParticleScales) -> float:
+    base = scales.base_effective_diameters()
+    return base[0] if base else scales.effective_diameter
+
+
+def _liggghts_hertz_pair(scales: ParticleScales, coefficient: float) -> list[float]:
+    return _per_type_pair(coefficient * hertz_scale(scales.effective_diameter),
+                          coefficient * hertz_scale(_base_effective_diameter(scales)))
+
+
+_LIGGGHTS_COMMON = (
+    MappingRow("mu", "coefficientFriction", "mu (0 if kt or mu is 0), every type pair",
+               "the Coulomb cap (Eq 6); LIGGGHTS tests the elastic part only (a listed deviation "
+               "when tau_s > 0)", lambda c, s: _per_type_pair(_friction(c), _friction(c))),
+    MappingRow("tau_t_over_tau_n", "tangential_damping", "tau_t > 0",
+               "tangential_damping off drops ks tau_s v_t, zero in Table I",
+               lambda c, s: c.tau_t > 0),
+    MappingRow("clamp_attractive", "limitForce", "clamp_attractive",
+               "limitForce drops attractive normal forces; off keeps Eq 5 as written",
+               lambda c, s: c.clamp_attractive),
+)
+LIGGGHTS = EngineMapping("liggghts", {
+    laws.LINEAR.name: (
+        MappingRow("law", "model", "hooke/stiffness",
+                   "Hookean stiffness model: F_n = kn delta - gamma v_n, f = 1",
+                   lambda c, s: "hooke/stiffness"),
+        MappingRow("kn", "kn", "kn, every type pair", "f = 1: LIGGGHTS's kn delta is Eq 5's",
+                   lambda c, s: _per_type_pair(c.kn, c.kn)),
+        MappingRow("kt_over_kn", "kt", "kn kt_over_kn, every type pair",
+                   "f = 1: LIGGGHTS's kt u_t is Eq 6's elastic term",
+                   lambda c, s: _per_type_pair(c.kt, c.kt)),
+        MappingRow("tau_n", "gamman_abs", "kn tau_n, every type pair",
+                   "absolute_damping on takes a force per velocity: kn tau_n v_n exactly (Eq 5, "
+                   "mass free, exact at every contact)",
+                   lambda c, s: _per_type_pair(c.kn * c.tau_n, c.kn * c.tau_n)),
+        MappingRow("tau_t_over_tau_n", "gammat_abs", "kn kt_over_kn tau_n tau_t_over_tau_n",
+                   "absolute damping, force per velocity: ks tau_s v_t exactly (Eq 6)",
+                   lambda c, s: _per_type_pair(c.kt * c.tau_t, c.kt * c.tau_t)),
+        MappingRow("tau_n", "absolute_damping", "on",
+                   "the paper's damping is a force per velocity, independent of the masses",
+                   lambda c, s: True),
+    ) + _LIGGGHTS_COMMON,
+    laws.HERTZ.name: (
+        MappingRow("law", "model", "hertz/stiffness",
+                   "K = sqrt(delta R_eff) times the coefficients, as LAMMPS",
+                   lambda c, s: "hertz/stiffness"),
+        MappingRow("kn", "kn", "kn * 2/d_eff per type pair (mobile, mobile-fixed d_eff)",
+                   "sqrt(delta R_eff) = (d_eff/2) sqrt(delta/d_eff), exact per type pair",
+                   lambda c, s: _liggghts_hertz_pair(s, c.kn)),
+        MappingRow("kt_over_kn", "kt", "kn kt_over_kn * 2/d_eff per type pair",
+                   "sqrt(delta R_eff) = (d_eff/2) sqrt(delta/d_eff) on Eq 6's elastic term",
+                   lambda c, s: _liggghts_hertz_pair(s, c.kt)),
+        MappingRow("tau_n", "gamman", "kn tau_n / m_eff * 2/d_eff per type pair",
+                   "hertz/stiffness has no absolute damping and damps per effective mass; the "
+                   "fixed particles carry the mobile mass, so m_eff = m/2 at every contact",
+                   lambda c, s: _liggghts_hertz_pair(
+                       s, damping_per_effective_mass(c.kn, c.tau_n, s.effective_mass))),
+        MappingRow("tau_t_over_tau_n", "gammat",
+                   "kn kt_over_kn tau_n tau_t_over_tau_n / m_eff * 2/d_eff",
+                   "damping per effective mass with the Hertz size factor, for ks tau_s (Eq 6)",
+                   lambda c, s: _liggghts_hertz_pair(
+                       s, damping_per_effective_mass(c.kt, c.tau_t, s.effective_mass))),
+        MappingRow("tau_n", "absolute_damping", "off",
+                   "not available for hertz/stiffness: damping per effective mass instead",
+                   lambda c, s: False),
+    ) + _LIGGGHTS_COMMON,
+})
+
+
+# YADE ViscElMat combines two materials in series, 1/(1/a + 1/b): equal materials give a/2.
+def _mindlin_poisson(contact: Contact) -> float:
+    # Without friction nu only sets the (unused) shear stiffness: Table I's ratio keeps it valid.
+    ratio = contact.kt_over_kn if contact.kt_over_kn > 0 else laws.TABLE_I_KT_OVER_KN
+    return mindlin_poisson_ratio(ratio)
+
+
+def _mindlin(contact: Contact, scales: ParticleScales) -> MindlinDamping:
+    return mindlin_damping(contact.kn, contact.tau_n, scales.effective_mass,
+                           scales.frozen_partner_mass, scales.effective_diameter)
+
+
+def _mindlin_beta_s(contact: Contact, scales: ParticleScales, mbar: float) -> float:
+    """Match kt sqrt(delta/d) tau_t = 2 beta_s sqrt(mbar kso) delta^(1/4) at the largest
+    overlap of the matched collision (0 without tangential damping)."""
+    if not (contact.tau_t > 0 and contact.has_friction):
+        return 0.0
+    d_eff = scales.effective_diameter
+    delta_ref = laws.HERTZ.collision(contact.kn, contact.tau_n, scales.effective_mass,
+                                     HERTZ_MATCH_SPEED, d_eff).max_overlap
+    kso = contact.kt / math.sqrt(d_eff)
+    wanted = contact.kt * contact.tau_t * math.sqrt(delta_ref / d_eff)
+    return wanted / (2.0 * math.sqrt(mbar * kso) * delta_ref**0.25)
+
+
+_YADE_FRICTION = MappingRow(
+    "mu", "frictionAngle", "atan(mu) (0 if kt or mu is 0)",
+    "YADE's Coulomb cap is tan(frictionAngle) |F_n|", lambda c, s: math.atan(_friction(c)))
+YADE = EngineMapping("yade", {
+    laws.LINEAR.name: (
+        MappingRow("law", "law", "ViscElMat", "Ip2_ViscElMat_ViscElMat_ViscElPhys + "
+                   "Law2_ScGeom_ViscElPhys_Basic: linear spring-dashpot, f = 1",
+                   lambda c, s: "ViscElMat"),
+        MappingRow("kn", "kn", "2 kn", "series combination of two equal materials halves it",
+                   lambda c, s: 2.0 * c.kn),
+        MappingRow("kt_over_kn", "ks", "2 kn kt_over_kn",
+                   "series combination of two equal materials halves it (Eq 6)",
+                   lambda c, s: 2.0 * c.kt),
+        MappingRow("tau_n", "cn", "2 kn tau_n", "explicit cn is a force per velocity (mass free, "
+                   "exact at base contacts), halved by the series combination",
+                   lambda c, s: 2.0 * c.kn * c.tau_n),
+        MappingRow("tau_t_over_tau_n", "cs", "2 kn kt_over_kn tau_n tau_t_over_tau_n",
+                   "force per velocity, halved by the series combination (Eq 6)",
+                   lambda c, s: 2.0 * c.kt * c.tau_t),
+        _YADE_FRICTION,
+    ),
+    laws.HERTZ.name: (
+        MappingRow("law", "law", "Mindlin", "FrictMat + Ip2_FrictMat_FrictMat_MindlinPhys + "
+                   "Law2_ScGeom_MindlinPhys_Mindlin: Hertz-Mindlin, f = sqrt(x) elastically",
+                   lambda c, s: "Mindlin"),
+        MappingRow("kt_over_kn", "poisson", "(3 - 2 kt/kn)/(3 - kt/kn)",
+                   "Mindlin's kt/kn = 3(1 - nu)/(2 - nu) equals the paper's ks/kn (Eq 6)",
+                   lambda c, s: _mindlin_poisson(c)),
+        MappingRow("kn", "young", "3 (1 - nu^2) kn / d_eff",
+                   "4/3 E* sqrt(R*) = kn/sqrt(d_eff), E* = E/(2(1 - nu^2)) for equal materials",
+                   lambda c, s: mindlin_young_modulus(c.kn, _mindlin_poisson(c),
+                                                      s.effective_diameter)),
+        MappingRow("tau_n", "betan_mobile", "root of e_Mindlin(beta_n) = e_Eq5(v = 0.5)",
+                   "Mindlin damping grows as delta^(1/4): restitution matched at one speed "
+                   "(listed deviation)", lambda c, s: _mindlin(c, s).beta_n_mobile),
+        MappingRow("tau_n", "betan_fixed", "betan_mobile sqrt(m_eff / m_mobile)",
+                   "against a fixed body YADE takes mbar = the mobile mass; this keeps the "
+                   "damping force of Eq 5", lambda c, s: _mindlin(c, s).beta_n_fixed),
+        MappingRow("tau_t_over_tau_n", "betas_mobile",
+                   "kt tau_t sqrt(delta/d) / (2 sqrt(m_eff kso) delta^(1/4)) at delta_max(v=0.5)",
+                   "tangential damping matched at the matched collision's largest overlap",
+                   lambda c, s: _mindlin_beta_s(c, s, s.effective_mass)),
+        MappingRow("tau_t_over_tau_n", "betas_fixed", "as betas_mobile with mbar = m_mobile",
+                   "YADE's mbar is the mobile mass against a fixed body, as for betan_fixed",
+                   lambda c, s: _mindlin_beta_s(c, s, s.frozen_partner_mass)),
+        _YADE_FRICTION,
+        MappingRow("tau_n", "match_speed", f"{HERTZ_MATCH_SPEED:g}",
+                   "relative normal speeds in dense chute flow are 0.1-1 sqrt(g d)",
+                   lambda c, s: HERTZ_MATCH_SPEED),
+        MappingRow("tau_n", "matched_restitution", "e of Eq 5 (Hertz) at v = match_speed",
+                   "the restitution betan_mobile reproduces (not a YADE input)",
+                   lambda c, s: _mindlin(c, s).target_restitution),
+    ),
+})
+
+ENGINE_MAPPINGS: dict[str, EngineMapping] = {m.engine: m for m in (LAMMPS, LIGGGHTS, YADE)}
+
+
+def require_mapping(engine: str, contact: Contact) -> None:
+    """Raise :class:`UnmappedLawError` (a SceneError) if ``engine`` cannot express the law."""
+    ENGINE_MAPPINGS[engine].rows(contact)
+
+
+# ---- per-engine parameter sets (the tables evaluated, with context) ------------------------
 def lammps_parameters(contact: Contact, scales: ParticleScales) -> dict[str, Any]:
     """``pair_style gran/hooke/history | gran/hertz/history kn kt gamma_n gamma_t xmu
-    dampflag [limit_damping]`` (LAMMPS GRANULAR).
+    dampflag [limit_damping]`` (LAMMPS GRANULAR), from :data:`LAMMPS`.
 
-    LAMMPS: F_n = K [kn delta - m_eff gamma_n v_n], F_t = K [-kt s - m_eff gamma_t v_t] with
-    K = 1 (hooke) or sqrt(delta R_eff) (hertz) and s the integrated shear displacement (Eqs 4-6).
-    Base particles are kept out of the integrator (not ``fix freeze``) and given the mobile mass,
-    so m_eff = m/2 at every contact.
+    Base particles are kept out of the integrator (not ``fix freeze``) and given the mobile
+    mass, so m_eff = m/2 at every contact.
     """
-    m_eff = scales.effective_mass
-    d_eff = scales.effective_diameter
-    scale = hertz_scale(d_eff) if contact.law == "hertz" else 1.0
-    kn = contact.kn * scale
-    kt = contact.kt * scale
-    gamma_n = damping_per_effective_mass(contact.kn, contact.tau_n, m_eff) * scale
-    gamma_t = damping_per_effective_mass(contact.kt, contact.tau_t, m_eff) * scale
-    style = "gran/hertz/history" if contact.law == "hertz" else "gran/hooke/history"
-    damp_flag = 1 if gamma_t > 0 else 0
-    factor = (f"2/d_eff = {scale:g} (sqrt(delta R_eff) = (d_eff/2) sqrt(delta/d_eff))"
-              if contact.law == "hertz" else "1 (linear)")
-    derivation = _lines(
-        f"pair_style {style}; m_eff = {m_eff:g} (two mobile particles; base particles carry "
-        "the mobile mass and are not integrated, so the same m_eff holds at base contacts)",
-        f"size factor = {factor}",
-        f"kn = kn_paper * factor = {contact.kn:g} * {scale:g} = {kn:.10g}",
-        f"kt = kt_paper * factor = {contact.kt:g} * {scale:g} = {kt:.10g}",
-        f"gamma_n = kn tau_n / m_eff * factor = {contact.kn:g} * {contact.tau_n:g} / {m_eff:g}"
-        f" * {scale:g} = {gamma_n:.10g}",
-        f"gamma_t = kt tau_t / m_eff * factor = {gamma_t:.10g} (dampflag {damp_flag})",
-        f"xmu = mu = {contact.mu:g}; limit_damping {'on' if contact.clamp_attractive else 'off'}"
-        " (the paper keeps attractive normal forces)",
-    )
-    return {
-        "pair_style": style,
-        "kn": kn,
-        "kt": kt,
-        "gamma_n": gamma_n,
-        "gamma_t": gamma_t,
-        "xmu": contact.mu if contact.has_friction else 0.0,
-        "dampflag": damp_flag,
-        "limit_damping": contact.clamp_attractive,
-        "effective_mass": m_eff,
-        "base_particle_mass": scales.mobile_mass,
-        "derivation": derivation,
-    }
+    rows = LAMMPS.rows(contact)
+    params = LAMMPS.evaluate(contact, scales)
+    header = (f"m_eff = {scales.effective_mass:g} (two mobile particles; base particles carry "
+              "the mobile mass and are not integrated, so the same m_eff holds at base "
+              f"contacts); d_eff = {scales.effective_diameter:g}")
+    params.update(effective_mass=scales.effective_mass, base_particle_mass=scales.mobile_mass,
+                  derivation=derivation_text(header, rows, params))
+    return params
 
 
 def liggghts_parameters(contact: Contact, scales: ParticleScales) -> dict[str, Any]:
-    """``pair_style gran model hooke/stiffness | hertz/stiffness tangential history``.
-
-    Linear: ``absolute_damping on`` takes gamma as a force per velocity: gamman_abs = kn tau_n
-    (exact for any masses). Hertz: no absolute damping; LIGGGHTS multiplies by
-    sqrt(delta R_eff) m_eff. Coefficients are per atom-type pair (type 1 mobile, 2 fixed), so
-    the Hertz factor 2/d_eff is exact for mobile-fixed pairs too.
-    Values are listed in LIGGGHTS ``peratomtypepair 2`` order: (1,1) (1,2) (2,1) (2,2).
-    """
-    m_eff = scales.effective_mass
-    d_mm = scales.effective_diameter
-    base_deff = scales.base_effective_diameters()
-    d_mb = base_deff[0] if base_deff else d_mm
-
-    def per_pair(value_mm: float, value_mb: float) -> list[float]:
-        return [value_mm, value_mb, value_mb, value_mm]
-
-    if contact.law == "linear":
-        model = "hooke/stiffness"
-        kn = per_pair(contact.kn, contact.kn)
-        kt = per_pair(contact.kt, contact.kt)
-        gamma_n = per_pair(contact.kn * contact.tau_n, contact.kn * contact.tau_n)
-        gamma_t = per_pair(contact.kt * contact.tau_t, contact.kt * contact.tau_t)
-        damping_names = ("gamman_abs", "gammat_abs")
-        derivation_damping = (f"gamman_abs = kn tau_n = {contact.kn * contact.tau_n:.10g}; "
-                              f"gammat_abs = kt tau_t = {contact.kt * contact.tau_t:.10g} "
-                              "(absolute_damping on: force per velocity, mass independent)")
-    else:
-        model = "hertz/stiffness"
-        s_mm, s_mb = hertz_scale(d_mm), hertz_scale(d_mb)
-        kn = per_pair(contact.kn * s_mm, contact.kn * s_mb)
-        kt = per_pair(contact.kt * s_mm, contact.kt * s_mb)
-        gn = damping_per_effective_mass(contact.kn, contact.tau_n, m_eff)
-        gt = damping_per_effective_mass(contact.kt, contact.tau_t, m_eff)
-        gamma_n = per_pair(gn * s_mm, gn * s_mb)
-        gamma_t = per_pair(gt * s_mm, gt * s_mb)
-        damping_names = ("gamman", "gammat")
-        derivation_damping = (f"gamman = kn tau_n / m_eff * 2/d_eff = {gamma_n[0]:.10g} "
-                              f"(mobile pairs), {gamma_n[1]:.10g} (mobile-fixed; the fixed "
-                              "particles carry the mobile mass so m_eff = m/2 there too)")
-    tangential_damping = contact.tau_t > 0
-    derivation = _lines(
-        f"pair_style gran model {model} tangential history; m_eff = {m_eff:g}; "
-        f"d_eff = {d_mm:g} (mobile), {d_mb:g} (mobile-fixed)",
-        f"kn = {kn[0]:.10g} / {kn[1]:.10g}; kt = {kt[0]:.10g} / {kt[1]:.10g}"
-        + (" (x 2/d_eff for sqrt(delta R_eff))" if contact.law == "hertz" else ""),
-        derivation_damping,
-        f"coefficientFriction = mu = {contact.mu:g}; tangential_damping "
-        f"{'on' if tangential_damping else 'off'}; limitForce "
-        f"{'on' if contact.clamp_attractive else 'off'}",
-    )
-    return {
-        "model": model,
-        "kn": kn,
-        "kt": kt,
-        damping_names[0]: gamma_n,
-        damping_names[1]: gamma_t,
-        "coefficientFriction": per_pair(*(2 * [contact.mu if contact.has_friction else 0.0])),
-        "tangential_damping": tangential_damping,
-        "absolute_damping": contact.law == "linear",
-        "limitForce": contact.clamp_attractive,
-        "effective_mass": m_eff,
-        "base_particle_mass": scales.mobile_mass,
-        "derivation": derivation,
-    }
+    """``pair_style gran model hooke/stiffness | hertz/stiffness tangential history``, from
+    :data:`LIGGGHTS`; per-type-pair values in ``peratomtypepair 2`` order (1,1) (1,2) (2,1)
+    (2,2), type 1 mobile, type 2 fixed."""
+    rows = LIGGGHTS.rows(contact)
+    params = LIGGGHTS.evaluate(contact, scales)
+    header = (f"m_eff = {scales.effective_mass:g}; d_eff = {scales.effective_diameter:g} "
+              f"(mobile), {_base_effective_diameter(scales):g} (mobile-fixed)")
+    params.update(effective_mass=scales.effective_mass, base_particle_mass=scales.mobile_mass,
+                  derivation=derivation_text(header, rows, params))
+    return params
 
 
-def yade_parameters(contact: Contact, scales: ParticleScales,
-                    match_speed: float = HERTZ_MATCH_SPEED) -> dict[str, Any]:
-    """YADE: ``ViscElMat`` + ``Law2_ScGeom_ViscElPhys_Basic`` (linear) or ``FrictMat`` +
-    ``Law2_ScGeom_MindlinPhys_Mindlin`` (Hertz).
-
-    Linear: the contact value is the series combination 1/(1/a + 1/b) of the two materials'
-    (measured: i.phys.kn = a/2 for equal materials), so each material gets twice the paper's
-    kn, kt, kn tau_n and kt tau_t; cn, cs given explicitly are forces per velocity (mass free).
-    Hertz: E, nu from ``mindlin_poisson_ratio`` and ``mindlin_young_modulus``; betan from
-    ``mindlin_damping`` (matched restitution at ``match_speed``); betas likewise matches the
-    paper's tangential damping at the overlap of that collision.
-    """
-    friction_angle = math.atan(contact.mu) if contact.has_friction else 0.0
-    m_eff = scales.effective_mass
-    d_eff = scales.effective_diameter
-    if contact.law == "linear":
-        kn_mat, ks_mat = 2.0 * contact.kn, 2.0 * contact.kt
-        cn_mat, cs_mat = 2.0 * contact.kn * contact.tau_n, 2.0 * contact.kt * contact.tau_t
-        derivation = _lines(
-            "ViscElMat, Ip2_ViscElMat_ViscElMat_ViscElPhys, Law2_ScGeom_ViscElPhys_Basic; "
-            "explicit kn, ks, cn, cs per material; contact value = 1/(1/a + 1/a) = a/2",
-            f"kn_material = 2 kn = {kn_mat:.10g}; ks_material = 2 kt = {ks_mat:.10g}",
-            f"cn_material = 2 kn tau_n = {cn_mat:.10g}; cs_material = 2 kt tau_t = {cs_mat:.10g}"
-            " (force per velocity: mass independent, exact at base contacts)",
-            f"frictionAngle = atan(mu) = {friction_angle:.10g} rad",
-        )
-        return {
-            "law": "ViscElMat",
-            "kn": kn_mat,
-            "ks": ks_mat,
-            "cn": cn_mat,
-            "cs": cs_mat,
-            "frictionAngle": friction_angle,
-            "derivation": derivation,
-        }
-    ratio = contact.kt_over_kn if contact.kt_over_kn > 0 else 2.0 / 7.0
-    nu = mindlin_poisson_ratio(ratio)
-    young = mindlin_young_modulus(contact.kn, nu, d_eff)
-    damping = mindlin_damping(contact.kn, contact.tau_n, m_eff, scales.frozen_partner_mass,
-                              d_eff, match_speed)
-    beta_s_mobile = beta_s_fixed = 0.0
-    if contact.tau_t > 0 and contact.has_friction:
-        # Match kt sqrt(delta/d) tau_t = 2 beta_s sqrt(mbar kso) delta^(1/4) at the largest
-        # overlap of the matched collision.
-        delta_ref = contact_physics.hertz_collision(contact.kn, contact.tau_n, m_eff,
-                                                    match_speed, d_eff).max_overlap
-        kso = contact.kt / math.sqrt(d_eff)
-        wanted = contact.kt * contact.tau_t * math.sqrt(delta_ref / d_eff)
-        beta_s_mobile = wanted / (2.0 * math.sqrt(m_eff * kso) * delta_ref**0.25)
-        beta_s_fixed = wanted / (2.0 * math.sqrt(scales.frozen_partner_mass * kso)
-                                 * delta_ref**0.25)
-    derivation = _lines(
-        "FrictMat, Ip2_FrictMat_FrictMat_MindlinPhys, Law2_ScGeom_MindlinPhys_Mindlin "
-        "(preventGranularRatcheting off: relative velocity at the contact point, Eq 3)",
-        f"nu = (3 - 2 kt/kn)/(3 - kt/kn) = {nu:.10g} (Mindlin kt/kn = 3(1-nu)/(2-nu))",
-        f"E = 3 (1 - nu^2) kn / d_eff = {young:.10g} (4/3 E* sqrt(R*) = kn/sqrt(d_eff))",
-        f"betan = {damping.beta_n_mobile:.10g} (mobile pairs), {damping.beta_n_fixed:.10g} "
-        f"(against fixed bodies, YADE mbar = mobile mass): reproduces the paper's Hertz "
-        f"restitution e = {damping.target_restitution:.6f} at v_n = {match_speed:g}",
-        f"betas = {beta_s_mobile:.10g} / {beta_s_fixed:.10g}; frictionAngle = atan(mu) = "
-        f"{friction_angle:.10g} rad",
-    )
-    return {
-        "law": "Mindlin",
-        "young": young,
-        "poisson": nu,
-        "betan_mobile": damping.beta_n_mobile,
-        "betan_fixed": damping.beta_n_fixed,
-        "betas_mobile": beta_s_mobile,
-        "betas_fixed": beta_s_fixed,
-        "frictionAngle": friction_angle,
-        "match_speed": match_speed,
-        "matched_restitution": damping.target_restitution,
-        "derivation": derivation,
-    }
+def yade_parameters(contact: Contact, scales: ParticleScales) -> dict[str, Any]:
+    """YADE: ``ViscElMat`` (linear) or ``FrictMat`` + Mindlin (Hertz) per material, from
+    :data:`YADE`."""
+    rows = YADE.rows(contact)
+    params = YADE.evaluate(contact, scales)
+    header = (f"m_eff = {scales.effective_mass:g}; d_eff = {scales.effective_diameter:g}; "
+              "contact values are the series combination 1/(1/a + 1/a) = a/2 of two materials")
+    params["derivation"] = derivation_text(header, rows, params)
+    return params

@@ -36,7 +36,7 @@ from bagnold.adapters.base import (
     require_integrator_note,
     unsupported,
 )
-from bagnold.scene import ParticleState, Scene
+from bagnold.scene import ParticleState, Scene, laws
 
 DRIVER = Path(__file__).with_name("yade_driver.py")
 SPEC_FILE = "yade_spec.json"
@@ -100,7 +100,7 @@ class YadeAdapter(Adapter):
                 "the Coulomb test compares the elastic shear force with mu |F_n| (F_n clipped "
                 "at zero), and tangential damping is dropped while the contact slides",
                 "none when tau_t = 0 (Table I) except through the clipped F_n"))
-        if c.law == "hertz":
+        if c.force_law is laws.HERTZ:
             m = self.mapping(scene)
             out.append(Deviation(
                 "hertz-damping-exponent", "Eq 5 (f = sqrt(delta/d))",
@@ -125,10 +125,11 @@ class YadeAdapter(Adapter):
         return [d.to_dict() for d in out]
 
     def check_scene(self, scene: Scene, mpi_ranks: int | None) -> None:
+        mapping.require_mapping(self.name, scene.contact)
         if mpi_ranks not in (None, 1):
             raise unsupported("mpi_ranks", mpi_ranks, self.name,
                               "YADE runs on one process here; use threads")
-        if scene.contact.law == "hertz" and scene.contact.kt_over_kn >= 2.0:
+        if scene.contact.force_law is laws.HERTZ and scene.contact.kt_over_kn >= 2.0:
             raise unsupported("[contact] kt_over_kn", scene.contact.kt_over_kn, self.name,
                               "Mindlin's kt/kn = 3(1 - nu)/(2 - nu) stays below 2")
 

@@ -18,9 +18,8 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from bagnold.scene import contact_physics
+from bagnold.scene import contact_physics, laws
 
-LAWS = ("linear", "hertz")
 BOTTOM_KINDS = ("rough-rcp", "regular-array", "none")
 INTEGRATORS = ("velocity-verlet", "gear3")
 INERTIAS = ("sphere", "disk")
@@ -117,13 +116,21 @@ class Gravity:
 
 @dataclass(frozen=True)
 class Contact:
-    law: str = "linear"
-    kn: float = 2e5
-    kt_over_kn: float = 2.0 / 7.0
-    tau_n: float = 8.375e-5
-    tau_t_over_tau_n: float = 0.0
-    mu: float = 0.5
+    """The ``[contact]`` table; defaults are the linear law's Table I constants
+    (:mod:`bagnold.scene.laws`; a scene naming another law gets that law's defaults)."""
+
+    law: str = laws.LINEAR.name
+    kn: float = laws.LINEAR.defaults.kn
+    kt_over_kn: float = laws.LINEAR.defaults.kt_over_kn
+    tau_n: float = laws.LINEAR.defaults.tau_n
+    tau_t_over_tau_n: float = laws.LINEAR.defaults.tau_t_over_tau_n
+    mu: float = laws.LINEAR.defaults.mu
     clamp_attractive: bool = False
+
+    @property
+    def force_law(self) -> laws.ForceLaw:
+        """The registry entry of :attr:`law`."""
+        return laws.get(self.law)
 
     @property
     def kt(self) -> float:
@@ -250,13 +257,16 @@ class Scene:
         con_t = _table(data, "contact")
         _check_unknown(con_t, "contact", {"law", "kn", "kt_over_kn", "tau_n",
                                           "tau_t_over_tau_n", "mu", "clamp_attractive"})
+        law_name = _choice(con_t, "contact", "law", laws.names(), laws.LINEAR.name)
+        defaults = laws.get(law_name).defaults
         contact = Contact(
-            law=_choice(con_t, "contact", "law", LAWS, "linear"),
-            kn=_positive("[contact] kn", _number(con_t, "contact", "kn", 2e5)),
-            kt_over_kn=_number(con_t, "contact", "kt_over_kn", 2.0 / 7.0),
-            tau_n=_number(con_t, "contact", "tau_n", 8.375e-5),
-            tau_t_over_tau_n=_number(con_t, "contact", "tau_t_over_tau_n", 0.0),
-            mu=_number(con_t, "contact", "mu", 0.5),
+            law=law_name,
+            kn=_positive("[contact] kn", _number(con_t, "contact", "kn", defaults.kn)),
+            kt_over_kn=_number(con_t, "contact", "kt_over_kn", defaults.kt_over_kn),
+            tau_n=_number(con_t, "contact", "tau_n", defaults.tau_n),
+            tau_t_over_tau_n=_number(con_t, "contact", "tau_t_over_tau_n",
+                                     defaults.tau_t_over_tau_n),
+            mu=_number(con_t, "contact", "mu", defaults.mu),
             clamp_attractive=_boolean(con_t, "contact", "clamp_attractive", False),
         )
         if contact.kt_over_kn < 0:
@@ -380,9 +390,8 @@ class Scene:
         """Shortest binary-collision time among the scene's particle sizes (mobile pairs)."""
         d = min([self.fill.diameter] + [p.diameter for p in self.particles if not p.fixed])
         m = contact_physics.sphere_mass(d, self.dimension, self.inertia)
-        return contact_physics.contact_time(
-            self.contact.law, self.contact.kn, self.contact.tau_n,
-            contact_physics.effective_mass(m, m), d,
+        return self.contact.force_law.contact_time(
+            self.contact.kn, self.contact.tau_n, contact_physics.effective_mass(m, m), d,
         )
 
     # ---- I/O --------------------------------------------------------------------------

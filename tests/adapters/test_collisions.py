@@ -106,7 +106,7 @@ def test_step_tolerance_can_fail():
     """The helper rejects the free law's e as an approximation of the clamped law's at a fine
     step: the 0.13 % deviation is larger than what dt = 1e-5 allows."""
     free = cp.linear_collision(2e5, TAU_N["linear"], 0.5)
-    clamped = mapping.clamped_linear_collision(2e5, TAU_N["linear"], 0.5)
+    clamped = cp.clamped_linear_collision(2e5, TAU_N["linear"], 0.5)
     tol = step_tolerance(1e-5, free.contact_time, free.restitution, 1.0)
     assert abs(clamped.restitution - free.restitution) > tol
 
@@ -120,7 +120,7 @@ def test_linear_head_on_restitution_and_contact_time(engine, dt, tmp_path):
     scene = two_spheres("linear", speed, dt=dt)
     result = collide(engine, scene, tmp_path)
     free = cp.linear_collision(2e5, TAU_N["linear"], 0.5)
-    clamped = mapping.clamped_linear_collision(2e5, TAU_N["linear"], 0.5)
+    clamped = cp.clamped_linear_collision(2e5, TAU_N["linear"], 0.5)
     deviations = {d["id"] for d in get_adapter(engine).deviations(scene)}
     # YADE clips the attractive end of the force (listed): its closed form is the clamped one
     expected = clamped if "clamped-normal-force" in deviations else free
@@ -138,7 +138,7 @@ def test_clamp_option_matches_the_clamped_closed_form(engine, tmp_path):
     dt = 2.5e-5
     result = collide(engine, two_spheres("linear", speed, dt=dt, clamp=True), tmp_path)
     free = cp.linear_collision(2e5, TAU_N["linear"], 0.5)
-    clamped = mapping.clamped_linear_collision(2e5, TAU_N["linear"], 0.5)
+    clamped = cp.clamped_linear_collision(2e5, TAU_N["linear"], 0.5)
     tol = step_tolerance(dt, free.contact_time, free.restitution, 1.0)
     e = result.restitution(speed)
     assert abs(e - clamped.restitution) <= tol, (e, clamped.restitution, tol)
@@ -234,7 +234,7 @@ def test_oblique_collision_against_reference(engine, law, regime, tmp_path):
     if "lever-arm-radius" in ids:
         tol += lever_allowance(law, vn, surface)
     if "clamped-normal-force" in ids and law == "linear":
-        clamped = mapping.clamped_linear_collision(2e5, TAU_N[law], 0.5)
+        clamped = cp.clamped_linear_collision(2e5, TAU_N[law], 0.5)
         tol += abs(clamped.restitution - free.restitution) * vn
     if "hertz-damping-exponent" in ids:  # matched at HERTZ_MATCH_SPEED only
         matched = cp.hertz_collision(2e5, TAU_N[law], 0.5, mapping.HERTZ_MATCH_SPEED)
@@ -257,7 +257,7 @@ def test_oblique_collision_2d(engine, inertia, tmp_path):
     tol = step_tolerance(DT, free.contact_time, free.restitution, surface)
     tol += lever_allowance("linear", vn, surface)
     if engine == "yade":
-        clamped = mapping.clamped_linear_collision(2e5, TAU_N["linear"], 0.5)
+        clamped = cp.clamped_linear_collision(2e5, TAU_N["linear"], 0.5)
         tol += abs(clamped.restitution - free.restitution) * vn
     assert np.abs(result.surface_vector() - ref.surface_vector()).max() <= tol
     assert np.allclose(result.velocities[:, 1], 0.0) and np.allclose(result.spins[:, [0, 2]], 0)

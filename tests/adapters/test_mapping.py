@@ -215,7 +215,7 @@ def test_clamped_linear_closed_form_against_ode(tau_n):
     separated.terminal, separated.direction = True, -1
     sol = solve_ivp(rhs, (0, 0.1), [0.0, 1.0], method="DOP853", rtol=1e-12, atol=1e-16,
                     events=separated, first_step=1e-8, max_step=1e-5)
-    clamped = mapping.clamped_linear_collision(kn, tau_n, m_eff)
+    clamped = cp.clamped_linear_collision(kn, tau_n, m_eff)
     assert clamped.restitution == pytest.approx(-sol.y_events[0][-1][1], abs=1e-8)
     assert clamped.contact_time == pytest.approx(sol.t_events[0][-1], abs=1e-8)
     free = cp.linear_collision(kn, tau_n, m_eff)

@@ -1,0 +1,188 @@
+"""The contact-law registry: Table I defaults, closed forms against the ODE oracle, and a
+third law registered as a fixture appearing everywhere a law is used (scene validation,
+closed forms, the time-step check, the engines' mapping refusal)."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from bagnold.adapters import mapping
+from bagnold.adapters.lammps import LammpsAdapter
+from bagnold.adapters.liggghts import LiggghtsAdapter
+from bagnold.adapters.yade import YadeAdapter
+from bagnold.scene import Scene, SceneError, contact_physics, laws
+from bagnold.scene.model import MIN_STEPS_PER_CONTACT
+from tests.scene import fixture_laws
+
+CONTACT_LAW_HEADER = (Path(__file__).parents[2] / "bagnold" / "reference_engine" / "core"
+                      / "contact_law.hpp")
+# The ODE oracle runs at rtol 1e-12; a closed form and the integration agree to that times
+# the number of e-folds of the error over a collision (a few): 1e-10 leaves a factor 100.
+ODE_AGREEMENT = 1e-10
+
+
+def scene_with(contact: dict, **run: object) -> Scene:
+    return Scene.from_dict({"dimension": 3, "box": {"lx": 8.0, "ly": 8.0},
+                            "contact": contact, "fill": {"count": 5}, "run": dict(run)})
+
+
+@pytest.fixture
+def third_law():
+    law = laws.register(fixture_laws.HOOKE_MASS_DAMPED)
+    yield law
+    laws.unregister(law.name)
+
+
+# ---- Table I -------------------------------------------------------------------------------
+@pytest.mark.parametrize(("law", "tau_n"), [(laws.LINEAR, 8.375e-5), (laws.HERTZ, 1.25e-4)])
+def test_table_one_defaults(law: laws.ForceLaw, tau_n: float) -> None:
+    # Table I of the paper, written out here independently of the registry
+    assert law.defaults.as_dict() == {"kn": 2e5, "kt_over_kn": 2 / 7, "tau_n": tau_n,
+                                      "tau_t_over_tau_n": 0.0, "mu": 0.5}
+    contact = scene_with({"law": law.name}).contact
+    assert (contact.kn, contact.kt_over_kn, contact.tau_n, contact.tau_t_over_tau_n,
+            contact.mu) == (2e5, 2 / 7, tau_n, 0.0, 0.5)
+    assert contact.force_law is law
+
+
+def test_table_one_linear_restitution_is_the_captions_092() -> None:
+    e = laws.LINEAR.restitution(2e5, laws.LINEAR.defaults.tau_n, 0.5, impact_speed=1.0)
+    assert abs(e - laws.TABLE_I_LINEAR_RESTITUTION) <= 0.005  # the caption gives two digits
+
+
+def test_hertz_contact_time_coefficient() -> None:
+    assert round(contact_physics.HERTZ_CONTACT_TIME_COEFFICIENT, 4) == 3.2181  # Johnson 11.2
+    # undamped Hertz collision (tau_n = 0) from the ODE: t_c = C (m^2/(k^2 v))^(1/5)
+    for speed, m_eff in ((0.5, 0.5), (3.0, 1.0)):
+        ode = laws.HERTZ.integrated_collision(2e5, 0.0, m_eff, speed)
+        expected = contact_physics.hertz_undamped_contact_time(2e5, m_eff, speed)
+        assert ode.contact_time == pytest.approx(expected, rel=ODE_AGREEMENT)
+        assert ode.restitution == pytest.approx(1.0, abs=ODE_AGREEMENT)
+
+
+# ---- closed forms against the ODE oracle ---------------------------------------------------
+@pytest.mark.parametrize("clamp", [False, True])
+@pytest.mark.parametrize("m_eff", [0.5, 1.0, 4.0])
+def test_linear_closed_form_equals_ode(clamp: bool, m_eff: float) -> None:
+    tau_n = laws.LINEAR.defaults.tau_n
+    exact = laws.LINEAR.collision(2e5, tau_n, m_eff, 0.7, clamp_attractive=clamp)
+    ode = laws.LINEAR.integrated_collision(2e5, tau_n, m_eff, 0.7, clamp_attractive=clamp)
+    assert exact.restitution == pytest.approx(ode.restitution, abs=ODE_AGREEMENT)
+    assert exact.contact_time == pytest.approx(ode.contact_time, rel=ODE_AGREEMENT)
+    assert exact.max_overlap == pytest.approx(ode.max_overlap, rel=ODE_AGREEMENT)
+
+
+def test_clamp_raises_restitution_of_each_law() -> None:
+    """Clamping removes the attractive tail of Eq 5: less dissipation for every law."""
+    for law in (laws.LINEAR, laws.HERTZ):
+        free = law.restitution(2e5, law.defaults.tau_n, 0.5, 0.5)
+        clamped = law.restitution(2e5, law.defaults.tau_n, 0.5, 0.5, clamp_attractive=True)
+        assert clamped > free
+
+
+def test_hertz_restitution_depends_on_speed_linear_does_not() -> None:
+    for law in (laws.LINEAR, laws.HERTZ):
+        slow, fast = (law.restitution(2e5, law.defaults.tau_n, 0.5, v) for v in (0.1, 2.0))
+        assert (abs(slow - fast) > 1e-3) == law.speed_dependent_restitution
+
+
+# ---- the registry and the reference engine's C++ policies ----------------------------------
+def test_registry_refuses_unknown_and_duplicate_names() -> None:
+    with pytest.raises(laws.UnknownLawError, match=r"'hooke'.*\['linear', 'hertz'"):
+        laws.get("hooke")
+    with pytest.raises(ValueError, match="already registered"):
+        laws.register(laws.LINEAR)
+    with pytest.raises(ValueError, match="cannot be unregistered"):
+        laws.unregister(laws.HERTZ.name)
+
+
+@pytest.mark.parametrize("law", [laws.LINEAR, laws.HERTZ])
+def test_each_paper_law_names_its_cpp_policy(law: laws.ForceLaw) -> None:
+    """The registry's policy name is a struct of contact_law.hpp whose ``name`` string is the
+    registry's name (the C++ dispatches on it), and the engine builds a scene with it."""
+    header = CONTACT_LAW_HEADER.read_text()
+    struct = re.search(r"struct " + law.cpp_policy + r" \{(.*?)\n\};", header, re.S)
+    assert struct is not None, f"struct {law.cpp_policy} not in {CONTACT_LAW_HEADER}"
+    assert f'name = "{law.name}"' in struct.group(1)
+    from bagnold.reference_engine import ReferenceEngine
+
+    engine = ReferenceEngine(scene_with({"law": law.name}))
+    assert engine.scene.contact.law == law.name
+
+
+# ---- a third law, registered as a fixture --------------------------------------------------
+def test_third_law_is_refused_before_registration() -> None:
+    with pytest.raises(SceneError, match=r"\[contact\] law.*hooke-mass-damped.*'linear', "
+                                         r"'hertz'"):
+        scene_with({"law": fixture_laws.NAME})
+
+
+def test_third_law_in_scene_validation(third_law: laws.ForceLaw) -> None:
+    scene = scene_with({"law": third_law.name})
+    assert scene.contact.force_law is third_law
+    assert scene.contact.tau_n == third_law.defaults.tau_n
+    with pytest.raises(SceneError, match=r"'hooke'.*'hooke-mass-damped'"):
+        scene_with({"law": "hooke"})
+    # round trip through TOML keeps the law
+    assert Scene.from_dict(scene.to_dict()).contact.law == third_law.name
+
+
+def test_third_law_closed_form_and_time_step_check(third_law: laws.ForceLaw) -> None:
+    kn, tau_n = third_law.defaults.kn, third_law.defaults.tau_n
+    for m_eff in (0.5, 1.0):  # a mobile pair, and a sphere on a fixed one
+        exact = third_law.collision(kn, tau_n, m_eff, 0.5)
+        ode = third_law.integrated_collision(kn, tau_n, m_eff, 0.5)
+        assert exact.restitution == pytest.approx(ode.restitution, abs=ODE_AGREEMENT)
+        assert exact.contact_time == pytest.approx(ode.contact_time, rel=ODE_AGREEMENT)
+    # LIGGGHTS-style damping: the same restitution for every m_eff; the paper's law does not
+    # share it (its damping kn tau_n is mass free, so heavier pairs are less damped)
+    pair, wall = (third_law.restitution(kn, tau_n, m, 0.5) for m in (0.5, 1.0))
+    assert wall == pytest.approx(pair, abs=ODE_AGREEMENT)
+    assert laws.LINEAR.restitution(kn, tau_n, 1.0, 0.5) - pair > 1e-2
+    # at m_eff = 1/2 it is the paper's linear law
+    assert pair == pytest.approx(laws.LINEAR.restitution(kn, tau_n, 0.5, 0.5), abs=1e-15)
+    # the time-step check uses the law's own contact time
+    t_c = third_law.contact_time(kn, tau_n, 0.5)
+    limit = t_c / MIN_STEPS_PER_CONTACT
+    scene_with({"law": third_law.name}, dt=0.99 * limit)
+    with pytest.raises(SceneError, match=r"\[run\] dt"):
+        scene_with({"law": third_law.name}, dt=1.01 * limit)
+
+
+@pytest.mark.parametrize("adapter", [LammpsAdapter, LiggghtsAdapter, YadeAdapter])
+def test_third_law_is_refused_by_engines_without_a_table(third_law: laws.ForceLaw,
+                                                         adapter: type) -> None:
+    scene = scene_with({"law": third_law.name})
+    name = adapter.name
+    scales = mapping.particle_scales(scene)
+    expected = (rf"\[contact\] law = '{third_law.name}': engine '{name}' cannot express it "
+                rf".*\['linear', 'hertz'\]")
+    with pytest.raises(mapping.UnmappedLawError, match=expected):
+        mapping.ENGINE_MAPPINGS[name].rows(scene.contact)
+    parameters = {"lammps": mapping.lammps_parameters, "liggghts": mapping.liggghts_parameters,
+                  "yade": mapping.yade_parameters}[name]
+    with pytest.raises(SceneError, match=expected):
+        parameters(scene.contact, scales)
+    # the study reports a SceneError from check_scene as 'unsupported'
+    with pytest.raises(SceneError, match=expected):
+        adapter().check_scene(scene, None)
+
+
+def test_third_law_without_cpp_policy_is_refused_by_the_reference_engine(
+        third_law: laws.ForceLaw) -> None:
+    from bagnold.reference_engine import ReferenceEngine
+
+    with pytest.raises(ValueError, match=third_law.name):
+        ReferenceEngine(scene_with({"law": third_law.name}))
+
+
+def test_unregistering_removes_the_law_everywhere() -> None:
+    law = laws.register(fixture_laws.HOOKE_MASS_DAMPED)
+    assert law.name in laws.names()
+    laws.unregister(law.name)
+    assert law.name not in laws.names()
+    with pytest.raises(SceneError, match=r"\[contact\] law"):
+        scene_with({"law": law.name})
