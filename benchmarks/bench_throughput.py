@@ -37,7 +37,7 @@ SETTLE_STEPS = 50000
 # ---- configurations ---------------------------------------------------------------------
 def dense_case(dimension: int, total: int, seed: int = 5) -> dict:
     """A dense pile of about ``total`` particles: bottom + a dense random packing above it."""
-    from bagnold.scene import Scene
+    from bagnold.scene import Scene, laws
     from bagnold.scene.generate import ParticleState, build_initial_state, dense_random_packing
 
     if dimension == 3:
@@ -45,17 +45,16 @@ def dense_case(dimension: int, total: int, seed: int = 5) -> dict:
         area = total / (0.6 * depth / (math.pi / 6))
         ly = math.sqrt(area / 2.0)
         lx = 2.0 * ly
-        law, tau, tilt, bottom = "hertz", 1.25e-4, 24.0, {"kind": "rough-rcp"}
+        law, tilt, bottom = laws.HERTZ, 24.0, {"kind": "rough-rcp"}
         box = {"lx": lx, "ly": ly}
     else:
         depth = 40.0
         lx = total / (0.8 * depth / (math.pi / 4))
-        law, tau, tilt, bottom = "linear", 8.375e-5, 20.0, {"kind": "regular-array",
-                                                             "diameter": 2.0}
+        law, tilt, bottom = laws.LINEAR, 20.0, {"kind": "regular-array", "diameter": 2.0}
         box = {"lx": lx}
     scene = Scene.from_dict({
         "name": f"bench-{dimension}d-{total}", "dimension": dimension, "seed": seed,
-        "box": box, "gravity": {"tilt_deg": tilt}, "contact": {"law": law, "tau_n": tau},
+        "box": box, "gravity": {"tilt_deg": tilt}, "contact": {"law": law.name},
         "bottom": bottom, "run": {"dt": 1e-4, "skin": SKIN},
     })
     base = build_initial_state(scene)
@@ -91,7 +90,7 @@ def dense_case(dimension: int, total: int, seed: int = 5) -> dict:
 
 def lammps_bench_case() -> dict:
     """LAMMPS's bench/in.chute configuration, read from its data file."""
-    from bagnold.scene import Scene
+    from bagnold.scene import Scene, laws
     from bagnold.scene.generate import ParticleState
 
     lines = SHARED_DATA.read_text().splitlines()
@@ -109,8 +108,7 @@ def lammps_bench_case() -> dict:
         "name": "lammps-bench-chute", "dimension": 3, "seed": 0, "box": {"lx": 40.0,
                                                                           "ly": 20.0},
         "gravity": {"tilt_deg": 26.0},
-        "contact": {"law": "linear", "kn": 2e5, "kt_over_kn": 2 / 7, "tau_n": 1.25e-4,
-                    "mu": 0.5},
+        "contact": {"law": laws.LINEAR.name, "tau_n": 50 * 0.5 / laws.TABLE_I_KN},
         "run": {"dt": 1e-4, "skin": SKIN},
     })
     state = ParticleState(
@@ -129,14 +127,13 @@ def write_lammps(case: dict, workdir: Path, steps: int) -> Path:
     d = 1, against the paper's sqrt(delta/d): kn, kt and gamma_n doubled. Fixed particles are
     left out of the integrator (m_eff stays m/2 for mobile pairs).
     2D: the paper's x-z plane is LAMMPS's x-y plane (z -> y)."""
+    from bagnold.adapters import mapping
+
     scene, state = case["scene"], case["state"]
     dim = scene.dimension
     c = scene.contact
-    gamma_n = c.kn * c.tau_n / 0.5
-    kn, kt = c.kn, c.kt
-    style = "gran/hooke/history"
-    if c.law == "hertz":
-        kn, kt, gamma_n, style = 2 * kn, 2 * kt, 2 * gamma_n, "gran/hertz/history"
+    params = mapping.lammps_parameters(c, mapping.particle_scales(scene))
+    kn, kt, gamma_n, style = params["kn"], params["kt"], params["gamma_n"], params["pair_style"]
     pos = state.positions.copy()
     if dim == 2:
         pos = np.column_stack([pos[:, 0], pos[:, 2], np.zeros(len(pos))])

@@ -21,7 +21,8 @@ if [ "${BAGNOLD_SKIP_ENGINES:-0}" != "1" ]; then
       fi
       echo "setup: apt-get failed (attempt $attempt)" >&2; sleep 10
     done
-    # Without them the cross-engine tests skip, each saying which engine is missing.
+    # Without them the cross-engine tests skip, each saying which engine is missing (CI sets
+    # BAGNOLD_REQUIRE_ENGINES=1, so there they fail).
     [ "$installed" = 1 ] || echo "setup: WARNING: could not install ${missing[*]}" >&2
   fi
 fi

@@ -32,7 +32,7 @@ from bagnold.adapters.lammps import LammpsAdapter
 from bagnold.adapters.liggghts import LiggghtsAdapter
 from bagnold.adapters.yade import YadeAdapter
 from bagnold.rundir import RunSummary
-from bagnold.scene import ParticleState, Scene
+from bagnold.scene import ParticleState, Scene, laws
 
 __all__ = [
     "Adapter",
@@ -124,7 +124,7 @@ def _generic_scene() -> Scene:
     ``list_engines`` reports deviations."""
     return Scene.from_dict({
         "name": "table-1-3d", "dimension": 3, "box": {"lx": 18.6, "ly": 9.3},
-        "contact": {"law": "hertz", "tau_n": 1.25e-4},
+        "contact": {"law": laws.HERTZ.name},  # Table I defaults of the Hertz law
         "bottom": {"kind": "rough-rcp"}, "fill": {"count": 10},
     })
 

@@ -26,28 +26,26 @@ import traceback
 
 import numpy as np
 
-try:  # the names YADE puts into a -x script's namespace, made explicit
-    from yade import (
-        Bo1_Sphere_Aabb,
-        ForceResetter,
-        FrictMat,
-        Ig2_Sphere_Sphere_ScGeom,
-        InsertionSortCollider,
-        InteractionLoop,
-        Ip2_FrictMat_FrictMat_MindlinPhys,
-        Ip2_ViscElMat_ViscElMat_ViscElPhys,
-        Law2_ScGeom_MindlinPhys_Mindlin,
-        Law2_ScGeom_ViscElPhys_Basic,
-        MatchMaker,
-        NewtonIntegrator,
-        O,
-        PyRunner,
-        Vector3,
-        ViscElMat,
-        utils,
-    )
-except ImportError:  # pragma: no cover - only meaningful inside YADE
-    pass
+# the names YADE puts into a -x script's namespace, made explicit (fails loudly outside YADE)
+from yade import (
+    Bo1_Sphere_Aabb,
+    ForceResetter,
+    FrictMat,
+    Ig2_Sphere_Sphere_ScGeom,
+    InsertionSortCollider,
+    InteractionLoop,
+    Ip2_FrictMat_FrictMat_MindlinPhys,
+    Ip2_ViscElMat_ViscElMat_ViscElPhys,
+    Law2_ScGeom_MindlinPhys_Mindlin,
+    Law2_ScGeom_ViscElPhys_Basic,
+    MatchMaker,
+    NewtonIntegrator,
+    O,
+    PyRunner,
+    Vector3,
+    ViscElMat,
+    utils,
+)
 
 ERROR = {"message": None}
 

@@ -14,7 +14,7 @@ from typing import Any
 
 import pandas as pd
 
-from bagnold.scene import Scene
+from bagnold.scene import Scene, laws
 from bagnold.studies.runner import (
     FAILED,
     NOT_RUN,
@@ -48,16 +48,14 @@ def chute_scenes(preset: str) -> list[Scene]:
     two = Scene.from_dict({
         "name": f"chute2d-linear-{preset}", "dimension": 2, "seed": 1,
         "box": {"lx": lx2}, "gravity": {"tilt_deg": 21.0},
-        "contact": {"law": "linear", "kn": 2e5, "kt_over_kn": 2 / 7, "tau_n": 8.375e-5,
-                    "mu": 0.5},
+        "contact": {"law": laws.LINEAR.name, **laws.TABLE_I_LINEAR.as_dict()},
         "bottom": {"kind": "regular-array", "diameter": 2.0}, "fill": {"count": n2},
         "run": run,
     })
     three = Scene.from_dict({
         "name": f"chute3d-hertz-{preset}", "dimension": 3, "seed": 1,
         "box": {"lx": lx3, "ly": ly3}, "gravity": {"tilt_deg": 24.0},
-        "contact": {"law": "hertz", "kn": 2e5, "kt_over_kn": 2 / 7, "tau_n": 1.25e-4,
-                    "mu": 0.5},
+        "contact": {"law": laws.HERTZ.name, **laws.TABLE_I_HERTZ.as_dict()},
         "bottom": {"kind": "rough-rcp", "diameter": 1.0}, "fill": {"count": n3},
         "run": run,
     })

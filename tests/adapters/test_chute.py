@@ -19,7 +19,6 @@ must agree within the 99 % interval of their combined error.
 from __future__ import annotations
 
 import math
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -27,34 +26,24 @@ import pytest
 from scipy import stats
 
 from bagnold.adapters import get_adapter
-from bagnold.analysis.statistics import Estimate, estimates_agree
+from bagnold.analysis.statistics import Estimate, estimates_agree, mean_with_error
 from bagnold.rundir import read_series, read_snapshots
-from bagnold.scene import Scene
+from bagnold.scene import Scene, laws
+from tests.engines import require_executable
 
 pytestmark = [pytest.mark.engines, pytest.mark.slow]
 
-EXECUTABLES = {"lammps": "lmp", "liggghts": "liggghts", "yade": "yade"}
-TAU_N = {"linear": 8.375e-5, "hertz": 1.25e-4}
+TAU_N = {law.name: law.defaults.tau_n for law in (laws.LINEAR, laws.HERTZ)}  # Table I
 TILT = 25.0
 BOX = {"lx": 6.3, "ly": 5.7}  # not commensurate with a lattice (see notes: crystallisation)
 BULK_SLAB = (3.0, 6.0)
 CONFIDENCE = 0.99
 
 
-def require(engine: str) -> None:
-    if engine != "reference" and shutil.which(EXECUTABLES[engine]) is None:
-        pytest.skip(f"{engine} is not installed ({EXECUTABLES[engine]!r} not on PATH; CI "
-                    "installs it with apt-get)")
 
 
 def mean_and_error(series: np.ndarray) -> tuple[float, float, float]:
     """(mean, one-sigma error, degrees of freedom) of a correlated time series."""
-    try:
-        from bagnold.analysis.statistics import mean_with_error
-    except ImportError:  # the analysis package is optional here: batch means of 8 blocks
-        blocks = np.array_split(np.asarray(series, dtype=float), 8)
-        means = np.array([b.mean() for b in blocks])
-        return float(np.mean(series)), float(means.std(ddof=1) / math.sqrt(8)), 7.0
     estimate = mean_with_error(series)
     return estimate.value, estimate.error, estimate.dof
 
@@ -124,9 +113,9 @@ def reference_chute(flowing_state, tmp_path_factory):
     return bulk_measures(out)
 
 
-@pytest.mark.parametrize("engine", list(EXECUTABLES))
+@pytest.mark.parametrize("engine", ["lammps", "liggghts", "yade"])
 def test_chute_bulk_phi_and_velocity_agree(engine, flowing_state, reference_chute, tmp_path):
-    require(engine)
+    require_executable(engine)
     law, state_file = flowing_state
     summary = get_adapter(engine).run_scene(comparison_scene(law, state_file), tmp_path)
     assert summary["completed"] and summary["steps"] == 20000

@@ -13,7 +13,6 @@ two-sphere model with and without each deviation, :func:`contact_model`).
 from __future__ import annotations
 
 import math
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,21 +21,18 @@ import pytest
 
 from bagnold.adapters import get_adapter, mapping
 from bagnold.rundir import read_series, read_snapshots, read_state_csv
-from bagnold.scene import Scene
+from bagnold.scene import Scene, laws
 from bagnold.scene import contact_physics as cp
+from tests.engines import require_executable
 
 pytestmark = pytest.mark.engines
 
-EXECUTABLES = {"lammps": "lmp", "liggghts": "liggghts", "yade": "yade"}
-ENGINES = tuple(EXECUTABLES)
-TAU_N = {"linear": 8.375e-5, "hertz": 1.25e-4}  # Table I
+ENGINES = ("lammps", "liggghts", "yade")
+TAU_N = {law.name: law.defaults.tau_n for law in (laws.LINEAR, laws.HERTZ)}  # Table I
+KN = laws.TABLE_I_KN
 DT = 1e-4
 
 
-def require(engine: str) -> None:
-    if engine != "reference" and shutil.which(EXECUTABLES[engine]) is None:
-        pytest.skip(f"{engine} is not installed ({EXECUTABLES[engine]!r} not on PATH; CI "
-                    "installs it with apt-get)")
 
 
 def two_spheres(law: str, speed: float, tangential: float = 0.0, spin: tuple = (0, 0, 0),
@@ -45,9 +41,7 @@ def two_spheres(law: str, speed: float, tangential: float = 0.0, spin: tuple = (
                 sample_every: int = 100000) -> Scene:
     """Particle 0 moving +x, particle 1 moving -x (relative normal speed ``speed``), with
     relative tangential speed along y (z in 2D) and a spin on particle 0; no gravity."""
-    t_contact = cp.contact_time(law, 2e5, TAU_N[law], 0.5)
-    if law == "hertz":  # the closed-form estimate is quoted at a faster speed
-        t_contact = cp.hertz_collision(2e5, TAU_N[law], 0.5, speed).contact_time
+    t_contact = laws.get(law).collision(KN, TAU_N[law], 0.5, speed).contact_time
     duration = gap / speed + 1.6 * t_contact
     steps = steps or int(math.ceil(duration / dt))
     side = "y" if dimension == 3 else "z"
@@ -84,7 +78,7 @@ class Outcome:
 
 
 def collide(engine: str, scene: Scene, tmp_path: Path) -> Outcome:
-    require(engine)
+    require_executable(engine)
     out = tmp_path / engine
     get_adapter(engine).run_scene(scene, out)
     state = read_state_csv(out / "final_state.csv")
@@ -105,8 +99,8 @@ def step_tolerance(dt: float, contact_time: float, restitution: float, speed: fl
 def test_step_tolerance_can_fail():
     """The helper rejects the free law's e as an approximation of the clamped law's at a fine
     step: the 0.13 % deviation is larger than what dt = 1e-5 allows."""
-    free = cp.linear_collision(2e5, TAU_N["linear"], 0.5)
-    clamped = cp.clamped_linear_collision(2e5, TAU_N["linear"], 0.5)
+    free = cp.linear_collision(KN, TAU_N["linear"], 0.5)
+    clamped = cp.clamped_linear_collision(KN, TAU_N["linear"], 0.5)
     tol = step_tolerance(1e-5, free.contact_time, free.restitution, 1.0)
     assert abs(clamped.restitution - free.restitution) > tol
 
@@ -116,11 +110,11 @@ def test_step_tolerance_can_fail():
 @pytest.mark.parametrize("engine", ("reference",) + ENGINES)
 def test_linear_head_on_restitution_and_contact_time(engine, dt, tmp_path):
     speed = 0.5
-    require(engine)
+    require_executable(engine)
     scene = two_spheres("linear", speed, dt=dt)
     result = collide(engine, scene, tmp_path)
-    free = cp.linear_collision(2e5, TAU_N["linear"], 0.5)
-    clamped = cp.clamped_linear_collision(2e5, TAU_N["linear"], 0.5)
+    free = cp.linear_collision(KN, TAU_N["linear"], 0.5)
+    clamped = cp.clamped_linear_collision(KN, TAU_N["linear"], 0.5)
     deviations = {d["id"] for d in get_adapter(engine).deviations(scene)}
     # YADE clips the attractive end of the force (listed): its closed form is the clamped one
     expected = clamped if "clamped-normal-force" in deviations else free
@@ -137,8 +131,8 @@ def test_clamp_option_matches_the_clamped_closed_form(engine, tmp_path):
     speed = 0.5
     dt = 2.5e-5
     result = collide(engine, two_spheres("linear", speed, dt=dt, clamp=True), tmp_path)
-    free = cp.linear_collision(2e5, TAU_N["linear"], 0.5)
-    clamped = cp.clamped_linear_collision(2e5, TAU_N["linear"], 0.5)
+    free = cp.linear_collision(KN, TAU_N["linear"], 0.5)
+    clamped = cp.clamped_linear_collision(KN, TAU_N["linear"], 0.5)
     tol = step_tolerance(dt, free.contact_time, free.restitution, 1.0)
     e = result.restitution(speed)
     assert abs(e - clamped.restitution) <= tol, (e, clamped.restitution, tol)
@@ -146,9 +140,8 @@ def test_clamp_option_matches_the_clamped_closed_form(engine, tmp_path):
 
 
 def test_yade_without_clamp_deviation_when_scene_clamps():
-    yade = get_adapter("yade") if shutil.which("yade") else None
-    if yade is None:
-        pytest.skip("yade is not installed")
+    require_executable("yade")
+    yade = get_adapter("yade")
     clamped = {d["id"] for d in yade.deviations(two_spheres("linear", 0.5, clamp=True))}
     free = {d["id"] for d in yade.deviations(two_spheres("linear", 0.5))}
     assert "clamped-normal-force" in free and "clamped-normal-force" not in clamped
@@ -161,7 +154,7 @@ def test_hertz_head_on_against_reference(engine, tmp_path):
     scene = two_spheres("hertz", speed)
     ref = collide("reference", scene, tmp_path)
     result = collide(engine, scene, tmp_path)
-    oracle = cp.hertz_collision(2e5, TAU_N["hertz"], 0.5, speed)
+    oracle = cp.hertz_collision(KN, TAU_N["hertz"], 0.5, speed)
     tol = step_tolerance(DT, oracle.contact_time, oracle.restitution, 1.0)
     assert abs(result.restitution(speed) - ref.restitution(speed)) <= tol
     assert abs(result.restitution(speed) - oracle.restitution) <= tol
@@ -171,14 +164,14 @@ def test_hertz_head_on_against_reference(engine, tmp_path):
 def test_yade_hertz_restitution_is_speed_independent(tmp_path):
     """The listed deviation hertz-damping-exponent: YADE's e stays at its matched value
     when the impact is four times faster, while the paper's (reference engine) drops."""
-    require("yade")
+    require_executable("yade")
     fast = 4.0 * mapping.HERTZ_MATCH_SPEED
     scene = two_spheres("hertz", fast)
     assert "hertz-damping-exponent" in {d["id"] for d in get_adapter("yade").deviations(scene)}
     yade = collide("yade", scene, tmp_path).restitution(fast)
     ref = collide("reference", scene, tmp_path).restitution(fast)
-    matched = cp.hertz_collision(2e5, TAU_N["hertz"], 0.5, mapping.HERTZ_MATCH_SPEED)
-    oracle_fast = cp.hertz_collision(2e5, TAU_N["hertz"], 0.5, fast)
+    matched = cp.hertz_collision(KN, TAU_N["hertz"], 0.5, mapping.HERTZ_MATCH_SPEED)
+    oracle_fast = cp.hertz_collision(KN, TAU_N["hertz"], 0.5, fast)
     tol = step_tolerance(DT, oracle_fast.contact_time, oracle_fast.restitution, 1.0)
     assert abs(yade - matched.restitution) <= tol
     assert abs(ref - oracle_fast.restitution) <= tol
@@ -194,10 +187,7 @@ SPIN = (0.2, 0.0, 0.3)
 def lever_allowance(law: str, speed: float, surface_speed: float) -> float:
     """LAMMPS lever arm d/2 instead of (d - delta)/2 (deviation lever-arm-radius): relative
     error delta_max/d in the tangential impulse, bounded by the surface speed."""
-    if law == "linear":
-        delta_max = speed / math.sqrt(2e5 / 0.5)
-    else:
-        delta_max = cp.hertz_collision(2e5, TAU_N[law], 0.5, speed).max_overlap
+    delta_max = laws.get(law).collision(KN, TAU_N[law], 0.5, speed).max_overlap
     return delta_max * surface_speed
 
 
@@ -217,27 +207,23 @@ OBLIQUE_CASES = [(engine, law, regime) for engine in ENGINES for law in ("linear
 
 @pytest.mark.parametrize("engine,law,regime", OBLIQUE_CASES)
 def test_oblique_collision_against_reference(engine, law, regime, tmp_path):
-    require(engine)
+    require_executable(engine)
     vn, vt = REGIMES[regime]
     scene = oblique_scene(law, regime)
     ids = {d["id"] for d in get_adapter(engine).deviations(scene)}
     ref = collide("reference", scene, tmp_path)
     result = collide(engine, scene, tmp_path)
     surface = math.hypot(vn, vt) + 0.5 * np.linalg.norm(SPIN)
-    if law == "linear":
-        free = cp.linear_collision(2e5, TAU_N[law], 0.5)
-        t_c, e = free.contact_time, free.restitution
-    else:
-        oracle = cp.hertz_collision(2e5, TAU_N[law], 0.5, vn)
-        t_c, e = oracle.contact_time, oracle.restitution
+    oracle = laws.get(law).collision(KN, TAU_N[law], 0.5, vn)
+    t_c, e = oracle.contact_time, oracle.restitution
     tol = step_tolerance(DT, t_c, e, surface)
     if "lever-arm-radius" in ids:
         tol += lever_allowance(law, vn, surface)
-    if "clamped-normal-force" in ids and law == "linear":
-        clamped = cp.clamped_linear_collision(2e5, TAU_N[law], 0.5)
-        tol += abs(clamped.restitution - free.restitution) * vn
+    if "clamped-normal-force" in ids and law == laws.LINEAR.name:
+        clamped = laws.LINEAR.collision(KN, TAU_N[law], 0.5, vn, clamp_attractive=True)
+        tol += abs(clamped.restitution - e) * vn
     if "hertz-damping-exponent" in ids:  # matched at HERTZ_MATCH_SPEED only
-        matched = cp.hertz_collision(2e5, TAU_N[law], 0.5, mapping.HERTZ_MATCH_SPEED)
+        matched = laws.HERTZ.collision(KN, TAU_N[law], 0.5, mapping.HERTZ_MATCH_SPEED)
         tol += abs(matched.restitution - e) * vn
     diff = np.abs(result.surface_vector() - ref.surface_vector()).max()
     assert diff <= tol, (engine, law, regime, diff, tol)
@@ -252,12 +238,12 @@ def test_oblique_collision_2d(engine, inertia, tmp_path):
     ref = collide("reference", scene, tmp_path)
     result = collide(engine, scene, tmp_path)
     vn, vt = REGIMES["sticking"]
-    free = cp.linear_collision(2e5, TAU_N["linear"], 0.5)
+    free = cp.linear_collision(KN, TAU_N["linear"], 0.5)
     surface = math.hypot(vn, vt) + 0.5 * 0.3
     tol = step_tolerance(DT, free.contact_time, free.restitution, surface)
     tol += lever_allowance("linear", vn, surface)
     if engine == "yade":
-        clamped = cp.clamped_linear_collision(2e5, TAU_N["linear"], 0.5)
+        clamped = cp.clamped_linear_collision(KN, TAU_N["linear"], 0.5)
         tol += abs(clamped.restitution - free.restitution) * vn
     assert np.abs(result.surface_vector() - ref.surface_vector()).max() <= tol
     assert np.allclose(result.velocities[:, 1], 0.0) and np.allclose(result.spins[:, [0, 2]], 0)
@@ -266,7 +252,7 @@ def test_oblique_collision_2d(engine, inertia, tmp_path):
 def test_liggghts_refuses_2d_disks():
     from bagnold.scene import SceneError
 
-    require("liggghts")
+    require_executable("liggghts")
     with pytest.raises(SceneError, match="inertia"):
         get_adapter("liggghts").run_scene(oblique_scene("linear", "sticking", 2, "disk"),
                                           "/nonexistent/never-written")
@@ -284,8 +270,8 @@ def contact_model(law: str, vn: float, vt: float, spin_z: float, *, lever: str =
     "mindlin" (eta delta^(1/4) v_n, clipped at zero). Returns the exit (v0x, v0y, v1x, v1y,
     w0/2, w1/2) like :meth:`Outcome.surface_vector`'s planar part.
     """
-    kn, tau_n, mu = 2e5, TAU_N[law], 0.5
-    kt = kn * 2.0 / 7.0
+    kn, tau_n, mu = KN, TAU_N[law], laws.TABLE_I_MU
+    kt = kn * laws.TABLE_I_KT_OVER_KN
     r = [np.array([0.0, 0.0]), np.array([1.0 + 1e-9, 0.0])]
     v = [np.array([vn / 2, vt / 2]), np.array([-vn / 2, -vt / 2])]
     w = [spin_z, 0.0]
@@ -303,7 +289,7 @@ def contact_model(law: str, vn: float, vt: float, spin_z: float, *, lever: str =
         if overlap <= 0:
             return np.zeros(2), 0.0, np.zeros(2), False
         n = d / dist
-        f = 1.0 if law == "linear" else math.sqrt(overlap)
+        f = laws.get(law).stiffness_factor(overlap)
         arm = 0.5 - 0.5 * overlap if lever == "contact" else 0.5
         v12 = v[0] - v[1]
         v_n = float(v12 @ n)
@@ -357,14 +343,14 @@ def test_yade_hertz_sticking_is_explained_by_mindlin(tmp_path):
     cent. The model with the paper's law reproduces the reference engine; with Mindlin's
     incremental shear and damping it reproduces YADE, and the difference between the two
     models accounts for the difference between the engines."""
-    require("yade")
+    require_executable("yade")
     vn, vt = REGIMES["sticking"]
     scene = two_spheres("hertz", vn, vt, (0.0, 0.0, 0.3))
     ids = {d["id"] for d in get_adapter("yade").deviations(scene)}
     assert {"hertz-incremental-shear", "hertz-damping-exponent"} <= ids
     ref = planar(collide("reference", scene, tmp_path))
     yade = planar(collide("yade", scene, tmp_path))
-    damping = mapping.mindlin_damping(2e5, TAU_N["hertz"], 0.5, 1.0)
+    damping = mapping.mindlin_damping(KN, TAU_N["hertz"], 0.5, 1.0)
     paper_model = contact_model("hertz", vn, vt, 0.3)
     mindlin_model = contact_model("hertz", vn, vt, 0.3, shear="incremental",
                                   damping="mindlin", mindlin=damping)
@@ -379,7 +365,7 @@ def test_yade_hertz_sticking_is_explained_by_mindlin(tmp_path):
 def test_lammps_lever_arm_is_explained(tmp_path):
     """LAMMPS's residual in the Hertz sticking collision does not shrink with dt; the model
     with the lever arm d/2 (deviation lever-arm-radius) reproduces it."""
-    require("lammps")
+    require_executable("lammps")
     vn, vt = REGIMES["sticking"]
     scene = two_spheres("hertz", vn, vt, (0.0, 0.0, 0.3))
     assert "lever-arm-radius" in {d["id"] for d in get_adapter("lammps").deviations(scene)}

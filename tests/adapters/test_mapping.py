@@ -15,11 +15,11 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from bagnold.adapters import mapping
-from bagnold.scene import Scene
+from bagnold.scene import Scene, laws
 from bagnold.scene import contact_physics as cp
 
-LINEAR_2D = {"kn": 2e5, "tau_n": 8.375e-5}  # Table I
-HERTZ_3D = {"kn": 2e5, "tau_n": 1.25e-4}
+KN = laws.TABLE_I_KN
+TAU_LINEAR, TAU_HERTZ = laws.LINEAR.defaults.tau_n, laws.HERTZ.defaults.tau_n  # Table I
 
 
 def scene_with(law: str, tau_n: float, bottom_diameter: float | None = None,
@@ -36,29 +36,31 @@ def scene_with(law: str, tau_n: float, bottom_diameter: float | None = None,
 def paper_normal_force(law: str, kn: float, tau_n: float, overlap: float, v_n: float,
                        d_eff: float) -> float:
     """Eq 5: kn f(delta/d_eff) (delta - tau_n v_n)."""
-    f = 1.0 if law == "linear" else math.sqrt(overlap / d_eff)
+    f = laws.get(law).stiffness_factor(overlap / d_eff)
     return kn * f * (overlap - tau_n * v_n)
 
 
 # ---- the documented numbers of docs/adapters.md --------------------------------------------
 def test_table_one_numbers():
-    lin = mapping.lammps_parameters(scene_with("linear", 8.375e-5).contact,
-                                    mapping.particle_scales(scene_with("linear", 8.375e-5)))
+    lin = mapping.lammps_parameters(scene_with("linear", TAU_LINEAR).contact,
+                                    mapping.particle_scales(scene_with("linear", TAU_LINEAR)))
     assert lin["gamma_n"] == pytest.approx(33.5, rel=1e-12)  # kn tau_n / m_eff, m_eff = 1/2
-    assert lin["kn"] == 2e5 and lin["kt"] == pytest.approx(2e5 * 2 / 7)
-    her = mapping.lammps_parameters(scene_with("hertz", 1.25e-4).contact,
-                                    mapping.particle_scales(scene_with("hertz", 1.25e-4)))
+    assert lin["kn"] == KN and lin["kt"] == pytest.approx(KN * laws.TABLE_I_KT_OVER_KN)
+    her = mapping.lammps_parameters(scene_with("hertz", TAU_HERTZ).contact,
+                                    mapping.particle_scales(scene_with("hertz", TAU_HERTZ)))
     assert her["gamma_n"] == pytest.approx(100.0, rel=1e-12)  # 2 x 50 for sqrt(delta R_eff)
-    assert her["kn"] == pytest.approx(4e5) and her["kt"] == pytest.approx(4e5 * 2 / 7)
-    yade = mapping.yade_parameters(scene_with("linear", 8.375e-5).contact,
-                                   mapping.particle_scales(scene_with("linear", 8.375e-5)))
+    assert her["kn"] == pytest.approx(4e5)
+    assert her["kt"] == pytest.approx(4e5 * laws.TABLE_I_KT_OVER_KN)
+    yade = mapping.yade_parameters(scene_with("linear", TAU_LINEAR).contact,
+                                   mapping.particle_scales(scene_with("linear", TAU_LINEAR)))
     assert yade["kn"] == pytest.approx(4e5) and yade["cn"] == pytest.approx(33.5)
-    assert yade["ks"] == pytest.approx(4e5 * 2 / 7)
+    assert yade["ks"] == pytest.approx(4e5 * laws.TABLE_I_KT_OVER_KN)
     assert yade["frictionAngle"] == pytest.approx(math.atan(0.5))
 
 
 # ---- LAMMPS: F = K (kn delta - m_eff gamma_n v_n), K = 1 or sqrt(delta R_eff) ---------------
-@pytest.mark.parametrize("law,tau_n", [("linear", 8.375e-5), ("hertz", 1.25e-4)])
+@pytest.mark.parametrize("law,tau_n", [(laws.LINEAR.name, TAU_LINEAR),
+                                       (laws.HERTZ.name, TAU_HERTZ)])
 def test_lammps_force_equals_paper(law, tau_n):
     scene = scene_with(law, tau_n)
     scales = mapping.particle_scales(scene)
@@ -67,19 +69,19 @@ def test_lammps_force_equals_paper(law, tau_n):
     r_eff = r_i * r_j / (r_i + r_j)
     m_eff = scales.effective_mass
     for overlap, v_n in [(1e-4, -0.5), (3e-3, 0.2), (5e-4, 0.0)]:
-        k = 1.0 if law == "linear" else math.sqrt(overlap * r_eff)
+        k = 1.0 if law == laws.LINEAR.name else math.sqrt(overlap * r_eff)  # LAMMPS's K
         lammps = k * (p["kn"] * overlap - m_eff * p["gamma_n"] * v_n)
         paper = paper_normal_force(law, scene.contact.kn, tau_n, overlap, v_n, 1.0)
         assert lammps == pytest.approx(paper, rel=1e-12)
         # tangential: K (-kt u) against kt f u (Eq 6), u = 1e-4
-        paper_t = scene.contact.kt * (1.0 if law == "linear" else math.sqrt(overlap)) * 1e-4
+        paper_t = scene.contact.kt * laws.get(law).stiffness_factor(overlap) * 1e-4
         assert k * p["kt"] * 1e-4 == pytest.approx(paper_t, rel=1e-12)
 
 
 def test_lammps_frozen_partner_would_double_damping():
     """Why fixed particles stay out of the integrator: with fix freeze LAMMPS sets m_eff to
     the mobile mass at base contacts; with the mapped gamma_n that doubles the damping."""
-    scene = scene_with("linear", 8.375e-5, bottom_diameter=1.0)
+    scene = scene_with("linear", TAU_LINEAR, bottom_diameter=1.0)
     scales = mapping.particle_scales(scene)
     p = mapping.lammps_parameters(scene.contact, scales)
     frozen = scales.frozen_partner_mass * p["gamma_n"]
@@ -90,16 +92,16 @@ def test_lammps_frozen_partner_would_double_damping():
 def test_lammps_hertz_unequal_sizes_is_a_listed_deviation():
     from bagnold.adapters.lammps import LammpsAdapter
 
-    scene = scene_with("hertz", 1.25e-4, bottom_diameter=2.0, dimension=2)
+    scene = scene_with("hertz", TAU_HERTZ, bottom_diameter=2.0, dimension=2)
     ids = {d["id"] for d in LammpsAdapter().deviations(scene)}
     assert "hertz-single-size-factor" in ids
-    same = scene_with("hertz", 1.25e-4, bottom_diameter=1.0)
+    same = scene_with("hertz", TAU_HERTZ, bottom_diameter=1.0)
     assert "hertz-single-size-factor" not in {d["id"] for d in LammpsAdapter().deviations(same)}
 
 
 # ---- LIGGGHTS: per type pair ---------------------------------------------------------------
 def test_liggghts_hertz_per_type_pair_is_exact_for_a_two_size_base():
-    scene = scene_with("hertz", 1.25e-4, bottom_diameter=2.0, dimension=2)
+    scene = scene_with("hertz", TAU_HERTZ, bottom_diameter=2.0, dimension=2)
     scales = mapping.particle_scales(scene)
     p = mapping.liggghts_parameters(scene.contact, scales)
     m_eff = scales.effective_mass
@@ -109,20 +111,20 @@ def test_liggghts_hertz_per_type_pair_is_exact_for_a_two_size_base():
         overlap, v_n = 2e-3, -0.3
         poly = math.sqrt(r_eff * overlap)
         liggghts = poly * p["kn"][pair] * overlap - poly * m_eff * p["gamman"][pair] * v_n
-        paper = paper_normal_force("hertz", scene.contact.kn, 1.25e-4, overlap, v_n, d_eff)
+        paper = paper_normal_force("hertz", scene.contact.kn, TAU_HERTZ, overlap, v_n, d_eff)
         assert liggghts == pytest.approx(paper, rel=1e-12)
     assert p["kn"][1] == p["kn"][2]  # (1,2) and (2,1)
 
 
 def test_liggghts_linear_absolute_damping_is_kn_tau_n():
-    scene = scene_with("linear", 8.375e-5)
+    scene = scene_with("linear", TAU_LINEAR)
     p = mapping.liggghts_parameters(scene.contact, mapping.particle_scales(scene))
     assert p["absolute_damping"] and p["gamman_abs"] == [pytest.approx(16.75)] * 4
 
 
 # ---- YADE ViscEl: series combination ---------------------------------------------------------
 def test_yade_series_combination_gives_the_paper_contact():
-    scene = scene_with("linear", 8.375e-5, tau_t_over_tau_n=0.5)
+    scene = scene_with("linear", TAU_LINEAR, tau_t_over_tau_n=0.5)
     p = mapping.yade_parameters(scene.contact, mapping.particle_scales(scene))
 
     def series(a: float, b: float) -> float:  # YADE contactParameterCalculation
@@ -138,7 +140,7 @@ def test_yade_series_combination_gives_the_paper_contact():
 # ---- YADE Mindlin -------------------------------------------------------------------------
 @pytest.mark.parametrize("ratio", [2.0 / 7.0, 0.5, 1.0, 1.5])
 def test_mindlin_constants_reproduce_kn_and_kt(ratio):
-    kn, d_eff = 2e5, 1.0
+    kn, d_eff = KN, 1.0
     nu = mapping.mindlin_poisson_ratio(ratio)
     young = mapping.mindlin_young_modulus(kn, nu, d_eff)
     # YADE Ip2_FrictMat_FrictMat_MindlinPhys for two equal materials:
@@ -181,7 +183,7 @@ def _yade_mindlin_collision(kn: float, beta_n: float, mbar: float, m: float,
 
 
 def test_mindlin_damping_matches_the_paper_at_the_match_speed_only():
-    kn, tau_n, m_eff = 2e5, 1.25e-4, 0.5
+    kn, tau_n, m_eff = KN, TAU_HERTZ, 0.5
     d = mapping.mindlin_damping(kn, tau_n, m_eff, m_frozen=1.0)
     e_yade = _yade_mindlin_collision(kn, d.beta_n_mobile, m_eff, m_eff, d.match_speed)
     paper = cp.hertz_collision(kn, tau_n, m_eff, d.match_speed).restitution
@@ -200,9 +202,9 @@ def test_mindlin_damping_matches_the_paper_at_the_match_speed_only():
 
 
 # ---- the clamped linear law ----------------------------------------------------------------
-@pytest.mark.parametrize("tau_n", [8.375e-5, 3e-4])
+@pytest.mark.parametrize("tau_n", [TAU_LINEAR, 3e-4])
 def test_clamped_linear_closed_form_against_ode(tau_n):
-    kn, m_eff = 2e5, 0.5
+    kn, m_eff = KN, 0.5
 
     def rhs(_t, y):
         delta, rate = y
@@ -224,7 +226,7 @@ def test_clamped_linear_closed_form_against_ode(tau_n):
 
 # ---- particle scales ----------------------------------------------------------------------
 def test_particle_scales_reads_sizes_without_building_the_packing():
-    scene = scene_with("linear", 8.375e-5, bottom_diameter=2.0, dimension=2)
+    scene = scene_with("linear", TAU_LINEAR, bottom_diameter=2.0, dimension=2)
     s = mapping.particle_scales(scene)
     assert s.mobile_diameters == (1.0,) and s.fixed_diameters == (2.0,)
     assert s.mobile_mass == 1.0 and s.effective_mass == 0.5 and s.frozen_partner_mass == 1.0
@@ -233,7 +235,7 @@ def test_particle_scales_reads_sizes_without_building_the_packing():
 
 
 def test_derivations_name_their_numbers():
-    scene = scene_with("hertz", 1.25e-4)
+    scene = scene_with("hertz", TAU_HERTZ)
     scales = mapping.particle_scales(scene)
     for params in (mapping.lammps_parameters(scene.contact, scales),
                    mapping.liggghts_parameters(scene.contact, scales),

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -17,19 +16,15 @@ from bagnold.adapters.lammps import LammpsAdapter
 from bagnold.adapters.liggghts import LiggghtsAdapter
 from bagnold.adapters.yade import YadeAdapter
 from bagnold.rundir import Snapshot, list_snapshots, read_series, read_state_csv, read_summary
-from bagnold.scene import Scene
+from bagnold.scene import Scene, laws
+from tests.engines import require_executable
 
 pytestmark = pytest.mark.engines
 
-EXECUTABLES = {"lammps": "lmp", "liggghts": "liggghts", "yade": "yade"}
-ENGINES = tuple(EXECUTABLES)
+ENGINES = ("lammps", "liggghts", "yade")
 INPUT_FILES = {"lammps": "in.lammps", "liggghts": "in.liggghts", "yade": "yade_spec.json"}
 
 
-def require(engine: str) -> None:
-    if shutil.which(EXECUTABLES[engine]) is None:
-        pytest.skip(f"{engine} is not installed ({EXECUTABLES[engine]!r} not on PATH; CI "
-                    "installs it with apt-get)")
 
 
 def small_pile(dimension: int = 3, steps: int = 30000) -> Scene:
@@ -40,7 +35,7 @@ def small_pile(dimension: int = 3, steps: int = 30000) -> Scene:
             "run": {"dt": 1e-4, "steps": steps, "sample_every": 6000, "series_every": 2000}}
     if dimension == 3:
         data.update(box={"lx": 4.3, "ly": 3.7}, bottom={"kind": "rough-rcp"},
-                    fill={"count": 30}, contact={"law": "hertz", "tau_n": 1.25e-4})
+                    fill={"count": 30}, contact={"law": laws.HERTZ.name})
     else:
         data.update(box={"lx": 8.0}, bottom={"kind": "regular-array"},
                     fill={"count": 30, "packing_fraction": 0.5},
@@ -61,7 +56,7 @@ def reference_runs(tmp_path_factory) -> dict[int, Path]:
 @pytest.mark.parametrize("dimension", [3, 2])
 @pytest.mark.parametrize("engine", ENGINES)
 def test_run_directory_like_the_reference(engine, dimension, reference_runs, tmp_path):
-    require(engine)
+    require_executable(engine)
     scene = small_pile(dimension)
     ref_dir = reference_runs[dimension]
     summary = get_adapter(engine).run_scene(scene, tmp_path).to_dict()
@@ -147,7 +142,7 @@ class BrokenYade(YadeAdapter):
                                            ("liggghts", BrokenLiggghts),
                                            ("yade", BrokenYade)])
 def test_engine_error_is_reported_and_output_kept(engine, broken, tmp_path):
-    require(engine)
+    require_executable(engine)
     with pytest.raises(EngineRunError, match=r"reported an error: .*(ERROR|NoSuchLaw)"):
         broken().run_scene(small_pile(), tmp_path)
     assert (tmp_path / "engine.log").stat().st_size > 0
@@ -158,7 +153,7 @@ def test_engine_error_is_reported_and_output_kept(engine, broken, tmp_path):
 
 
 def test_timeout_stops_the_engine_and_keeps_what_it_wrote(tmp_path):
-    require("lammps")
+    require_executable("lammps")
     scene = small_pile(steps=10_000_000).with_run(series_every=1000, sample_every=100000)
     with pytest.raises(EngineRunError, match="timeout"):
         get_adapter("lammps").run_scene(scene, tmp_path, timeout=3.0)
@@ -169,9 +164,8 @@ def test_timeout_stops_the_engine_and_keeps_what_it_wrote(tmp_path):
 
 @pytest.mark.parametrize("engine", ["lammps", "liggghts"])
 def test_mpi_ranks_give_the_same_run(engine, tmp_path):
-    require(engine)
-    if shutil.which("mpirun") is None:
-        pytest.skip("mpirun is not installed")
+    require_executable(engine)
+    require_executable("mpirun")
     scene = small_pile(steps=12000).with_run(sample_every=12000, series_every=4000)
     one = get_adapter(engine).run_scene(scene, tmp_path / "one")
     two = get_adapter(engine).run_scene(scene, tmp_path / "two", mpi_ranks=2)
@@ -188,13 +182,13 @@ def test_mpi_ranks_give_the_same_run(engine, tmp_path):
 def test_yade_refuses_mpi():
     from bagnold.scene import SceneError
 
-    require("yade")
+    require_executable("yade")
     with pytest.raises(SceneError, match="mpi_ranks"):
         get_adapter("yade").run_scene(small_pile(), "/nonexistent/never", mpi_ranks=2)
 
 
 def test_cli_run_and_engines(tmp_path, capsys):
-    require("lammps")
+    require_executable("lammps")
     scene_file = tmp_path / "scene.toml"
     scene_file.write_text(small_pile(steps=500).to_toml())
     out = tmp_path / "run"

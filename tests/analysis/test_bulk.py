@@ -222,9 +222,8 @@ def test_analyze_run_dir_bad_input(tmp_path: Path, kwargs: dict, name: str) -> N
 def test_public_api() -> None:
     import bagnold.analysis as analysis
 
-    if getattr(analysis, "__file__", None) is None:
-        pytest.skip("bagnold.analysis resolves as a namespace package: the editable install "
-                    "predates bagnold/analysis/__init__.py; reinstall (pip install -e .)")
+    # a namespace package (no __init__.py picked up) would hide the public API
+    assert getattr(analysis, "__file__", None) is not None, "reinstall: pip install -e ."
     for name in ("analyze_run_dir", "compute_profiles", "check_eq10", "check_eq11",
                  "detect_steady_state", "fit_bagnold_stress", "Estimate", "FIELD_NAMES"):
         assert hasattr(analysis, name)

@@ -26,11 +26,6 @@ import numpy as np
 import pandas as pd
 import pytest
 
-pytest.importorskip(
-    "bagnold.reference_engine._core",
-    reason="the reference engine's compiled core (bagnold.reference_engine._core) is not built",
-)
-
 from bagnold.analysis.bulk import analyze_run_dir
 from bagnold.analysis.fits import balance_check, check_eq11
 from bagnold.analysis.statistics import critical_value
@@ -42,7 +37,7 @@ from bagnold.rundir import (
     read_snapshots,
     write_snapshot,
 )
-from bagnold.scene import Scene
+from bagnold.scene import Scene, laws
 
 pytestmark = pytest.mark.slow
 
@@ -53,8 +48,8 @@ SCENE = {
     "seed": 1,
     "box": {"lx": 20.0},
     "gravity": {"g": 1.0, "tilt_deg": 22.0},
-    "contact": {"law": "linear", "kn": KN, "kt_over_kn": 2.0 / 7.0,
-                "tau_n": 8.375e-5 * math.sqrt(2e5 / KN), "tau_t_over_tau_n": 0.0, "mu": 0.5},
+    "contact": {**laws.TABLE_I_LINEAR.as_dict(), "law": laws.LINEAR.name, "kn": KN,
+                "tau_n": laws.TABLE_I_LINEAR.tau_n * math.sqrt(laws.TABLE_I_KN / KN)},
     "bottom": {"kind": "regular-array", "diameter": 2.0},
     "fill": {"count": 300, "diameter": 1.0},
     "run": {"dt": 1e-3, "steps": 2_000_000, "integrator": "velocity-verlet",

@@ -7,7 +7,7 @@ from functools import lru_cache
 import numpy as np
 
 from bagnold.reference_engine import ReferenceEngine
-from bagnold.scene import ParticleState, Scene
+from bagnold.scene import ParticleState, Scene, laws
 
 
 def chute_scene(dimension: int, law: str = "linear", tilt: float = 24.0, count: int = 400,
@@ -18,11 +18,10 @@ def chute_scene(dimension: int, law: str = "linear", tilt: float = 24.0, count: 
     else:
         box = {"lx": 30.0}
         bottom = {"kind": "regular-array", "diameter": 2.0}
-    tau = 1.25e-4 if law == "hertz" else 8.375e-5
     return Scene.from_dict({
         "name": f"test-chute-{dimension}d", "dimension": dimension, "seed": 11,
         "box": box, "gravity": {"tilt_deg": tilt},
-        "contact": {"law": law, "tau_n": tau, "mu": 0.5},
+        "contact": {"law": law, **laws.get(law).defaults.as_dict()},  # Table I
         "bottom": bottom, "fill": {"count": count},
         "run": {"dt": 1e-4, **run},
     })

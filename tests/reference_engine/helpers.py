@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from bagnold.scene import Scene
@@ -24,3 +25,16 @@ def particle_scene(particles: list[dict[str, Any]], dimension: int = 3, g: float
 def row_of(engine: Any, particle_id: int) -> int:
     """Row of a particle id in the engine's (possibly re-sorted) arrays."""
     return int(list(engine.ids).index(particle_id))
+
+
+def order_tolerance(relative: float) -> float:
+    """How far an observed convergence order may lie from the scheme's order p.
+
+    Halving the step: e(h)/e(h/2) = 2^p (1 + a)/(1 + b), where a, b are the neglected terms
+    relative to the leading one (|a|, |b| <= ``relative``, their size at the coarser step);
+    so |log2(e(h)/e(h/2)) - p| <= log2((1 + relative)/(1 - relative)).
+    """
+    if not 0 <= relative < 1:
+        raise ValueError(f"relative = {relative!r}: must be in [0, 1) for the leading term to "
+                         "dominate")
+    return math.log2((1 + relative) / (1 - relative))

@@ -9,13 +9,13 @@ from typing import Any
 import pytest
 
 from bagnold.reference_engine import BlowUpError, run_scene
-from bagnold.scene import Scene, SceneError, build_initial_state
+from bagnold.scene import Scene, SceneError, build_initial_state, laws
 
 
 def base_scene(**changes: Any) -> dict[str, Any]:
     data: dict[str, Any] = {
         "name": "bad", "dimension": 3, "seed": 1, "box": {"lx": 8.0, "ly": 8.0},
-        "contact": {"law": "linear", "kn": 2e5, "tau_n": 8.375e-5, "mu": 0.5},
+        "contact": {"law": laws.LINEAR.name, **laws.TABLE_I_LINEAR.as_dict()},
         "bottom": {"kind": "rough-rcp"}, "fill": {"count": 50},
         "run": {"dt": 1e-4, "steps": 100},
     }

@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 
 from bagnold.reference_engine import ReferenceEngine
-from bagnold.scene import contact_physics
-from tests.reference_engine.helpers import particle_scene, row_of
+from bagnold.scene import contact_physics, laws
+from tests.reference_engine.helpers import order_tolerance, particle_scene, row_of
 
-TABLE_I_2D = {"law": "linear", "kn": 2e5, "tau_n": 8.375e-5, "kt_over_kn": 2 / 7, "mu": 0.5}
-TABLE_I_3D = {"law": "hertz", "kn": 2e5, "tau_n": 1.25e-4, "kt_over_kn": 2 / 7, "mu": 0.5}
+TABLE_I_2D = {"law": laws.LINEAR.name, **laws.TABLE_I_LINEAR.as_dict()}
+TABLE_I_3D = {"law": laws.HERTZ.name, **laws.TABLE_I_HERTZ.as_dict()}
+KN, TAU_LINEAR, TAU_HERTZ = laws.TABLE_I_KN, laws.TABLE_I_LINEAR.tau_n, laws.TABLE_I_HERTZ.tau_n
 
 
 def head_on(contact: dict, speed: float, dt: float, integrator: str = "velocity-verlet"
@@ -44,8 +45,9 @@ def head_on(contact: dict, speed: float, dt: float, integrator: str = "velocity-
 
 @pytest.mark.parametrize("integrator", ["velocity-verlet", "gear3"])
 def test_linear_restitution_and_duration_table_i(integrator: str) -> None:
-    exact = contact_physics.linear_collision(2e5, 8.375e-5, 0.5)
-    assert exact.restitution == pytest.approx(0.920, abs=5e-4)  # the paper's 0.92
+    exact = contact_physics.linear_collision(KN, TAU_LINEAR, 0.5)
+    # the paper's 0.92 (Table I caption), given to two digits: half a unit of the last
+    assert exact.restitution == pytest.approx(laws.TABLE_I_LINEAR_RESTITUTION, abs=0.005)
     dt = 1e-4
     e, t_c = head_on(TABLE_I_2D, 1.0, dt, integrator)
     # Eq 5 unclamped: at separation the force jumps from -kn tau_n v_n to 0, so one step of
@@ -58,24 +60,37 @@ def test_linear_restitution_and_duration_table_i(integrator: str) -> None:
 
 
 def test_linear_duration_error_falls_at_second_order() -> None:
-    exact = contact_physics.linear_collision(2e5, 8.375e-5, 0.5)
-    errors = [abs(head_on(TABLE_I_2D, 1.0, dt)[1] - exact.contact_time)
-              for dt in (1e-4, 5e-5, 2.5e-5)]
+    exact = contact_physics.linear_collision(KN, TAU_LINEAR, 0.5)
+    dts = (1e-4, 5e-5, 2.5e-5)
+    errors = [abs(head_on(TABLE_I_2D, 1.0, dt)[1] - exact.contact_time) for dt in dts]
     orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
-    assert np.all(orders > 1.8), orders
+    # Richardson: the leading error is velocity Verlet's period error t_c (w0 dt)^2/24.
+    # On top, of the same order, the linear interpolation of the last step: |delta''/delta'|
+    # = kn tau_n/m_eff = 2 g at separation, so up to g dt^2/4, a fraction 6 g/(t_c w0^2) of
+    # the leading term that changes with where the step grid falls; and the damping's odd
+    # term (the scheme is time-symmetric without it), relative g dt at the coarsest step.
+    g, w0, t_c = exact.decay_rate, exact.omega0, exact.contact_time
+    relative = 6 * g / (t_c * w0**2) + g * dts[0]
+    assert np.all(np.abs(orders - 2) <= order_tolerance(relative)), orders
 
 
 def test_undamped_restitution_converges_to_one_at_second_order() -> None:
     contact = dict(TABLE_I_2D, tau_n=0.0)
-    errors = [abs(head_on(contact, 1.0, dt)[0] - 1.0) for dt in (5e-5, 2.5e-5, 1.25e-5)]
-    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
-    assert np.all(orders > 1.7), orders
+    w0 = contact_physics.linear_collision(KN, 0.0, 0.5).omega0
+    for dt in (5e-5, 2.5e-5, 1.25e-5):
+        error = abs(head_on(contact, 1.0, dt)[0] - 1.0)
+        # Without damping the force kn delta is continuous; velocity Verlet's shadow energy
+        # is exact at the first touch (on the grid), so the error is the separation step's:
+        # its kicks take dt/2 kn delta_n instead of the integral kn v s^2/2 over the s < dt
+        # still in contact, |dv| = kn v s (dt - s)/(2 m_eff) <= v (w0 dt)^2/8; the next term
+        # is O((w0 dt)^4). A first-order scheme would be off by O(w0 dt).
+        assert error <= (w0 * dt) ** 2 / 8 + (w0 * dt) ** 4, (dt, error)
 
 
 @pytest.mark.parametrize("speed", [0.1, 0.5, 2.0])
 def test_hertz_restitution_against_ode_oracle(speed: float) -> None:
-    oracle = contact_physics.hertz_collision(2e5, 1.25e-4, 0.5, speed)
-    kn_tau, m_eff = 2e5 * 1.25e-4, 0.5
+    oracle = contact_physics.hertz_collision(KN, TAU_HERTZ, 0.5, speed)
+    kn_tau, m_eff = KN * TAU_HERTZ, 0.5
     for dt in (1e-4, 5e-5):
         e, _ = head_on(TABLE_I_3D, speed, dt)
         # Hertz forces vanish continuously at delta = 0, but sqrt(delta) is not smooth there:
@@ -97,11 +112,11 @@ def test_restitution_against_fixed_partner_uses_mobile_mass() -> None:
     )
     engine = ReferenceEngine(scene)
     engine.step(2000)
-    exact = contact_physics.linear_collision(2e5, 8.375e-5, 1.0)
+    exact = contact_physics.linear_collision(KN, TAU_LINEAR, 1.0)
     b = row_of(engine, 1)
     bound = 2 * exact.decay_rate * dt + (exact.omega0 * dt) ** 2 / 4
     assert engine.velocities[b, 0] == pytest.approx(exact.restitution, abs=bound)
-    assert exact.restitution > contact_physics.linear_collision(2e5, 8.375e-5, 0.5).restitution
+    assert exact.restitution > contact_physics.linear_collision(KN, TAU_LINEAR, 0.5).restitution
 
 
 def test_unequal_diameters_follow_stated_generalisation() -> None:
@@ -117,7 +132,7 @@ def test_unequal_diameters_follow_stated_generalisation() -> None:
     engine.step(3000)
     m1, m2 = 8.0, 1.0
     oracle = contact_physics.hertz_collision(
-        2e5, 1.25e-4, contact_physics.effective_mass(m1, m2), speed,
+        KN, TAU_HERTZ, contact_physics.effective_mass(m1, m2), speed,
         d_eff=contact_physics.effective_diameter(2.0, 1.0))
     v1, v2 = engine.velocities[row_of(engine, 0), 0], engine.velocities[row_of(engine, 1), 0]
     assert (v2 - v1) / speed == pytest.approx(oracle.restitution,

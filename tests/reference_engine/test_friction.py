@@ -9,10 +9,11 @@ import numpy as np
 import pytest
 
 from bagnold.reference_engine import ReferenceEngine
+from bagnold.scene import laws
 from tests.reference_engine.chutes import settled_chute
 from tests.reference_engine.helpers import particle_scene, row_of
 
-MU = 0.5
+MU = laws.TABLE_I_MU
 
 
 @pytest.mark.parametrize(("dimension", "law", "tilt"), [(2, "linear", 21.0), (3, "hertz", 24.0)])
@@ -62,7 +63,7 @@ def test_sliding_sphere_comes_to_rolling_as_rigid_body_theory() -> None:
     t = 2 v0/(7 mu g) with v = 5 v0/7 (solid sphere). The bottom is a fixed sphere of
     diameter 2000 (locally flat: the slope met over the slide is < 1e-3)."""
     big, v0, dt = 2000.0, 2.0, 1e-4
-    overlap = 1.0 / 2e5  # static m g/kn: start in normal equilibrium, no bounce
+    overlap = 1.0 / laws.TABLE_I_KN  # static m g/kn: start in normal equilibrium, no bounce
     scene = particle_scene(
         [{"x": 2100.0, "y": 2100.0, "z": 0.0, "diameter": big, "fixed": True},
          {"x": 2100.0, "y": 2100.0, "z": big / 2 + 0.5 - overlap, "vx": v0}],
@@ -84,7 +85,7 @@ def test_sliding_sphere_comes_to_rolling_as_rigid_body_theory() -> None:
     assert slip[k] <= 0.01 * v0
     # The tangential spring smears the transition over its period 2 pi sqrt(m*/kt) with
     # m* = (2/7) m the tangential effective mass; within it the speed moves by mu g t_s.
-    t_spring = 2 * math.pi * math.sqrt((2 / 7) / (2e5 * 2 / 7))
+    t_spring = 2 * math.pi * math.sqrt((2 / 7) / (laws.TABLE_I_KN * laws.TABLE_I_KT_OVER_KN))
     assert times[k] == pytest.approx(t_roll_theory, abs=2 * t_spring + 0.01 * t_roll_theory)
     assert speeds[k] == pytest.approx(5 * v0 / 7, abs=MU * 2 * t_spring + 0.01 * v0)
     # and it keeps rolling at 5/7 v0 afterwards

@@ -9,13 +9,19 @@ import pytest
 
 from bagnold.report import render_report
 from bagnold.report.render import _agrees
+from bagnold.scene import laws
 from bagnold.studies import chute_scenes, run_study
 
 
 def test_presets_are_the_papers_two_systems() -> None:
     two, three = chute_scenes("paper")
-    assert (two.dimension, two.contact.law, two.contact.tau_n) == (2, "linear", 8.375e-5)
-    assert (three.dimension, three.contact.law, three.contact.tau_n) == (3, "hertz", 1.25e-4)
+    assert (two.dimension, two.contact.force_law) == (2, laws.LINEAR)
+    assert (three.dimension, three.contact.force_law) == (3, laws.HERTZ)
+    for scene in (two, three):  # Table I
+        c = scene.contact
+        assert {"kn": c.kn, "kt_over_kn": c.kt_over_kn, "tau_n": c.tau_n,
+                "tau_t_over_tau_n": c.tau_t_over_tau_n, "mu": c.mu} == (
+            c.force_law.defaults.as_dict())
     assert (three.box.lx, three.box.ly, three.fill.count) == (18.6, 9.3, 8000)
     assert two.fill.count == 10000 and two.bottom.diameter == 2.0
     with pytest.raises(ValueError, match="preset 'huge'"):
