@@ -206,7 +206,7 @@ def test_cli_run_and_engines(tmp_path, capsys):
 def test_resume_continues_from_the_final_state_with_steps_counted_on(engine, tmp_path):
     """A resumed adapter run appends to the same run directory: series steps continue,
     snapshots keep their absolute step names, the summary lists both invocations."""
-    require(engine)
+    require_executable(engine)
     scene = small_pile(3, steps=24000)
     first = get_adapter(engine).run_scene(scene, tmp_path, steps=12000)
     assert first.steps == 12000

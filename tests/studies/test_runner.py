@@ -145,7 +145,7 @@ def test_unknown_dependency_and_bad_policy_are_refused(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_dask_local_cluster_equals_the_process_pool(tmp_path: Path) -> None:
-    pytest.importorskip("distributed")
+    import distributed  # noqa: F401  (in the test extra: a missing one fails, not skips)
     pool = run_jobs(chain(tmp_path / "pool"), workers=2)
     dask = run_jobs(chain(tmp_path / "dask"), workers=2, dask_address="local")
     for a, b in zip(pool, dask):
