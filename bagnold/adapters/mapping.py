@@ -3,6 +3,11 @@
 Pure functions (no engine is run here). Every adapter takes its numbers from this module, and
 ``docs/adapters.md`` explains the same derivations in prose. Reduced units d = m = g = 1.
 
+Each engine's mapping is a table per contact law (:data:`LAMMPS`, :data:`LIGGGHTS`,
+:data:`YADE`, keyed by the registry's law names, :mod:`bagnold.scene.laws`) of
+:class:`MappingRow` (our parameter -> the engine's, formula, reason); an engine without a
+table for a scene's law refuses it with :class:`UnmappedLawError` (a ``SceneError``).
+
 The paper's law (Ertas et al. 2000, Eqs 5-6) for a pair with overlap delta, normal velocity v_n
 and tangential displacement u_t, f = 1 (linear) or f = sqrt(delta/d_eff) (Hertz)::
 
