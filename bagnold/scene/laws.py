@@ -132,7 +132,7 @@ _REGISTRY: dict[str, ForceLaw] = {}
 
 def register(law: ForceLaw) -> ForceLaw:
     """Add ``law``; its name must be new (a law is never silently replaced)."""
-    if not law.name or law.name != law.name.strip().lower():
+    if not law.name or law.name != law.name.lower() or any(c.isspace() for c in law.name):
         raise ValueError(f"law name {law.name!r}: must be non-empty, lower case, no spaces")
     if law.name in _REGISTRY:
         raise ValueError(f"contact law {law.name!r} is already registered")

@@ -4,6 +4,7 @@ closed forms, the time-step check, the engines' mapping refusal)."""
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from pathlib import Path
 
@@ -97,6 +98,10 @@ def test_registry_refuses_unknown_and_duplicate_names() -> None:
         laws.register(laws.LINEAR)
     with pytest.raises(ValueError, match="cannot be unregistered"):
         laws.unregister(laws.HERTZ.name)
+    for bad in ("Hooke", "hooke mass", ""):
+        with pytest.raises(ValueError, match="lower case, no spaces"):
+            laws.register(dataclasses.replace(fixture_laws.HOOKE_MASS_DAMPED, name=bad))
+    assert fixture_laws.NAME not in laws.names()
 
 
 @pytest.mark.parametrize("law", [laws.LINEAR, laws.HERTZ])
