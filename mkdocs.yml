@@ -8,6 +8,7 @@ nav:
   - Quickstart: index.md
   - Command line: cli.md
   - Scene reference: scene.md
+  - Contact laws: laws.md
   - Run directory: run-directory.md
   - Import and export: interop.md
   - Studies: studies.md

@@ -7,6 +7,8 @@ import argparse
 import json
 from pathlib import Path
 
+from bagnold.scene import laws
+
 
 def _cmd_import(args: argparse.Namespace) -> int:
     from bagnold.interop.importer import (
@@ -74,7 +76,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     imp.add_argument("--tilt", type=float, help="tilt angle theta in degrees")
     imp.add_argument("--g", type=float, help="gravity g (default 1, reduced units)")
     imp.add_argument("--dt", type=float, help="time step of the run, in sqrt(d/g)")
-    imp.add_argument("--law", choices=["linear", "hertz"], help="contact law of the run")
+    imp.add_argument("--law", choices=laws.names(), help="contact law of the run")
     imp.add_argument("--dimension", type=int, choices=[2, 3],
                      help="2 or 3 (default: 2 if a coordinate is constant)")
     imp.add_argument("--contacts", nargs="*", default=[], metavar="LOCAL_DUMP",

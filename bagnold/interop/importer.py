@@ -75,8 +75,6 @@ DEFAULT_CONTACT_COLUMNS = {
 }
 WRITERS = ("lammps", "liggghts")
 INITIAL_STATE = "initial_state.csv"
-# Table I contact times: the default tau_n of each law when no scene file gives one.
-DEFAULT_TAU_N = {"linear": 8.375e-5, "hertz": 1.25e-4}
 # Dumps print at least 6 significant digits (the engines' default %g): radius and mass are each
 # rounded to 5e-6 relative, d^3 to 1.5e-5. Wrong densities (1 instead of 6/pi: -48 %) or d^2
 # against d^3 (5 % at d = 0.95) are far outside.
@@ -401,8 +399,7 @@ def _import_scene(settings: ImportSettings, dimension: int, box: tuple[float, fl
     if settings.law is not None:
         if contact.get("law", settings.law) != settings.law:
             contact = {}  # the constants of another law do not carry over
-        contact["law"] = settings.law
-        contact.setdefault("tau_n", DEFAULT_TAU_N.get(settings.law, 8.375e-5))
+        contact["law"] = settings.law  # its other constants default to the law's (Table I)
     gravity = dict(base.get("gravity", {}))
     if settings.tilt_deg is not None:
         gravity["tilt_deg"] = settings.tilt_deg

@@ -11,9 +11,8 @@ paper's steady state.
 Compared: the packing fraction phi in the slab 3 <= z < 6 (the middle of the pile, away from
 the base and the dilute surface) and the mean velocity of the flowing particles, each a time
 average with the error the analysis reports (:func:`bagnold.analysis.statistics.
-mean_with_error`: autocorrelation-corrected, Student t with its degrees of freedom; a
-self-contained batch-means estimate if the analysis is not importable). Engine and reference
-must agree within the 99 % interval of their combined error.
+mean_with_error`: autocorrelation-corrected, Student t with its degrees of freedom). Engine
+and reference must agree within the 99 % interval of their combined error.
 """
 
 from __future__ import annotations
