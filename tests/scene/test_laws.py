@@ -18,8 +18,7 @@ from bagnold.scene import Scene, SceneError, contact_physics, laws
 from bagnold.scene.model import MIN_STEPS_PER_CONTACT
 from tests.scene import fixture_laws
 
-CONTACT_LAW_HEADER = (Path(__file__).parents[2] / "bagnold" / "reference_engine" / "core"
-                      / "contact_law.hpp")
+CORE = Path(__file__).parents[2] / "bagnold" / "reference_engine" / "core"
 # The ODE oracle runs at rtol 1e-12; a closed form and the integration agree to that times
 # the number of e-folds of the error over a collision (a few): 1e-10 leaves a factor 100.
 ODE_AGREEMENT = 1e-10
@@ -104,13 +103,22 @@ def test_registry_refuses_unknown_and_duplicate_names() -> None:
     assert fixture_laws.NAME not in laws.names()
 
 
+def test_registry_and_cpp_list_the_same_laws() -> None:
+    """The C++ dispatches on a law's name through its one list (``_core.force_laws``); the
+    registry's paper laws are exactly that list."""
+    from bagnold.reference_engine import _core
+
+    assert tuple(_core.force_laws) == (laws.LINEAR.name, laws.HERTZ.name)
+    assert set(_core.force_laws) <= set(laws.names())
+
+
 @pytest.mark.parametrize("law", [laws.LINEAR, laws.HERTZ])
 def test_each_paper_law_names_its_cpp_policy(law: laws.ForceLaw) -> None:
-    """The registry's policy name is a struct of contact_law.hpp whose ``name`` string is the
-    registry's name (the C++ dispatches on it), and the engine builds a scene with it."""
-    header = CONTACT_LAW_HEADER.read_text()
-    struct = re.search(r"struct " + law.cpp_policy + r" \{(.*?)\n\};", header, re.S)
-    assert struct is not None, f"struct {law.cpp_policy} not in {CONTACT_LAW_HEADER}"
+    """The registry's policy name is a struct of the core whose ``name`` string is the
+    registry's name, and the engine builds a scene with it."""
+    headers = "\n".join(p.read_text() for p in sorted(CORE.glob("*.hpp")))
+    struct = re.search(r"struct " + law.cpp_policy + r" \{(.*?)\n\};", headers, re.S)
+    assert struct is not None, f"struct {law.cpp_policy} not in {CORE}/*.hpp"
     assert f'name = "{law.name}"' in struct.group(1)
     from bagnold.reference_engine import ReferenceEngine
 
