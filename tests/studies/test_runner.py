@@ -146,7 +146,7 @@ def test_unknown_dependency_and_bad_policy_are_refused(tmp_path: Path) -> None:
 @pytest.mark.slow
 def test_dask_local_cluster_runs_the_smoke_preset_like_the_process_pool(tmp_path: Path) -> None:
     """The tilt study's smoke preset on a Dask LocalCluster gives the local pool's results."""
-    pytest.importorskip("distributed")
+    import distributed  # noqa: F401  (in the test extra: a missing one fails, not skips)
     import pandas as pd
 
     from bagnold.studies.tilt import run_tilt_study
