@@ -46,7 +46,8 @@ def _fig2(table: pd.DataFrame, fits: dict[str, Any], system: str, paper: dict[st
     rows = table[(table["system"] == system) & (table["status"] == "done")
                  & (table["sweep"] == "down")]
     dimension = int(rows["dimension"].iloc[0]) if len(rows) else 3
-    main_law = "linear" if dimension == 2 else "hertz"
+    starts = table[(table["system"] == system) & (table["sweep"] == "start")]
+    main_law = starts["law"].iloc[0] if len(starts) else None  # the system's own law
     rows = rows[rows["law"] == main_law]
     fig, (ax_phi, ax_nsa) = plt.subplots(2, 1, figsize=(5.6, 6.4), sharex=True)
     for engine, group in rows.groupby("engine"):
@@ -87,6 +88,8 @@ def _fig3(table: pd.DataFrame, system: str, paper: dict[str, Any]) -> bytes | No
                  & (table["sweep"] == "down")]
     if rows.empty:
         return None
+    starts = table[(table["system"] == system) & (table["sweep"] == "start")]
+    main_law = starts["law"].iloc[0] if len(starts) else None
     fig, ax = plt.subplots(figsize=(5.6, 4.0))
     plotted = False
     for engine, group in rows.groupby("engine"):
@@ -104,11 +107,11 @@ def _fig3(table: pd.DataFrame, system: str, paper: dict[str, Any]) -> bytes | No
             if "shear_rate" not in inside or "sxz" not in inside:
                 continue
             marker = ["o", "s", "^", "v", "D", "<", ">", "p"][k % 8]
+            own_law = row["law"] == main_law
             ax.plot(-inside["sxz"], inside["shear_rate"] ** 2, marker, color=colour, ms=3.5,
-                    mfc="white" if row["law"] == "linear" else colour,
-                    label=f"{engine} {row['tilt_deg']:g}°"
-                          + (" linear" if row["law"] == "linear" and row["dimension"] == 3
-                             else ""))
+                    mfc=colour if own_law else "white",
+                    label=f"{engine} {row['tilt_deg']:g}°" + ("" if own_law
+                                                              else f" {row['law']}"))
             plotted = True
     if not plotted:
         plt.close(fig)

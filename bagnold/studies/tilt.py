@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from bagnold.scene import Scene
+from bagnold.scene import Scene, laws
 from bagnold.studies.runner import Job, JobResult, RunPolicy, run_jobs
 
 STUDY = "tilt"
@@ -73,10 +73,10 @@ def _angles(high: float, low: float, step: float) -> tuple[float, ...]:
 # Sizes and caps chosen by measurement on the 2-core development machine (README, notes).
 PRESETS: dict[str, dict[str, SystemPreset]] = {
     "smoke": {
-        "3d-hertz": SystemPreset(3, "hertz", 6.2, 5.3, 300, 24.0, 20000, (22.0, 20.0), (),
+        "3d-hertz": SystemPreset(3, laws.HERTZ.name, 6.2, 5.3, 300, 24.0, 20000, (22.0, 20.0), (),
                                  10000, 10000, 20000, ("reference", "lammps"),
                                  compare_linear_at=22.0, sample_every=2000, series_every=500),
-        "2d-linear": SystemPreset(2, "linear", 20.0, 0.0, 200, 24.0, 20000, (20.0,),
+        "2d-linear": SystemPreset(2, laws.LINEAR.name, 20.0, 0.0, 200, 24.0, 20000, (20.0,),
                                   (22.0,), 10000, 10000, 20000, ("reference",),
                                   sample_every=2000, series_every=500),
     },
@@ -85,21 +85,21 @@ PRESETS: dict[str, dict[str, SystemPreset]] = {
         # the steady window of such a pile is ~20-22 degrees, so it is swept in half degrees.
         # Measured: steady from 22.5 to 20.5 degrees, stopped at 20, stop-and-go at 20.5;
         # quarter degrees put at least four steady angles in that window on each engine.
-        "3d-hertz": SystemPreset(3, "hertz", 8.3, 4.7, 800, 23.0, 300000,
+        "3d-hertz": SystemPreset(3, laws.HERTZ.name, 8.3, 4.7, 800, 23.0, 300000,
                                  _angles(22.5, 19.75, 0.25), (), 200000, 400000, 1000000,
                                  ("reference", "lammps"), compare_linear_at=21.0),
         # 25 layers: a fill poured at 20 degrees flows, at 16 it stops (measured); the steady
         # 2D window is narrow, so the down-sweep is in half degrees.
-        "2d-linear": SystemPreset(2, "linear", 40.0, 0.0, 1000, 20.0, 300000,
+        "2d-linear": SystemPreset(2, laws.LINEAR.name, 40.0, 0.0, 1000, 20.0, 300000,
                                   _angles(19.0, 15.5, 0.5), _angles(17.0, 23.0, -1.0),
                                   200000, 400000, 1200000, ("reference",)),
     },
     "paper": {
-        "3d-hertz": SystemPreset(3, "hertz", 18.6, 9.3, 8000, 26.0, 5_000_000,
+        "3d-hertz": SystemPreset(3, laws.HERTZ.name, 18.6, 9.3, 8000, 26.0, 5_000_000,
                                  _angles(25.0, 19.0, 0.5), (), 1_000_000, 5_000_000,
                                  20_000_000, ("reference", "lammps", "liggghts", "yade"),
                                  compare_linear_at=22.0),
-        "2d-linear": SystemPreset(2, "linear", 100.0, 0.0, 10000, 24.0, 5_000_000,
+        "2d-linear": SystemPreset(2, laws.LINEAR.name, 100.0, 0.0, 10000, 24.0, 5_000_000,
                                   _angles(22.0, 16.0, 0.5), _angles(17.0, 25.0, -1.0),
                                   1_000_000, 5_000_000, 20_000_000, ("reference", "lammps")),
     },
@@ -107,13 +107,10 @@ PRESETS: dict[str, dict[str, SystemPreset]] = {
 
 
 def _contact(law: str, dimension: int) -> dict[str, Any]:
-    """Table I: the 2D linear and 3D Hertz rows. The paper's 3D linear runs keep "all other
-    parameters fixed", so a 3D scene with the linear law keeps the 3D row's tau_n."""
-    from bagnold.scene.model import Contact
-
-    defaults = Contact()
-    tau_n = 1.25e-4 if dimension == 3 else 8.375e-5
-    return {"law": law, "kn": defaults.kn, "kt_over_kn": 2.0 / 7.0, "tau_n": tau_n, "mu": 0.5}
+    """Table I: the 2D linear row in 2D, the 3D Hertz row in 3D. The paper's 3D linear runs
+    keep "all other parameters fixed", so a 3D scene with the linear law keeps the 3D row."""
+    row = laws.TABLE_I_HERTZ if dimension == 3 else laws.TABLE_I_LINEAR
+    return {"law": laws.get(law).name, **row.as_dict()}
 
 
 def _scene(system: str, p: SystemPreset, tilt: float, law: str, name: str,
@@ -182,7 +179,7 @@ def tilt_jobs(preset: str, study_dir: Path, engines: Sequence[str] | None = None
                 jobs.append(previous)
             if p.compare_linear_at is not None and p.compare_linear_at in down_jobs \
                     and engine == "reference":
-                jobs.append(job("down", p.compare_linear_at, "linear",
+                jobs.append(job("down", p.compare_linear_at, laws.LINEAR.name,
                                 down_jobs[p.compare_linear_at], until))
     return jobs
 
@@ -511,10 +508,11 @@ def claims(table: pd.DataFrame, fits: dict[str, dict[str, Any]]) -> list[dict[st
             f"(99 %; each run's time-average error, not the spread between realisations): "
             f"{detail}")
     # 3D linear against Hertz (the paper: same phi, strain rates differ by ~1.35)
-    lin = table[(table["law"] == "linear") & (table["dimension"] == 3)]
+    lin = table[(table["law"] == laws.LINEAR.name) & (table["dimension"] == 3)]
     for _, row in lin.iterrows():
         hertz = table[(table["engine"] == row["engine"]) & (table["system"] == row["system"])
-                      & (table["law"] == "hertz") & (table["tilt_deg"] == row["tilt_deg"])
+                      & (table["law"] == laws.HERTZ.name)
+                      & (table["tilt_deg"] == row["tilt_deg"])
                       & (table["sweep"] == "down")]
         if hertz.empty or row["regime"] != "steady" or hertz.iloc[0]["regime"] != "steady":
             add("3D linear vs Hertz: same phi, strain rates differ by ~1.35", row["engine"],
@@ -573,7 +571,7 @@ def analyse_table(table: pd.DataFrame) -> tuple[dict[str, Any], list[dict[str, A
     fits: dict[str, dict[str, Any]] = {}
     for (engine, system), group in table.groupby(["engine", "system"]):
         dimension = int(group["dimension"].iloc[0])
-        law = "hertz" if dimension == 3 else "linear"
+        law = laws.HERTZ.name if dimension == 3 else laws.LINEAR.name
         main = group[(group["sweep"] == "down") & (group["law"] == law)]
         fit = fit_system(main, dimension)
         fit["law"] = law
