@@ -161,8 +161,12 @@ def render_tilt_report(study_dir: str | Path) -> tuple[Path, Path]:
     meta = json.loads((study_dir / "study.json").read_text())
     paper = meta["paper"]
     title = f"bagnold tilt study — preset {meta['preset']}"
-    intro = (f"Engines: {', '.join(meta['engines'])}; {meta['jobs']} runs in "
-             f"{meta['wall_seconds'] / 60:.1f} min. Run {meta['date']} with `{meta['command']}`."
+    skipped = meta.get("jobs_skipped", 0)
+    intro = (f"Engines: {', '.join(meta['engines'])}; {meta['jobs']} runs taking "
+             f"{meta.get('job_seconds', meta['wall_seconds']) / 60:.1f} min of worker time"
+             + (f" ({skipped} done by an earlier invocation)" if skipped else "")
+             + f"; this invocation {meta['wall_seconds'] / 60:.1f} min. Run {meta['date']} with "
+             f"`{meta['command']}`."
              " Units: d = m = g = 1. Protocol: a poured pile started above its maximum angle "
              "of stability, θ lowered by continuation; each angle runs until the steady-state "
              "detector says steady or stopped, or to its cap. Only steady angles are fitted.")

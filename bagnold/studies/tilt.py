@@ -196,11 +196,25 @@ RESULT_COLUMNS = (
 )
 
 
+# A "steady" pile whose mean velocity stays below this (in sqrt(g d)) creeps; it is not a
+# flow. Flowing states near theta_r in the quick preset move at 0.15 (2D) to 0.5 (3D) sqrt(gd)
+# or faster, piles left below theta_r creep at ~0.005: the threshold lies between, a factor of
+# three below the slowest flow. The steady-state detector's own rest criterion (0.01) is
+# kept for the runner; the study adds this one, and says so in the row's reason.
+CREEP_VELOCITY = 0.05
+
+
 def results_table(results: Sequence[JobResult]) -> pd.DataFrame:
     rows = []
     for r in results:
-        row = {**r.labels, "status": r.status, "regime": r.regime, "steps": r.steps,
-               "wall_seconds": r.wall_seconds, "run_dir": r.run_dir, "reason": r.reason}
+        regime, reason = r.regime, r.reason
+        mean_vx = r.row.get("mean_vx")
+        if regime == "steady" and mean_vx is not None and abs(mean_vx) < CREEP_VELOCITY:
+            regime = "stopped"
+            reason = (f"creeping, counted as stopped: mean v_x {mean_vx:.3g} < "
+                      f"{CREEP_VELOCITY} sqrt(g d) (the detector found a steady creep)")
+        row = {**r.labels, "status": r.status, "regime": regime, "steps": r.steps,
+               "wall_seconds": r.wall_seconds, "run_dir": r.run_dir, "reason": reason}
         for key, value in r.row.items():
             if key not in ("tilt_deg", "dimension", "run_dir", "regime", "steps"):
                 row[key] = value
@@ -448,9 +462,12 @@ def claims(table: pd.DataFrame, fits: dict[str, dict[str, Any]]) -> list[dict[st
                 f"more than 5x the paper's {paper_err})")
         elif f:
             ok = agreement(f["phi_max"]["value"], f["phi_max"]["error"], paper_phi, paper_err)
+            quality = (f"; chi2 = {f['chi2']:.1f} for {f['dof']} dof"
+                       if f.get("chi2") is not None else "")
             add(f"phi_max = {paper_phi:.2f}({round(paper_err * 100)}) ({fit['equation']})",
                 engine, system, "reproduced" if ok else "not reproduced",
-                f"fitted {f['phi_max']['value']:.3f} ± {f['phi_max']['error']:.3f}")
+                f"fitted {f['phi_max']['value']:.4f} ± {f['phi_max']['error']:.4f} at theta_r "
+                f"= {f['theta_r']['value']:.2f}°{quality}")
         else:
             add(f"phi_max = {paper_phi:.2f}({round(paper_err * 100)}) ({fit['equation']})",
                 engine, system, "inconclusive", fit.get("fit_reason", "no fit"))
@@ -495,18 +512,20 @@ def claims(table: pd.DataFrame, fits: dict[str, dict[str, Any]]) -> list[dict[st
                 system, "inconclusive", "no common steady angle")
             continue
         verdicts = []
+        # one family of len(common) tests at 99 %: Bonferroni, each at 1 - 0.01/n
+        confidence = 1.0 - 0.01 / len(common)
         for tilt in common:
             a = ref[ref["tilt_deg"] == tilt].iloc[0]
             b = mine[mine["tilt_deg"] == tilt].iloc[0]
-            verdicts.append((tilt, agreement(a["phi"], a["phi_err"], b["phi"], b["phi_err"]),
-                             b["phi"] - a["phi"]))
+            verdicts.append((tilt, agreement(a["phi"], a["phi_err"], b["phi"], b["phi_err"],
+                                             confidence), b["phi"] - a["phi"]))
         bad = [v for v in verdicts if v[1] is False]
         detail = ", ".join(f"{t:g}°: Δφ = {d:+.4f}" for t, _, d in verdicts)
         add("agrees with the reference engine (bulk phi, common steady angles)", engine, system,
             "reproduced" if not bad else "not reproduced",
             f"{len(verdicts) - len(bad)}/{len(verdicts)} angles within combined errors "
-            f"(99 %; each run's time-average error, not the spread between realisations): "
-            f"{detail}")
+            f"(99 % for the family, Bonferroni; each run's time-average error, not the spread "
+            f"between realisations): {detail}")
     # 3D linear against Hertz (the paper: same phi, strain rates differ by ~1.35)
     lin = table[(table["law"] == laws.LINEAR.name) & (table["dimension"] == 3)]
     for _, row in lin.iterrows():
@@ -601,7 +620,9 @@ def run_tilt_study(preset: str = "smoke", out_dir: str | Path = "out",
     (study_dir / "study.json").write_text(json.dumps({
         "study": STUDY, "preset": preset, "engines": sorted(chosen),
         "systems": sorted({j.labels["system"] for j in jobs}), "jobs": len(jobs),
-        "wall_seconds": time.perf_counter() - t0, "workers": workers,
+        "wall_seconds": time.perf_counter() - t0,
+        "job_seconds": float(sum(r.wall_seconds for r in results)),
+        "jobs_skipped": sum(r.skipped for r in results), "workers": workers,
         "dask": dask_address, "command": " ".join(sys.argv),
         "date": time.strftime("%Y-%m-%d %H:%M:%S"), "paper": PAPER,
     }, indent=2) + "\n")

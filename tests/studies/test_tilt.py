@@ -183,3 +183,19 @@ def test_smoke_tilt_study_and_its_report(tmp_path: Path) -> None:
     text = page.read_text()
     assert text.count("data:image/png;base64,") >= 2 and "Verdicts" in text
     assert "http://" not in text and "https://" not in text  # works offline
+
+
+def test_a_steady_creep_counts_as_stopped_and_a_slow_flow_does_not() -> None:
+    from bagnold.studies.runner import JobResult
+    from bagnold.studies.tilt import CREEP_VELOCITY, results_table
+
+    def result(name: str, mean_vx: float) -> JobResult:
+        labels = {"system": "3d-hertz", "dimension": 3, "law": "hertz", "tilt_deg": 20.0,
+                  "sweep": "down", "engine": "reference"}
+        return JobResult(name, "k", "reference", "", "done", "steady", 1000, 1.0, labels,
+                         {"mean_vx": mean_vx, "phi": 0.59})
+
+    table = results_table([result("creep", 0.2 * CREEP_VELOCITY),
+                           result("flow", 3 * CREEP_VELOCITY)])
+    assert list(table["regime"]) == ["stopped", "steady"]
+    assert "creeping" in table["reason"].iloc[0]
