@@ -214,8 +214,11 @@ def render_tilt_report(study_dir: str | Path) -> tuple[Path, Path]:
                     f"{math.tan(math.radians(r['tilt_deg'])):.4f}",
                     _fmt(r["normal_stress_anomaly"], r["normal_stress_anomaly_err"], 3),
                     _fmt(r["syy_deficit"], r["syy_deficit_err"], 3),
-                    _fmt(r["bagnold_coefficient"], r["bagnold_coefficient_err"], 3),
-                    _fmt(r["bagnold_offset"], r["bagnold_offset_err"], 3),
+                    # Bagnold fits mean something only for a steady flow
+                    _fmt(r["bagnold_coefficient"], r["bagnold_coefficient_err"], 3)
+                    if r["regime"] == "steady" else "—",
+                    _fmt(r["bagnold_offset"], r["bagnold_offset_err"], 3)
+                    if r["regime"] == "steady" else "—",
                     f"{int(r['steps'])}" if math.isfinite(r["steps"]) else "—",
                     f"{r['wall_seconds']:.0f}",
                     _fmt(pss / 1e6 if isinstance(pss, float) and math.isfinite(pss) else None,
