@@ -527,6 +527,7 @@ class Adapter(ABC):
                 {"message": failure, "step": int(last_step), "log": str(outcome.log_path)},
                 indent=2))
         summary.write(out)
+        __import__("bagnold.audit.manifest", fromlist=["_"]).write_manifest(out)
         if failure is not None:
             raise EngineRunError(failure)
         return summary

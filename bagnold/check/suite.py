@@ -1,0 +1,83 @@
+"""Suites of check cases and their results: ``fast`` (impacts, clouds; under 2 minutes per
+engine here) and ``full`` (adds the dense-pile cases: Coulomb bound on every contact of a
+flowing pile, missed contacts in it, Eqs 10-11 in a static pile).
+
+Contract: :func:`run_suite` runs every case of a suite on one engine in a scratch directory
+and returns a :class:`SuiteResult` (``passed`` only when every case passed); a case that
+cannot run (engine failure) is a failed case with the reason, never an exception.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from bagnold.check import cases
+from bagnold.check.cases import CaseResult
+
+SUITES = ("fast", "full")
+
+Group = tuple[str, Callable[[Any, Path], list[CaseResult]]]
+
+
+def groups(suite: str) -> list[Group]:
+    if suite not in SUITES:
+        raise ValueError(f"--suite {suite!r}: allowed {list(SUITES)}")
+    fast: list[Group] = [
+        ("linear impacts", lambda e, w: cases.impact_cases(e, w, "linear")),
+        ("Hertz impacts", lambda e, w: cases.impact_cases(e, w, "hertz")),
+        ("free clouds", lambda e, w: cases.cloud_cases(e, w)),
+    ]
+    if suite == "fast":
+        return fast
+    return fast + [("dense piles", lambda e, w: cases.pile_cases(e, w, "hertz"))]
+
+
+@dataclass
+class SuiteResult:
+    engine: str
+    engine_version: str | None
+    executable: str | None
+    suite: str
+    results: list[CaseResult] = field(default_factory=list)
+    seconds: float = 0.0
+
+    @property
+    def passed(self) -> bool:
+        return bool(self.results) and all(r.passed for r in self.results)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"engine": self.engine, "engine_version": self.engine_version,
+                "executable": self.executable, "suite": self.suite, "passed": self.passed,
+                "seconds": self.seconds, "cases": [r.to_dict() for r in self.results]}
+
+
+def run_suite(engine: Any, suite: str = "fast", workdir: str | Path | None = None,
+              progress: Callable[[str], None] | None = None) -> SuiteResult:
+    """Run ``suite`` on ``engine`` (:func:`bagnold.check.engines.engine_under_test`)."""
+    chosen = groups(suite)
+    executable = getattr(engine, "executable_path", lambda: None)()
+    result = SuiteResult(engine.name, engine.version(), executable, suite)
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="bagnold-check-") as scratch:
+        root = Path(workdir) if workdir is not None else Path(scratch)
+        for label, group in chosen:
+            if progress:
+                progress(f"[{engine.name}] {label} ...")
+            folder = root / label.replace(" ", "-")
+            folder.mkdir(parents=True, exist_ok=True)
+            try:
+                result.results.extend(group(engine, folder))
+            except Exception as exc:  # an engine failure fails the group, with the reason
+                reason = f"{type(exc).__name__}: {exc}"
+                if not isinstance(exc, (RuntimeError, ValueError, OSError)):
+                    reason += " | " + traceback.format_exc(limit=3).replace("\n", " ")
+                result.results.append(CaseResult(label, "-", 0.0, float("nan"), 0.0, "-",
+                                                 error=reason))
+    result.seconds = time.perf_counter() - t0
+    return result
