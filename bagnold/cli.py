@@ -131,6 +131,8 @@ def build_parser() -> argparse.ArgumentParser:
     study.set_defaults(func=_cmd_study)
     from bagnold.interop.commands import register as register_interop  # import, export
     register_interop(sub)
+    __import__("bagnold.check.cli", fromlist=["_"]).register(sub)
+    __import__("bagnold.audit.cli", fromlist=["_"]).register(sub)
     return parser
 
 

@@ -199,15 +199,20 @@ def impact_cases(engine: Any, workdir: Path, law: str, impacts: tuple[Impact, ..
             sum(w * w for w in imp.spin))
         tol = (oracle.step_tolerance(dt, t_c, e_paper, surface) + law_result.error
                + 64 * EPS * surface)
+        basis = (f"2 (dt/t_c) |v| max(1-e, pi dt/t_c) + oracle step-halving error "
+                 f"{law_result.error:.1e}")
+        if switches.incremental_shear:
+            v_t = imp.tangential_speed + 0.5 * math.sqrt(sum(w * w for w in imp.spin))
+            extra = oracle.incremental_shear_tolerance(c, dt, imp.normal_speed, m_eff, v_t)
+            tol += extra
+            basis += f" + first-order incremental-shear term {extra:.1e}"
         diff = float(np.abs(measured_vec - law_vec).max())
         dev = float(np.abs(measured_vec - paper_vec).max())
         details.update(expected_vector=law_vec.tolist(), measured_vector=measured_vec.tolist(),
                        paper_vector=paper_vec.tolist(), oracle_error=law_result.error)
         results.append(CaseResult(
             name, "max |exit velocity or spin x d/2 - oracle|", 0.0, diff, tol,
-            f"2 (dt/t_c) |v| max(1-e, pi dt/t_c) + oracle step-halving error "
-            f"{law_result.error:.1e}; law switches: {switch_text}",
-            deviation=dev, details=details))
+            f"{basis}; law switches: {switch_text}", deviation=dev, details=details))
     return results
 
 
@@ -380,21 +385,28 @@ def cloud_cases(engine: Any, workdir: Path, law: str = "linear") -> list[CaseRes
 PILE_BOX = {"lx": 5.3, "ly": 4.7}  # not commensurate with a lattice
 
 
+STATIC_TILT = 10.0  # below the angle of repose: the pile stays put
+FLOWING_TILT = 32.0  # above the angle of stability of a thin pile: it flows
+
+
 def settled_pile(workdir: Path, law: str) -> Path:
-    """A pile of 150 spheres poured on a rough base and settled at tilt 0 by the reference
-    engine (the same initial state for every engine); returns its final_state.csv."""
+    """A pile of 150 spheres poured on a rough base and settled at tilt 0, then tilted to
+    STATIC_TILT and settled again, by the reference engine (the same initial state for every
+    engine); returns its final_state.csv."""
     from bagnold.reference_engine import run_scene
 
-    out = workdir / f"pile-settle-{law}"
-    if not (out / "final_state.csv").exists():
-        scene = Scene.from_dict({
+    settle, tilted = workdir / f"pile-settle-{law}", workdir / f"pile-tilted-{law}"
+    if not (tilted / "final_state.csv").exists():
+        run_scene(Scene.from_dict({
             "name": "check-pile-settle", "dimension": 3, "seed": 5, "box": PILE_BOX,
             "contact": contact(law), "gravity": {"tilt_deg": 0.0},
             "bottom": {"kind": "rough-rcp", "thickness": 1.5},
             "fill": {"count": 150, "packing_fraction": 0.35},
-            "run": {"dt": DT, "steps": 40000, "sample_every": 40000}})
-        run_scene(scene, out)
-    return out / "final_state.csv"
+            "run": {"dt": DT, "steps": 60000, "sample_every": 60000}}), settle)
+        # a shorter rest after the tilt leaves a slow creep that breaks Eq 11 by ~10 %
+        run_scene(pile_scene("check-pile-tilt", law, settle / "final_state.csv", STATIC_TILT,
+                             150000, 150000), tilted)
+    return tilted / "final_state.csv"
 
 
 def pile_scene(name: str, law: str, state_file: Path, tilt: float, steps: int,
@@ -457,8 +469,10 @@ def balance_cases(snapshots: list[Any]) -> list[CaseResult]:
 
 def pile_cases(engine: Any, workdir: Path, law: str = "hertz") -> list[CaseResult]:
     state = settled_pile(workdir, law)
-    static = pile_scene("check-pile-static", law, state, 10.0, 6000, 200)
-    flowing = pile_scene("check-pile-flowing", law, state, 32.0, 6000, 200)
+    # sampled every 37 steps: not commensurate with the contact vibrations, whose
+    # instantaneous force imbalance would otherwise alias into the time average
+    static = pile_scene("check-pile-static", law, state, STATIC_TILT, 6000, 37)
+    flowing = pile_scene("check-pile-flowing", law, state, FLOWING_TILT, 6000, 200)
     s = run(engine, static, workdir / f"pile-static-{law}")
     f = run(engine, flowing, workdir / f"pile-flowing-{law}")
     flow_snaps = read_snapshots(f)
@@ -466,5 +480,5 @@ def pile_cases(engine: Any, workdir: Path, law: str = "hertz") -> list[CaseResul
         coulomb_case(flow_snaps, flowing.contact.mu),
         missed_contact_case("no missed contacts (dense flowing pile)", flow_snaps,
                             flowing.box.lx, flowing.box.ly),
-        *balance_cases(read_snapshots(s, first_step=2000)),
+        *balance_cases(read_snapshots(s, first_step=1000)),
     ]

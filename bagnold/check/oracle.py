@@ -46,6 +46,9 @@ class LawSwitches:
     ``history_projection``: u_t incremented by v_t dt, then projected onto the new tangent
     plane without restoring its length (LAMMPS, LIGGGHTS; YADE's incremental rotation) instead
     of Eq 4's rotation term; identical in the continuum limit, so its effect is O(substep).
+    ``history_twist``: the stored shear is also rotated about the normal with the mean spin
+    component along it, (w1 + w2) . n / 2 (YADE's ScGeom::rotate, "history-incremental-
+    rotation"); Eq 4 has no such term, so a spin about the normal changes the exit state.
     ``coulomb_elastic``: the Coulomb test on the elastic part only, tangential damping dropped
     while sliding (LIGGGHTS, YADE); no effect when tau_t = 0.
     """
@@ -55,6 +58,7 @@ class LawSwitches:
     incremental_shear: bool = False
     lever_arm_radius: bool = False
     history_projection: bool = False
+    history_twist: bool = False
     coulomb_elastic: bool = False
 
     def active(self) -> list[str]:
@@ -98,6 +102,7 @@ def switches_for(deviation_ids: set[str] | list[str], contact: Contact) -> LawSw
         incremental_shear="hertz-incremental-shear" in ids,
         lever_arm_radius="lever-arm-radius" in ids,
         history_projection=bool(ids & {"history-projection", "history-incremental-rotation"}),
+        history_twist="history-incremental-rotation" in ids,
         coulomb_elastic="coulomb-elastic-force" in ids,
     )
 
@@ -139,6 +144,23 @@ def step_tolerance(dt: float, contact_time: float, restitution: float,
     of the tangential oscillation by pi dt/t_c where that is larger."""
     return 2.0 * (dt / contact_time) * surface_speed * max(1.0 - restitution,
                                                            math.pi * dt / contact_time)
+
+
+def incremental_shear_tolerance(contact: Contact, dt: float, speed: float, m_eff: float,
+                                tangential_surface_speed: float) -> float:
+    """The first-order error of an incremental shear law (dF_t = -k_t(delta) v_t dt, YADE's
+    Mindlin) in a surface velocity: each step's increment takes the stiffness at one end of
+    the step instead of its middle, wrong by |dk_t/dt| dt/2. While k_t rises (first half of
+    the contact) the stored force is off by at most (dt/2) |v_t|max k_t(delta_max), and it
+    falls back as k_t falls; the impulse error is at most t_c (dt/2) |v_t|max k_t(delta_max),
+    which moves a velocity by J/m and a spin x d/2 by J (d/2)^2/I = 2.5 J for a unit sphere.
+    ``tangential_surface_speed`` bounds |v_t| (Eq 3 at impact). Velocity Verlet with the
+    total law of Eq 6 (LAMMPS, LIGGGHTS, reference) has no such term."""
+    overlap = contact_physics.hertz_collision(contact.kn, contact.tau_n, m_eff,
+                                              speed).max_overlap
+    t_c = contact_duration(contact, speed, m_eff)
+    stiffness = contact.kt * math.sqrt(overlap)
+    return 2.5 * t_c * 0.5 * dt * tangential_surface_speed * stiffness
 
 
 # ---- the two-body integrator -------------------------------------------------------------------
@@ -200,6 +222,10 @@ class _Pair:
             f_n = max(f_n, 0.0)
         kt_f = c.kt * f
         h = history
+        if s.history_twist and advance:
+            angle = 0.5 * advance * _dot(wsum, n)
+            turn = _cross(n, h)
+            h = [h[k] + angle * turn[k] for k in range(3)]
         if s.incremental_shear:  # h is the elastic shear force
             proj = _dot(h, n)
             h = [h[k] - proj * n[k] - kt_f * v_t[k] * advance for k in range(3)]

@@ -1,0 +1,60 @@
+"""``bagnold check --engine NAME [--suite fast|full] [--junit FILE] [--json FILE]
+[--executable PATH]``: physics invariants of an engine as installed."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    from bagnold.adapters import EngineUnavailableError, UnknownEngineError
+    from bagnold.check.engines import engine_under_test
+    from bagnold.check.report import table, write_json, write_junit
+    from bagnold.check.suite import run_suite
+
+    try:
+        engine = engine_under_test(args.engine, args.executable)
+    except (UnknownEngineError, EngineUnavailableError, ValueError) as exc:
+        print(f"bagnold check: error: {exc}", file=sys.stderr)
+        return 2
+
+    def progress(line: str) -> None:
+        if not args.quiet:
+            print(line, file=sys.stderr, flush=True)
+
+    result = run_suite(engine, args.suite, workdir=args.keep, progress=progress)
+    print(table(result))
+    if args.junit:
+        write_junit(result, args.junit)
+        print(f"JUnit XML: {args.junit}")
+    if args.json:
+        write_json(result, args.json)
+        print(f"JSON: {args.json}")
+    return 0 if result.passed else 1
+
+
+def register(subparsers: Any) -> None:
+    """Add ``check`` to bagnold's command line (called from :func:`bagnold.cli.build_parser`)."""
+    check = subparsers.add_parser(
+        "check", help="physics invariants of an engine as installed (exit 0: all pass)",
+        description="Runs impacts, conservation laws, brute-force contact detection, "
+                    "determinism and (full) dense-pile cases on ENGINE; each case against "
+                    "the engine's own documented law (a failure above a tolerance derived "
+                    "from dt and the integrator's order), with its distance from the paper's "
+                    "law shown.")
+    check.add_argument("--engine", required=True,
+                       help="reference, lammps, liggghts or yade")
+    check.add_argument("--suite", default="fast", choices=["fast", "full"],
+                       help="fast: < 2 min per engine; full adds the dense-pile cases")
+    check.add_argument("--junit", metavar="FILE", help="write JUnit XML (one testcase per case)")
+    check.add_argument("--json", metavar="FILE", help="write the results as JSON")
+    check.add_argument("--executable", metavar="PATH",
+                       help="the engine's executable to check (a user's own build or a "
+                            "wrapper), instead of the one found on PATH")
+    check.add_argument("--keep", metavar="DIR", default=None,
+                       help="keep the cases' run directories in DIR (default: a temporary "
+                            "directory, removed)")
+    check.add_argument("--quiet", action="store_true", help="no progress lines")
+    check.set_defaults(func=_cmd_check)

@@ -1,0 +1,94 @@
+"""The check oracle against the closed forms it must reproduce, and its switches doing what
+each deviation says (fast)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from bagnold.adapters import mapping
+from bagnold.check import oracle
+from bagnold.check.cases import CaseResult
+from bagnold.scene import contact_physics as cp
+from bagnold.scene.model import Contact
+
+LINEAR = Contact(law="linear", tau_n=8.375e-5)
+HERTZ = Contact(law="hertz", tau_n=1.25e-4)
+
+
+@pytest.mark.parametrize("fixed", [False, True])
+def test_integrated_head_on_matches_the_linear_closed_form(fixed):
+    m_eff = 1.0 if fixed else 0.5
+    result = oracle.impact(LINEAR, oracle.PAPER, 0.5, 0.0, (0.0, 0.0, 0.0), fixed)
+    closed = cp.linear_collision(LINEAR.kn, LINEAR.tau_n, m_eff)
+    assert abs(result.restitution - closed.restitution) <= 10 * result.error + 1e-9
+    assert abs(result.contact_time - closed.contact_time) <= 1e-6
+
+
+def test_integrated_head_on_matches_the_hertz_ode_and_the_clamped_form():
+    result = oracle.impact(HERTZ, oracle.PAPER, 0.5, 0.0, (0.0, 0.0, 0.0), False)
+    assert abs(result.restitution - cp.hertz_collision(2e5, 1.25e-4, 0.5, 0.5).restitution) < 1e-7
+    clamped = oracle.impact(LINEAR, oracle.LawSwitches(clamp_normal=True), 0.5, 0.0,
+                            (0.0, 0.0, 0.0), False)
+    closed = mapping.clamped_linear_collision(2e5, 8.375e-5, 0.5).restitution
+    assert abs(clamped.restitution - closed) < 1e-7
+
+
+def test_mindlin_switch_gives_yade_speed_independent_restitution():
+    ids = {"hertz-damping-exponent", "clamped-normal-force"}
+    switches = oracle.switches_for(ids, HERTZ)
+    slow = oracle.head_on_restitution(HERTZ, switches, 0.1, 0.5)
+    fast = oracle.head_on_restitution(HERTZ, switches, 2.0, 0.5)
+    paper_slow = oracle.head_on_restitution(HERTZ, oracle.PAPER, 0.1, 0.5)
+    assert abs(slow - fast) < 1e-9  # YADE: e(v) flat, matched at v = 0.5
+    assert abs(slow - 0.97843) < 1e-5
+    assert abs(paper_slow - 0.98431) < 1e-5  # the paper's e rises as the impact slows
+    integrated = oracle.impact(HERTZ, switches, 0.1, 0.0, (0.0, 0.0, 0.0), False)
+    assert abs(integrated.restitution - slow) < 1e-6
+
+
+def test_lever_arm_and_incremental_shear_switches_change_an_oblique_impact():
+    paper = oracle.impact(HERTZ, oracle.PAPER, 0.5, 0.2, (0.2, 0.0, 0.3), False, 0.002)
+    for switch in (oracle.LawSwitches(lever_arm_radius=True),
+                   oracle.LawSwitches(incremental_shear=True),
+                   oracle.LawSwitches(history_twist=True)):
+        other = oracle.impact(HERTZ, switch, 0.5, 0.2, (0.2, 0.0, 0.3), False, 0.002)
+        gap = abs(other.surface_vector() - paper.surface_vector()).max()
+        assert gap > 10 * (paper.error + other.error), switch
+
+
+def test_history_projection_equals_eq4_in_the_continuum():
+    """Projection without rescaling equals Eq 4's rotation term to first order: the switch
+    changes the exit state by no more than the oracle's own error."""
+    paper = oracle.impact(LINEAR, oracle.PAPER, 0.5, 0.2, (0.2, 0.0, 0.3), False, 0.002)
+    projected = oracle.impact(LINEAR, oracle.LawSwitches(history_projection=True), 0.5, 0.2,
+                              (0.2, 0.0, 0.3), False, 0.002)
+    assert abs(projected.surface_vector() - paper.surface_vector()).max() <= 10 * paper.error
+
+
+def test_unknown_deviation_is_refused():
+    with pytest.raises(ValueError, match="not modelled"):
+        oracle.switches_for({"a-new-deviation"}, LINEAR)
+
+
+def test_verlet_energy_error_is_second_order():
+    coarse = oracle.verlet_collision_energy_error(2e5, 0.5, 1e-4)
+    fine = oracle.verlet_collision_energy_error(2e5, 0.5, 5e-5)
+    assert 3.5 < coarse / fine < 4.5
+
+
+def test_step_tolerance_can_fail():
+    """The clamped linear law's e is further from the free law's than dt = 1e-5 allows."""
+    free = cp.linear_collision(2e5, 8.375e-5, 0.5)
+    clamped = mapping.clamped_linear_collision(2e5, 8.375e-5, 0.5)
+    tol = oracle.step_tolerance(1e-5, free.contact_time, free.restitution, 1.0)
+    assert abs(clamped.restitution - free.restitution) > tol
+
+
+def test_case_result_fails_above_tolerance_and_on_nan():
+    ok = CaseResult("a", "e", 0.9, 0.9005, 1e-3, "basis")
+    bad = CaseResult("b", "e", 0.9, 0.902, 1e-3, "basis")
+    nan = CaseResult("c", "e", 0.9, math.nan, 1e-3, "basis")
+    assert ok.passed and not bad.passed and not nan.passed
+    assert "expected 0.9" in bad.message() and "tolerance 0.001" in bad.message()
