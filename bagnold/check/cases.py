@@ -418,28 +418,44 @@ def pile_scene(name: str, law: str, state_file: Path, tilt: float, steps: int,
                 "series_every": sample_every}})
 
 
-def coulomb_case(snapshots: list[Any], mu: float) -> CaseResult:
+def coulomb_case(snapshots: list[Any], mu: float, dt: float, unprojected_history: bool
+                 ) -> CaseResult:
     """|F_t| <= mu |F_n| on every contact of every snapshot (Eq 6's truncation); F_n and F_t
-    split along the branch vector; rounding allowance 64 eps |F|."""
+    split along the branch vector; rounding allowance 64 eps |F|.
+
+    An engine whose stored shear force is rotated by first-order increments and never
+    re-projected (YADE, deviation ``history-incremental-rotation``) leaks (Omega dt)^2 |F_t|
+    of it into the normal direction per step, Omega the turning rate of the normal
+    (|v_ij perpendicular to n| / |r_ij|); over the pi / (Omega dt) steps in which a normal can
+    turn by pi that is at most pi Omega dt |F_t|, which the split along the branch vector
+    counts as normal force: allowance mu pi Omega dt |F_t|."""
     worst, count, at_cap = 0.0, 0, 0
     for snap in snapshots:
         if snap.contact_count == 0:
             continue
         b = snap.contact_branch
-        n = b / np.linalg.norm(b, axis=1)[:, None]
+        dist = np.linalg.norm(b, axis=1)
+        n = b / dist[:, None]
         f = snap.contact_force
         fn = np.sum(f * n, axis=1)
         ft = np.linalg.norm(f - fn[:, None] * n, axis=1)
         slack = 64 * EPS * np.linalg.norm(f, axis=1)
+        if unprojected_history:
+            dv = snap.velocities[snap.contact_i] - snap.velocities[snap.contact_j]
+            perpendicular = dv - np.sum(dv * n, axis=1)[:, None] * n
+            turning = np.linalg.norm(perpendicular, axis=1) / dist
+            slack = slack + mu * math.pi * turning * dt * ft
         excess = ft - mu * np.abs(fn) - slack
         worst = max(worst, float(excess.max()))
         count += len(fn)
         at_cap += int(np.sum(ft >= mu * np.abs(fn) * (1 - 1e-9)))
+    basis = "exact up to 64 eps |F| (Eq 6: u_t truncated so that |F_t| <= mu |F_n|)"
+    if unprojected_history:
+        basis += " + mu pi Omega dt |F_t| (unprojected shear history, see the case)"
     return CaseResult(
         "Coulomb bound on every contact (dense flowing pile)",
-        "max(|F_t| - mu |F_n|) over contacts, beyond rounding", 0.0, max(worst, 0.0), 0.0,
-        "exact up to 64 eps |F| (Eq 6: u_t truncated so that |F_t| <= mu |F_n|)",
-        details={"contacts": count, "sliding_contacts": at_cap})
+        "max(|F_t| - mu |F_n|) over contacts, beyond the allowance", 0.0, max(worst, 0.0), 0.0,
+        basis, details={"contacts": count, "sliding_contacts": at_cap})
 
 
 def balance_cases(snapshots: list[Any]) -> list[CaseResult]:
@@ -477,7 +493,8 @@ def pile_cases(engine: Any, workdir: Path, law: str = "hertz") -> list[CaseResul
     f = run(engine, flowing, workdir / f"pile-flowing-{law}")
     flow_snaps = read_snapshots(f)
     return [
-        coulomb_case(flow_snaps, flowing.contact.mu),
+        coulomb_case(flow_snaps, flowing.contact.mu, flowing.run.dt,
+                     "history-incremental-rotation" in deviation_ids(engine, flowing)),
         missed_contact_case("no missed contacts (dense flowing pile)", flow_snaps,
                             flowing.box.lx, flowing.box.ly),
         *balance_cases(read_snapshots(s, first_step=1000)),

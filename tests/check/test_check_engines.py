@@ -172,3 +172,30 @@ def test_reference_full_suite_dense_pile(tmp_path):
     assert all(r.passed for r in results), [r.message() for r in results]
     coulomb = results[0]
     assert coulomb.details["contacts"] > 1000 and coulomb.details["sliding_contacts"] > 0
+
+
+def run_pytest(args: list[str], cwd: Path) -> tuple[int, str]:
+    import subprocess
+    import sys
+
+    (cwd / "test_own.py").write_text("def test_own_suite():\n    pass\n")
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                           *args], cwd=cwd, capture_output=True, text=True, timeout=600)
+    return proc.returncode, proc.stdout + proc.stderr
+
+
+@pytest.mark.slow
+def test_pytest_plugin_runs_the_suite_in_a_project(tmp_path):
+    code, out = run_pytest(["--bagnold-engine", "reference"], tmp_path)
+    assert code == 0 and "21 passed" in out, out
+    code, out = run_pytest([], tmp_path)
+    assert code == 0 and "1 passed" in out, out  # without the option nothing is added
+
+
+@pytest.mark.engines
+def test_pytest_plugin_reports_a_broken_build(tmp_path):
+    require("lammps")
+    wrapper = broken_lammps_wrapper(tmp_path)
+    code, out = run_pytest(["--bagnold-engine", "lammps", "--bagnold-executable",
+                            str(wrapper)], tmp_path)
+    assert code == 1 and "failed" in out and "tolerance" in out, out
