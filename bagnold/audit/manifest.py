@@ -5,9 +5,10 @@ written by :mod:`bagnold.rundir` -- and writes ``manifest.json``: the sha256 and
 every file in it (``manifest.json`` itself and files the analysis adds later, ``profiles.csv``
 and ``bulk.json``, excluded), the provenance already in ``summary.json`` (scene hash, engine
 and its version, bagnold version and commit, seed, threads, command) and the environment
-(host CPU, platform, Python, numpy), plus the hash of the initial state when it comes from a
-state file. :func:`verify_manifest` reports every file that was edited, truncated, is
-missing or was added, by name. Paths are relative, so a copied run directory verifies.
+(host CPU, platform, Python, numpy), plus the initial state's hash (``initial_state_hash``
+of summary.json) and, when it comes from a state file, that file's sha256.
+:func:`verify_manifest` reports every file that was edited, truncated, is missing or was
+added, by name. Paths are relative, so a copied run directory verifies.
 
 Imports nothing from bagnold but the run-directory format, so that every engine's writer can
 call it (one line at the end of each).
@@ -29,7 +30,7 @@ MANIFEST_FORMAT = 1
 NOT_RECORDED = frozenset({MANIFEST, "profiles.csv", "bulk.json"})
 PROVENANCE_KEYS = ("engine", "engine_version", "engine_variant", "engine_command",
                    "integrator", "dt", "steps", "particles", "threads", "mpi_ranks",
-                   "completed", "scene")
+                   "completed", "scene", "initial_state_hash", "invocations")
 
 
 def sha256_of(path: Path, chunk: int = 1 << 20) -> str:
@@ -118,7 +119,8 @@ def write_manifest(run_dir: str | Path) -> Path:
         "run": {key: summary.get(key) for key in PROVENANCE_KEYS},
         "provenance": summary.get("provenance", {}),
         "environment": environment(),
-        "initial_state": _initial_state(run_dir),
+        "initial_state": {**_initial_state(run_dir),
+                          "state_hash": summary.get("initial_state_hash")},
         "files": files,
     }
     path = run_dir / MANIFEST

@@ -295,6 +295,12 @@ def audit_run(run_dir: str | Path, verify_only: bool = False, timeout: float | N
     steps = int(summary.get("steps", scene.run.steps))
     report.environment_differences = environment_differences(manifest, adapter.version(),
                                                              threads)
+    invocations = summary.get("invocations") or []
+    restarted = [i for i in invocations if i.get("start") == "final-state"]
+    if restarted:
+        report.environment_differences.append(
+            f"the record was continued {len(restarted)} time(s) from a final state (contact "
+            "history reset); the rerun runs all steps in one go")
     with tempfile.TemporaryDirectory(prefix="bagnold-audit-") as scratch:
         out = Path(scratch) / "rerun"
         kwargs: dict[str, Any] = {"steps": steps, "threads": threads}

@@ -317,7 +317,7 @@ def _onset(r12: np.ndarray, v12: np.ndarray) -> float:
 @lru_cache(maxsize=256)
 def impact(contact: Contact, switches: LawSwitches, normal_speed: float,
            tangential_speed: float, spin: tuple[float, float, float], fixed_partner: bool,
-           gap: float = 0.0, substeps: int = 2000) -> OracleResult:
+           gap: float = 0.0, substeps: int = 4000) -> OracleResult:
     """Body 1 hits body 2 (fixed or free) along x with relative normal speed ``normal_speed``
     and relative tangential speed ``tangential_speed`` along y; body 1 spins with ``spin``.
     The bodies start ``gap`` apart along x (centres 1 + gap apart), so that the contact
