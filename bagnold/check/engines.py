@@ -36,11 +36,15 @@ def adapter_with_executable(name: str, executable: str) -> Adapter:
     cls = type(base) if base is not None else _adapter_class(name)
     path = _resolve_executable(executable)
 
+    probed: dict[str, str | None] = {}
+
     class AtPath(cls):  # type: ignore[misc, valid-type]
         def version(self) -> str | None:  # probed for this executable, not the cached one
-            found = run_version_command([path, *self.version_arguments],
-                                        self.version_pattern)
-            return f"{self.version_prefix}{found}" if found else None
+            if path not in probed:
+                found = run_version_command([path, *self.version_arguments],
+                                            self.version_pattern)
+                probed[path] = f"{self.version_prefix}{found}" if found else None
+            return probed[path]
 
     AtPath.__name__ = f"{cls.__name__}AtPath"
     AtPath.executable = path

@@ -33,7 +33,12 @@ def _suite_result(config: pytest.Config) -> Any:
     key = (config.getoption("--bagnold-engine"), config.getoption("--bagnold-suite"),
            config.getoption("--bagnold-executable"))
     if key not in _CACHE:
-        engine = engine_under_test(key[0], key[2])
+        from bagnold.adapters import EngineUnavailableError, UnknownEngineError
+
+        try:
+            engine = engine_under_test(key[0], key[2])
+        except (UnknownEngineError, EngineUnavailableError, ValueError) as exc:
+            raise pytest.UsageError(f"--bagnold-engine {key[0]}: {exc}") from None
         _CACHE[key] = run_suite(engine, key[1])
     return _CACHE[key]
 
