@@ -68,8 +68,11 @@ class CaseResult:
                 f"{self.tolerance:.3g} ({self.tolerance_basis})")
 
     def to_dict(self) -> dict[str, Any]:
+        def finite(value: float | None) -> float | None:
+            return value if value is None or math.isfinite(value) else None
+
         return {"name": self.name, "quantity": self.quantity, "expected": self.expected,
-                "measured": self.measured, "difference": self.difference,
+                "measured": finite(self.measured), "difference": finite(self.difference),
                 "tolerance": self.tolerance, "tolerance_basis": self.tolerance_basis,
                 "paper": self.paper, "deviation_from_paper": self.deviation_from_paper,
                 "passed": self.passed, "error": self.error, "details": self.details}
@@ -203,13 +206,15 @@ def impact_cases(engine: Any, workdir: Path, law: str, impacts: tuple[Impact, ..
                  f"{law_result.error:.1e}")
         if switches.incremental_shear:
             v_t = imp.tangential_speed + 0.5 * math.sqrt(sum(w * w for w in imp.spin))
-            extra = oracle.incremental_shear_tolerance(c, dt, imp.normal_speed, m_eff, v_t)
+            extra = oracle.incremental_shear_tolerance(c, dt, imp.normal_speed, m_eff, v_t,
+                                                       law_result.sticking_time)
             tol += extra
             basis += f" + first-order incremental-shear term {extra:.1e}"
         diff = float(np.abs(measured_vec - law_vec).max())
         dev = float(np.abs(measured_vec - paper_vec).max())
         details.update(expected_vector=law_vec.tolist(), measured_vector=measured_vec.tolist(),
-                       paper_vector=paper_vec.tolist(), oracle_error=law_result.error)
+                       paper_vector=paper_vec.tolist(), oracle_error=law_result.error,
+                       sticking_time=law_result.sticking_time)
         results.append(CaseResult(
             name, "max |exit velocity or spin x d/2 - oracle|", 0.0, diff, tol,
             f"{basis}; law switches: {switch_text}", deviation=dev, details=details))

@@ -24,7 +24,7 @@ F_t = kt f (-u_t - tau_t v_t) truncated to |F_t| <= mu |F_n|, f = 1 or sqrt(delt
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -147,20 +147,22 @@ def step_tolerance(dt: float, contact_time: float, restitution: float,
 
 
 def incremental_shear_tolerance(contact: Contact, dt: float, speed: float, m_eff: float,
-                                tangential_surface_speed: float) -> float:
+                                tangential_surface_speed: float, sticking_time: float
+                                ) -> float:
     """The first-order error of an incremental shear law (dF_t = -k_t(delta) v_t dt, YADE's
     Mindlin) in a surface velocity: each step's increment takes the stiffness at one end of
     the step instead of its middle, wrong by |dk_t/dt| dt/2. While k_t rises (first half of
     the contact) the stored force is off by at most (dt/2) |v_t|max k_t(delta_max), and it
-    falls back as k_t falls; the impulse error is at most t_c (dt/2) |v_t|max k_t(delta_max),
+    falls back as k_t falls; while the contact slides the force is the Coulomb limit in both
+    and the error is wiped out. The impulse error is at most
+    t_stick (dt/2) |v_t|max k_t(delta_max), t_stick the time spent sticking (from the oracle),
     which moves a velocity by J/m and a spin x d/2 by J (d/2)^2/I = 2.5 J for a unit sphere.
     ``tangential_surface_speed`` bounds |v_t| (Eq 3 at impact). Velocity Verlet with the
     total law of Eq 6 (LAMMPS, LIGGGHTS, reference) has no such term."""
     overlap = contact_physics.hertz_collision(contact.kn, contact.tau_n, m_eff,
                                               speed).max_overlap
-    t_c = contact_duration(contact, speed, m_eff)
     stiffness = contact.kt * math.sqrt(overlap)
-    return 2.5 * t_c * 0.5 * dt * tangential_surface_speed * stiffness
+    return 2.5 * sticking_time * 0.5 * dt * tangential_surface_speed * stiffness
 
 
 # ---- the two-body integrator -------------------------------------------------------------------
@@ -168,13 +170,14 @@ def incremental_shear_tolerance(contact: Contact, dt: float, speed: float, m_eff
 class OracleResult:
     """Exit state of an impact: ``velocities``, ``spins`` (2, 3) of both bodies,
     ``restitution`` (-v_n after / v_n before), ``contact_time``, ``error`` (the step-halving
-    estimate of the oracle's own error in velocities and spins x d/2)."""
+    estimate of the oracle's own error in velocities and spins x d/2), ``sticking_time``."""
 
     velocities: np.ndarray
     spins: np.ndarray
     restitution: float
     contact_time: float
     error: float
+    sticking_time: float = 0.0  # time in contact below the Coulomb limit
 
     def surface_vector(self) -> np.ndarray:
         return np.concatenate([self.velocities.ravel(), 0.5 * self.spins.ravel()])
@@ -195,6 +198,7 @@ class _Pair:
         self.c, self.s, self.fixed = contact, switches, fixed
         self.hertz = contact.law == "hertz"
         self.inertia = 0.1
+        self.sliding = False  # whether the last force evaluation hit the Coulomb limit
 
     def forces(self, x: list[float], history: list[float], advance: float
                ) -> tuple[list[float], list[float], list[float], bool]:
@@ -244,6 +248,7 @@ class _Pair:
         limit = c.mu * abs(f_n)
         tested = elastic if s.coulomb_elastic else f_t
         size = math.sqrt(_dot(tested, tested))
+        self.sliding = size > limit
         if size > limit:  # Coulomb: truncate the stored history so that |F_t| = mu |F_n|
             scale = limit / size
             if s.coulomb_elastic:
@@ -272,13 +277,16 @@ class _Pair:
         return v12 + force + [torque[k] * inv_i for k in range(3)] + a2 + b2
 
     def run(self, x0: list[float], substep: float, max_time: float
-            ) -> tuple[list[float], float]:
-        """Integrate from contact onset to separation; returns the exit state and duration."""
+            ) -> tuple[list[float], float, float]:
+        """Integrate from contact onset to separation; returns the exit state, the contact
+        duration and the time spent sticking (below the Coulomb limit)."""
         x, h = list(x0), [0.0, 0.0, 0.0]
-        t = 0.0
+        t = sticking = 0.0
         touched = False
         while t < max_time:
             state, hist, on, step = self._step(x, h, substep)
+            if on and not self.sliding:
+                sticking += step
             if touched and not on:  # separated inside this substep: bisect the exit time
                 lo, hi = 0.0, substep
                 for _ in range(40):
@@ -286,7 +294,7 @@ class _Pair:
                     _, _, on_mid, _ = self._step(x, h, mid)
                     lo, hi = (mid, hi) if on_mid else (lo, mid)
                 exit_state, _, _, _ = self._step(x, h, hi)
-                return exit_state, t + hi
+                return exit_state, t + hi, sticking
             touched = touched or on
             x, h, t = state, hist, t + step
         raise RuntimeError("oracle impact did not end within its time horizon")
@@ -297,9 +305,11 @@ class _Pair:
         k0 = self.rates(x, f0, tq0)
         mid = [x[k] + 0.5 * dt * k0[k] for k in range(15)]
         f1, tq1, h1, _ = self.forces(mid, h, dt)
+        sliding = self.sliding
         k1 = self.rates(mid, f1, tq1)
         new = [x[k] + dt * k1[k] for k in range(15)]
         _, _, _, on = self.forces(new, h1, 0.0)
+        self.sliding = sliding
         return new, h1 if on else [0.0, 0.0, 0.0], on, dt
 
 
@@ -341,8 +351,8 @@ def impact(contact: Contact, switches: LawSwitches, normal_speed: float,
     t_c = contact_duration(contact, normal_speed, m_eff)
     x0 = [*r12, *v1, *w1, *v2, 0.0, 0.0, 0.0]
     pair = _Pair(contact, switches, fixed_partner)
-    coarse, _ = pair.run(x0, t_c / substeps, 20 * t_c)
-    fine, duration = pair.run(x0, t_c / (2 * substeps), 20 * t_c)
+    coarse, _, _ = pair.run(x0, t_c / substeps, 20 * t_c)
+    fine, duration, sticking = pair.run(x0, t_c / (2 * substeps), 20 * t_c)
 
     def surface(x: list[float]) -> np.ndarray:
         return np.array(x[3:6] + x[9:12] + [0.5 * w for w in x[6:9]]
@@ -352,11 +362,7 @@ def impact(contact: Contact, switches: LawSwitches, normal_speed: float,
     velocities = np.array([fine[3:6], fine[9:12]])
     spins = np.array([fine[6:9], fine[12:15]])
     e = float((velocities[1, 0] - velocities[0, 0]) / normal_speed)
-    return OracleResult(velocities, spins, e, duration, error)
-
-
-def with_contact(contact: Contact, **changes: float) -> Contact:
-    return replace(contact, **changes)
+    return OracleResult(velocities, spins, e, duration, error, sticking)
 
 
 @lru_cache(maxsize=16)

@@ -95,3 +95,24 @@ def test_case_result_fails_above_tolerance_and_on_nan():
     nan = CaseResult("c", "e", 0.9, math.nan, 1e-3, "basis")
     assert ok.passed and not bad.passed and not nan.passed
     assert "expected 0.9" in bad.message() and "tolerance 0.001" in bad.message()
+
+
+@pytest.mark.parametrize("vn,vt", [(0.5, 0.2), (0.2, 1.0)])
+def test_yade_tolerance_separates_its_law_from_the_papers(vn, vt):
+    """The tolerance of YADE's Hertz oblique cases (time step + first-order incremental shear
+    + oracle error) is smaller than the difference between its documented law and the
+    paper's: a YADE that computed the paper's law would fail, so the case can fail."""
+    ids = {"clamped-normal-force", "hertz-damping-exponent", "hertz-incremental-shear",
+           "history-incremental-rotation", "coulomb-elastic-force"}
+    switches = oracle.switches_for(ids, HERTZ)
+    spin = (0.2, 0.0, 0.3)
+    law = oracle.impact(HERTZ, switches, vn, vt, spin, False, 0.002)
+    paper = oracle.impact(HERTZ, oracle.PAPER, vn, vt, spin, False, 0.002)
+    t_c = oracle.contact_duration(HERTZ, vn, 0.5)
+    e = oracle.head_on_restitution(HERTZ, oracle.PAPER, vn, 0.5)
+    surface = math.hypot(vn, vt) + 0.5 * math.hypot(*spin)
+    tol = (oracle.step_tolerance(1e-4, t_c, e, surface) + law.error
+           + oracle.incremental_shear_tolerance(HERTZ, 1e-4, vn, 0.5,
+                                                vt + 0.5 * math.hypot(*spin),
+                                                law.sticking_time))
+    assert abs(law.surface_vector() - paper.surface_vector()).max() > tol
