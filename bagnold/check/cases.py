@@ -9,8 +9,8 @@ from dt, the integrator's order, rounding or counting statistics, with the deriv
 ``deviation_from_paper`` = |measured - paper| (shown, never a failure). ``passed`` means
 |measured - expected| <= tolerance.
 
-Scenes use Table I constants (kn = 2e5, kt/kn = 2/7, mu = 0.5, tau_n = 8.375e-5 linear,
-1.25e-4 Hertz, tau_t = 0) and dt = 1e-4.
+Scenes use Table I constants from the law registry (:mod:`bagnold.scene.laws`: kn = 2e5,
+kt/kn = 2/7, mu = 0.5, tau_n = 8.375e-5 linear, 1.25e-4 Hertz, tau_t = 0) and dt = 1e-4.
 """
 
 from __future__ import annotations
@@ -24,10 +24,9 @@ import numpy as np
 
 from bagnold.check import oracle
 from bagnold.rundir import read_series, read_snapshots, read_state_csv
-from bagnold.scene import Scene
+from bagnold.scene import Scene, laws
 
 DT = 1e-4
-TAU_N = {"linear": 8.375e-5, "hertz": 1.25e-4}  # Table I
 EPS = float(np.finfo(float).eps)
 
 
@@ -79,7 +78,8 @@ class CaseResult:
 
 
 def contact(law: str, **changes: Any) -> dict[str, Any]:
-    return {"law": law, "tau_n": TAU_N[law], **changes}
+    """The ``[contact]`` table of a check scene: the law's Table I defaults (the registry)."""
+    return {"law": law, **laws.get(law).defaults.as_dict(), **changes}
 
 
 def deviation_ids(engine: Any, scene: Scene) -> set[str]:
@@ -371,11 +371,12 @@ def determinism_case(name: str, first: Path, second: Path) -> CaseResult:
         details={"first_difference": difference})
 
 
-def cloud_cases(engine: Any, workdir: Path, law: str = "linear") -> list[CaseResult]:
+def cloud_cases(engine: Any, workdir: Path, law: str = laws.LINEAR.name) -> list[CaseResult]:
     damped = cloud_scene(f"check-cloud-{law}", law, undamped=False)
     a = run(engine, damped, workdir / "cloud-a")
     b = run(engine, damped, workdir / "cloud-b")
-    elastic = cloud_scene(f"check-elastic-cloud-{law}", "linear", undamped=True)
+    # undamped elastic energy is kn delta^2/2: the linear law (f = 1)
+    elastic = cloud_scene(f"check-elastic-cloud-{law}", laws.LINEAR.name, undamped=True)
     e = run(engine, elastic, workdir / "cloud-elastic")
     return [
         momentum_case(engine, a, damped),
@@ -488,7 +489,7 @@ def balance_cases(snapshots: list[Any]) -> list[CaseResult]:
     return out
 
 
-def pile_cases(engine: Any, workdir: Path, law: str = "hertz") -> list[CaseResult]:
+def pile_cases(engine: Any, workdir: Path, law: str = laws.HERTZ.name) -> list[CaseResult]:
     state = settled_pile(workdir, law)
     # sampled every 37 steps: not commensurate with the contact vibrations, whose
     # instantaneous force imbalance would otherwise alias into the time average

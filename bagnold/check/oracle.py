@@ -5,8 +5,9 @@ Contract: :func:`impact` takes two spheres (the second may be fixed: infinitely 
 moving) a moment before contact and returns their velocities and spins after it, for the
 paper's law or for an engine's documented variant of it (:class:`LawSwitches`, built from the
 deviation ids the adapters list by :func:`switches_for`). Head-on restitution comes from the
-closed forms in :mod:`bagnold.scene.contact_physics` and :mod:`bagnold.adapters.mapping`
-(:func:`head_on_restitution`); everything else is integrated here.
+law registry's closed forms (:mod:`bagnold.scene.laws`, :mod:`bagnold.scene.contact_physics`)
+and :mod:`bagnold.adapters.mapping` (:func:`head_on_restitution`); everything else is
+integrated here, with the registered law's f(x) and normal force (Eqs 5-6).
 
 The oracle integrates the continuum law (dt -> 0) of Eqs 1-6: contact onset is found
 exactly from the free flight, the contact is integrated with the explicit midpoint rule at
@@ -30,7 +31,7 @@ from functools import lru_cache
 import numpy as np
 
 from bagnold.adapters import mapping
-from bagnold.scene import contact_physics
+from bagnold.scene import laws
 from bagnold.scene.model import Contact
 
 
@@ -110,28 +111,19 @@ def switches_for(deviation_ids: set[str] | list[str], contact: Contact) -> LawSw
 # ---- head-on restitution: the closed forms ------------------------------------------------
 def head_on_restitution(contact: Contact, switches: LawSwitches, speed: float,
                         m_eff: float) -> float:
-    """Normal restitution of a head-on impact (Eq 5): linear closed form (free or clamped),
-    Hertz ODE (``contact_physics.hertz_collision``) or YADE's Mindlin ODE
-    (``mapping.mindlin_restitution``); a clamped paper-Hertz law falls back to :func:`impact`."""
-    kn, tau = contact.kn, contact.tau_n
-    if contact.law == "linear":
-        if switches.clamp_normal:
-            return mapping.clamped_linear_collision(kn, tau, m_eff).restitution
-        return contact_physics.linear_collision(kn, tau, m_eff).restitution
+    """Normal restitution of a head-on impact (Eq 5): the registered law's closed form or ODE
+    (:mod:`bagnold.scene.laws`: linear closed form, free or clamped; Hertz ODE), or YADE's
+    Mindlin ODE (``mapping.mindlin_restitution``) when its damping switch is on."""
     if switches.mindlin_eta is not None:
-        return mapping.mindlin_restitution(switches.mindlin_eta / math.sqrt(kn * m_eff))
-    if not switches.clamp_normal:
-        return contact_physics.hertz_collision(kn, tau, m_eff, speed).restitution
-    fixed = math.isclose(m_eff, 1.0)
-    result = impact(contact, switches, speed, 0.0, (0.0, 0.0, 0.0), fixed)
-    return result.restitution
+        return mapping.mindlin_restitution(switches.mindlin_eta / math.sqrt(contact.kn * m_eff))
+    return laws.get(contact.law).restitution(contact.kn, contact.tau_n, m_eff, speed,
+                                             clamp_attractive=switches.clamp_normal)
 
 
 def contact_duration(contact: Contact, speed: float, m_eff: float) -> float:
-    """Duration of a head-on contact under the paper's law (closed form / Hertz ODE)."""
-    if contact.law == "linear":
-        return contact_physics.linear_collision(contact.kn, contact.tau_n, m_eff).contact_time
-    return contact_physics.hertz_collision(contact.kn, contact.tau_n, m_eff,
+    """Duration of a head-on contact under the paper's law (the registry's closed form or
+    ODE)."""
+    return laws.get(contact.law).collision(contact.kn, contact.tau_n, m_eff,
                                            speed).contact_time
 
 
@@ -159,9 +151,9 @@ def incremental_shear_tolerance(contact: Contact, dt: float, speed: float, m_eff
     which moves a velocity by J/m and a spin x d/2 by J (d/2)^2/I = 2.5 J for a unit sphere.
     ``tangential_surface_speed`` bounds |v_t| (Eq 3 at impact). Velocity Verlet with the
     total law of Eq 6 (LAMMPS, LIGGGHTS, reference) has no such term."""
-    overlap = contact_physics.hertz_collision(contact.kn, contact.tau_n, m_eff,
-                                              speed).max_overlap
-    stiffness = contact.kt * math.sqrt(overlap)
+    law = laws.get(contact.law)
+    overlap = law.collision(contact.kn, contact.tau_n, m_eff, speed).max_overlap
+    stiffness = contact.kt * law.stiffness_factor(overlap)
     return 2.5 * sticking_time * 0.5 * dt * tangential_surface_speed * stiffness
 
 
@@ -196,7 +188,7 @@ class _Pair:
 
     def __init__(self, contact: Contact, switches: LawSwitches, fixed: bool) -> None:
         self.c, self.s, self.fixed = contact, switches, fixed
-        self.hertz = contact.law == "hertz"
+        self.law = laws.get(contact.law)
         self.inertia = 0.1
         self.sliding = False  # whether the last force evaluation hit the Coulomb limit
 
@@ -213,7 +205,7 @@ class _Pair:
         if overlap <= 0.0:
             return [0.0] * 3, [0.0] * 3, [0.0] * 3, False
         n = [r[0] / dist, r[1] / dist, r[2] / dist]
-        f = math.sqrt(overlap) if self.hertz else 1.0
+        f = self.law.stiffness_factor(overlap)  # f(delta/d), d = 1
         arm = 0.5 if s.lever_arm_radius else 0.5 * dist
         v_n = _dot(v12, n)  # Eq 2
         rot = _cross(wsum, n)
@@ -221,7 +213,7 @@ class _Pair:
         if s.mindlin_eta is not None:
             f_n = c.kn * f * overlap - s.mindlin_eta * overlap**0.25 * v_n
         else:
-            f_n = c.kn * f * (overlap - c.tau_n * v_n)  # Eq 5
+            f_n = self.law.normal_force(overlap, -v_n, c.kn, c.tau_n, 0.5, 1.0)  # Eq 5
         if s.clamp_normal:
             f_n = max(f_n, 0.0)
         kt_f = c.kt * f

@@ -19,6 +19,7 @@ from typing import Any
 
 from bagnold.check import cases
 from bagnold.check.cases import CaseResult
+from bagnold.scene import laws
 
 SUITES = ("fast", "full")
 
@@ -29,13 +30,13 @@ def groups(suite: str) -> list[Group]:
     if suite not in SUITES:
         raise ValueError(f"--suite {suite!r}: allowed {list(SUITES)}")
     fast: list[Group] = [
-        ("linear impacts", lambda e, w: cases.impact_cases(e, w, "linear")),
-        ("Hertz impacts", lambda e, w: cases.impact_cases(e, w, "hertz")),
+        ("linear impacts", lambda e, w: cases.impact_cases(e, w, laws.LINEAR.name)),
+        ("Hertz impacts", lambda e, w: cases.impact_cases(e, w, laws.HERTZ.name)),
         ("free clouds", lambda e, w: cases.cloud_cases(e, w)),
     ]
     if suite == "fast":
         return fast
-    return fast + [("dense piles", lambda e, w: cases.pile_cases(e, w, "hertz"))]
+    return fast + [("dense piles", lambda e, w: cases.pile_cases(e, w, laws.HERTZ.name))]
 
 
 @dataclass

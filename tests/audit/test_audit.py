@@ -14,13 +14,13 @@ from bagnold.audit.rerun import audit_run, first_bitwise_difference, welch_agree
 from bagnold.cli import main
 from bagnold.reference_engine import run_scene
 from bagnold.rundir import list_snapshots
-from bagnold.scene import Scene
+from bagnold.scene import Scene, laws
 
 
 def small_chute(steps: int = 600, tilt: float = 25.0) -> Scene:
     return Scene.from_dict({
         "name": "audit-chute", "dimension": 3, "seed": 3, "box": {"lx": 4.3, "ly": 3.7},
-        "contact": {"law": "linear", "tau_n": 8.375e-5}, "gravity": {"tilt_deg": tilt},
+        "contact": {"law": laws.LINEAR.name}, "gravity": {"tilt_deg": tilt},
         "bottom": {"kind": "rough-rcp", "thickness": 1.5},
         "fill": {"count": 40, "packing_fraction": 0.35},
         "run": {"dt": 1e-4, "steps": steps, "sample_every": 100, "series_every": 50}})
@@ -123,7 +123,7 @@ def test_state_file_run_copied_elsewhere_finds_its_state(tmp_path):
     shutil.copy(first / "final_state.csv", state)
     scene = Scene.from_dict({
         "name": "from-state", "dimension": 3, "box": {"lx": 4.3, "ly": 3.7},
-        "contact": {"law": "linear", "tau_n": 8.375e-5}, "gravity": {"tilt_deg": 25.0},
+        "contact": {"law": laws.LINEAR.name}, "gravity": {"tilt_deg": 25.0},
         "init": {"state_file": str(state)},
         "run": {"dt": 1e-4, "steps": 200, "sample_every": 100}})
     second = tmp_path / "second"

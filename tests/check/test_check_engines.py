@@ -15,6 +15,7 @@ import pytest
 from bagnold.check import cases, engine_under_test, run_suite
 from bagnold.check.report import table, write_json, write_junit
 from bagnold.cli import main
+from bagnold.scene import laws
 
 EXECUTABLES = {"lammps": "lmp", "liggghts": "liggghts", "yade": "yade"}
 
@@ -61,7 +62,7 @@ class MisconfiguredReference:
 
 
 def test_wrong_damping_fails_with_expected_measured_tolerance(tmp_path):
-    results = cases.impact_cases(MisconfiguredReference(), tmp_path, "linear",
+    results = cases.impact_cases(MisconfiguredReference(), tmp_path, laws.LINEAR.name,
                                  cases.IMPACTS[:2])
     assert results and not any(r.passed for r in results)
     message = results[0].message()
@@ -84,7 +85,7 @@ def test_junit_failure_carries_expected_measured_tolerance(tmp_path):
     from bagnold.check.suite import SuiteResult
 
     result = SuiteResult("reference", "x", None, "fast",
-                         cases.impact_cases(MisconfiguredReference(), tmp_path, "linear",
+                         cases.impact_cases(MisconfiguredReference(), tmp_path, laws.LINEAR.name,
                                             cases.IMPACTS[:1]))
     write_junit(result, tmp_path / "j.xml")
     failure = ET.parse(tmp_path / "j.xml").getroot().find("testcase/failure")
@@ -111,7 +112,7 @@ def test_yade_hertz_deviation_is_shown_not_failed(tmp_path):
     """YADE's Hertz e is 0.97843 at every speed: 6e-3 from the paper's 0.98431 at v_n = 0.1
     (shown), and within its tolerance of its own law."""
     require("yade")
-    results = cases.impact_cases(engine_under_test("yade"), tmp_path, "hertz",
+    results = cases.impact_cases(engine_under_test("yade"), tmp_path, laws.HERTZ.name,
                                  cases.IMPACTS[:1])
     r = results[0]
     assert r.passed, r.message()
@@ -146,10 +147,10 @@ def test_broken_lammps_build_fails_through_executable(tmp_path):
     wrapper = broken_lammps_wrapper(tmp_path)
     engine = engine_under_test("lammps", str(wrapper))
     assert engine.executable_path() == str(wrapper.resolve())
-    results = cases.impact_cases(engine, tmp_path, "linear", cases.IMPACTS[:2])
+    results = cases.impact_cases(engine, tmp_path, laws.LINEAR.name, cases.IMPACTS[:2])
     assert not any(r.passed for r in results), [r.message() for r in results]
     # the unbroken executable passes the same cases
-    good = cases.impact_cases(engine_under_test("lammps"), tmp_path / "good", "linear",
+    good = cases.impact_cases(engine_under_test("lammps"), tmp_path / "good", laws.LINEAR.name,
                               cases.IMPACTS[:2])
     assert all(r.passed for r in good)
 
@@ -168,7 +169,7 @@ def test_cli_check_exit_status_and_files(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_reference_full_suite_dense_pile(tmp_path):
-    results = cases.pile_cases(engine_under_test("reference"), tmp_path, "hertz")
+    results = cases.pile_cases(engine_under_test("reference"), tmp_path, laws.HERTZ.name)
     assert all(r.passed for r in results), [r.message() for r in results]
     coulomb = results[0]
     assert coulomb.details["contacts"] > 1000 and coulomb.details["sliding_contacts"] > 0

@@ -7,14 +7,14 @@ import math
 
 import pytest
 
-from bagnold.adapters import mapping
 from bagnold.check import oracle
 from bagnold.check.cases import CaseResult
 from bagnold.scene import contact_physics as cp
+from bagnold.scene import laws
 from bagnold.scene.model import Contact
 
-LINEAR = Contact(law="linear", tau_n=8.375e-5)
-HERTZ = Contact(law="hertz", tau_n=1.25e-4)
+LINEAR = Contact(law=laws.LINEAR.name, **laws.TABLE_I_LINEAR.as_dict())
+HERTZ = Contact(law=laws.HERTZ.name, **laws.TABLE_I_HERTZ.as_dict())
 
 
 @pytest.mark.parametrize("fixed", [False, True])
@@ -31,7 +31,7 @@ def test_integrated_head_on_matches_the_hertz_ode_and_the_clamped_form():
     assert abs(result.restitution - cp.hertz_collision(2e5, 1.25e-4, 0.5, 0.5).restitution) < 1e-7
     clamped = oracle.impact(LINEAR, oracle.LawSwitches(clamp_normal=True), 0.5, 0.0,
                             (0.0, 0.0, 0.0), False)
-    closed = mapping.clamped_linear_collision(2e5, 8.375e-5, 0.5).restitution
+    closed = cp.clamped_linear_collision(2e5, 8.375e-5, 0.5).restitution
     assert abs(clamped.restitution - closed) < 1e-7
 
 
@@ -84,7 +84,7 @@ def test_verlet_energy_error_is_second_order():
 def test_step_tolerance_can_fail():
     """The clamped linear law's e is further from the free law's than dt = 1e-5 allows."""
     free = cp.linear_collision(2e5, 8.375e-5, 0.5)
-    clamped = mapping.clamped_linear_collision(2e5, 8.375e-5, 0.5)
+    clamped = cp.clamped_linear_collision(2e5, 8.375e-5, 0.5)
     tol = oracle.step_tolerance(1e-5, free.contact_time, free.restitution, 1.0)
     assert abs(clamped.restitution - free.restitution) > tol
 
