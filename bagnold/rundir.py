@@ -24,8 +24,9 @@ Every writer (the reference engine, each adapter) builds its ``summary.json`` as
 meanings are the same for every engine. ``mean_vx`` and ``mean_vz`` are **mass-weighted**
 means over the mobile particles: the centre-of-mass velocity of the flowing grains.
 
-This module imports nothing else from bagnold, so that engines (writers) and analysis
-(readers) both depend on it and on nothing of each other.
+This module imports from bagnold only the scene's state-file format
+(:mod:`bagnold.scene.state_file`), so that engines (writers) and analysis (readers) both
+depend on it and on nothing of each other.
 """
 
 from __future__ import annotations

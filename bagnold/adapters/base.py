@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
+from bagnold.manifest import write_manifest
 from bagnold.provenance import provenance
 from bagnold.rundir import (
     RunSummary,
@@ -527,7 +528,7 @@ class Adapter(ABC):
                 {"message": failure, "step": int(last_step), "log": str(outcome.log_path)},
                 indent=2))
         summary.write(out)
-        __import__("bagnold.audit.manifest", fromlist=["_"]).write_manifest(out)
+        write_manifest(out)
         if failure is not None:
             raise EngineRunError(failure)
         return summary

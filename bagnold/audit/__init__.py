@@ -1,6 +1,6 @@
 """Audit: is a recorded run intact, and does it reproduce?
 
-Contract: :mod:`~bagnold.audit.manifest` writes ``manifest.json`` into every run directory
+Contract: :mod:`~bagnold.manifest` writes ``manifest.json`` into every run directory
 (sha256 of each file, provenance, environment) and verifies it; :mod:`~bagnold.audit.rerun`
 reruns the recorded scene in a temporary directory and compares it with the record --
 bitwise for the reference engine at the recorded thread count, statistically (bulk phi,
@@ -8,7 +8,7 @@ mean v_x, stress ratio within their combined errors) for engines that cannot pro
 reproduction -- and names what differs in the environment. ``bagnold audit RUN_DIR``.
 """
 
-from bagnold.audit.manifest import (
+from bagnold.manifest import (
     MANIFEST,
     Verification,
     read_manifest,

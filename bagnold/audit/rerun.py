@@ -1,7 +1,7 @@
 """Rerun a recorded run and compare it with the record.
 
 Contract: :func:`audit_run` takes a run directory (any engine's, possibly copied from another
-machine), verifies its manifest (:func:`bagnold.audit.manifest.verify_manifest`) and, unless
+machine), verifies its manifest (:func:`bagnold.manifest.verify_manifest`) and, unless
 ``verify_only``, reruns its ``scene.toml`` for the recorded number of steps on the recorded
 engine with the recorded threads and MPI ranks in a temporary directory. It then compares:
 
@@ -31,8 +31,8 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from bagnold.audit.manifest import MANIFEST, Verification, environment, read_manifest, sha256_of
-from bagnold.audit.manifest import verify_manifest as _verify
+from bagnold.manifest import MANIFEST, Verification, environment, read_manifest, sha256_of
+from bagnold.manifest import verify_manifest as _verify
 from bagnold.rundir import Snapshot, list_snapshots, read_series, read_summary
 
 CONFIDENCE = 0.99

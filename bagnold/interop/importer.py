@@ -55,6 +55,7 @@ from bagnold.adapters.base import (
     series_row,
 )
 from bagnold.adapters.lammps import from_engine_axes, read_dump_blocks
+from bagnold.manifest import write_manifest
 from bagnold.provenance import provenance
 from bagnold.rundir import (
     RunSummary,
@@ -658,6 +659,7 @@ def import_dumps(dumps: Sequence[str | Path], out_dir: str | Path, settings: Imp
         "notes": report.notes,
     }
     write_summary(out, summary)
+    write_manifest(out)  # an imported run can be audited (--verify-only) like any other
     return summary
 
 

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from bagnold.manifest import write_manifest
 from bagnold.provenance import provenance
 from bagnold.reference_engine import _core
 from bagnold.rundir import (
@@ -365,7 +366,7 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
         (out / "failure.json").write_text(json.dumps(
             {"message": failure, "step": int(step), "checkpoint": str(checkpoint)}, indent=2))
     summary.write(out)
-    __import__("bagnold.audit.manifest", fromlist=["_"]).write_manifest(out)
+    write_manifest(out)
     if failure is not None:
         raise BlowUpError(f"{failure}; the last good checkpoint is {checkpoint}")
     return summary
