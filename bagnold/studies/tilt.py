@@ -87,7 +87,7 @@ PRESETS: dict[str, dict[str, SystemPreset]] = {
         # quarter degrees put at least four steady angles in that window on each engine.
         "3d-hertz": SystemPreset(3, laws.HERTZ.name, 8.3, 4.7, 800, 23.0, 300000,
                                  _angles(22.5, 19.75, 0.25), (), 200000, 400000, 1000000,
-                                 ("reference", "lammps"), compare_linear_at=21.0),
+                                 ("reference", "lammps"), compare_linear_at=21.5),
         # 25 layers: a fill poured at 20 degrees flows, at 16 it stops (measured); the steady
         # 2D window is narrow, so the down-sweep is in half degrees.
         "2d-linear": SystemPreset(2, laws.LINEAR.name, 40.0, 0.0, 1000, 20.0, 300000,
