@@ -6,6 +6,12 @@ gives a stepping engine with zero-copy numpy views, snapshots in the run-directo
 The C++ core lives in ``core/`` (no Python includes); ``binding.cpp`` exposes it.
 """
 
-from bagnold.reference_engine.engine import BlowUpError, ReferenceEngine, run_scene
+from bagnold.reference_engine.engine import (
+    BlowUpError,
+    ReferenceEngine,
+    RunInterrupted,
+    RunWriteError,
+    run_scene,
+)
 
-__all__ = ["BlowUpError", "ReferenceEngine", "run_scene"]
+__all__ = ["BlowUpError", "ReferenceEngine", "RunInterrupted", "RunWriteError", "run_scene"]

@@ -7,6 +7,7 @@ import json
 import math
 import sys
 import time
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -186,41 +187,62 @@ class ReferenceEngine:
         hist_i, hist_j, hist_u = self._core.history()
         integ = self._core.integrator_state()
         tmp = Path(path).with_suffix(".tmp.npz")
-        np.savez(
-            tmp, scene_hash=self.scene.hash(), step=self.step_count, time=self.time,
-            builds_since_sort=self._core.builds_since_sort, ids=self.ids,
-            build_reference=self._core.build_reference(),
-            positions=self.positions, velocities=self.velocities,
-            angular_velocities=self.angular_velocities, diameters=self.diameters,
-            fixed=self.fixed, forces=self.forces, torques=self.torques,
-            accel=integ["accel"], jerk=integ["jerk"], angular_accel=integ["angular_accel"],
-            angular_jerk=integ["angular_jerk"], history_i=hist_i, history_j=hist_j,
-            history_u=hist_u,
-        )
-        tmp.replace(path)  # atomic: a crash mid-write leaves the previous checkpoint
+        try:
+            np.savez(
+                tmp, scene_hash=self.scene.hash(), step=self.step_count, time=self.time,
+                builds_since_sort=self._core.builds_since_sort, ids=self.ids,
+                build_reference=self._core.build_reference(),
+                positions=self.positions, velocities=self.velocities,
+                angular_velocities=self.angular_velocities, diameters=self.diameters,
+                fixed=self.fixed, forces=self.forces, torques=self.torques,
+                accel=integ["accel"], jerk=integ["jerk"], angular_accel=integ["angular_accel"],
+                angular_jerk=integ["angular_jerk"], history_i=hist_i, history_j=hist_j,
+                history_u=hist_u,
+            )
+            tmp.replace(path)  # atomic: a crash mid-write leaves the previous checkpoint
+        except BaseException:  # disk full, Ctrl-C: no half-written file left behind
+            tmp.unlink(missing_ok=True)
+            raise
 
     @classmethod
     def from_checkpoint(cls, scene: Scene, path: Path, threads: int | None = None
                         ) -> ReferenceEngine:
-        with np.load(path) as data:
-            if str(data["scene_hash"]) != scene.hash():
-                raise ValueError(f"checkpoint {path} was written for scene hash "
-                                 f"{data['scene_hash']}, not {scene.hash()}")
-            state = ParticleState(
-                ids=data["ids"], positions=data["positions"], velocities=data["velocities"],
-                angular_velocities=data["angular_velocities"], diameters=data["diameters"],
-                fixed=data["fixed"],
-            )
-            engine = cls.__new__(cls)
-            engine.scene = scene
-            engine.threads = threads or scene.run.threads
+        """Continue from a checkpoint written by :meth:`save_checkpoint` for ``scene``.
+
+        A truncated, foreign or mismatched file is a ValueError naming it (never a traceback
+        from the zip or array layer)."""
+        path = Path(path)
+        try:
+            with np.load(path) as npz:
+                data = {name: npz[name] for name in _CHECKPOINT_ARRAYS}
+        except (OSError, EOFError, KeyError, ValueError, zipfile.BadZipFile) as exc:
+            raise ValueError(f"checkpoint {path} cannot be read as a reference-engine "
+                             f"checkpoint (truncated or foreign file): {exc}") from None
+        if str(data["scene_hash"]) != scene.hash():
+            raise ValueError(f"checkpoint {path} was written for scene hash "
+                             f"{data['scene_hash']}, not {scene.hash()}")
+        n = int(np.asarray(data["ids"]).shape[0])
+        for name in ("positions", "velocities", "angular_velocities", "forces", "torques"):
+            if np.asarray(data[name]).shape != (n, 3):
+                raise ValueError(f"checkpoint {path}: array {name} has shape "
+                                 f"{np.asarray(data[name]).shape}, expected ({n}, 3)")
+        state = ParticleState(
+            ids=data["ids"], positions=data["positions"], velocities=data["velocities"],
+            angular_velocities=data["angular_velocities"], diameters=data["diameters"],
+            fixed=data["fixed"],
+        )
+        engine = cls.__new__(cls)
+        engine.scene = scene
+        engine.threads = threads or scene.run.threads
+        try:
             engine._core = _core.Engine(_settings(scene, engine.threads), scene.contact.law)
             masses = state.masses(scene.dimension, scene.inertia)
             inertia = state.moments_of_inertia(scene.dimension, scene.inertia)
             engine._core.set_particles(
-                np.ascontiguousarray(state.positions), np.ascontiguousarray(state.velocities),
-                np.ascontiguousarray(state.angular_velocities),
-                np.ascontiguousarray(state.diameters), masses, inertia,
+                np.ascontiguousarray(state.positions, dtype=np.float64),
+                np.ascontiguousarray(state.velocities, dtype=np.float64),
+                np.ascontiguousarray(state.angular_velocities, dtype=np.float64),
+                np.ascontiguousarray(state.diameters, dtype=np.float64), masses, inertia,
                 np.ascontiguousarray(state.fixed, dtype=np.uint8),
                 np.ascontiguousarray(state.ids, dtype=np.int64),
             )
@@ -240,7 +262,69 @@ class ReferenceEngine:
                 np.ascontiguousarray(data["history_j"], dtype=np.int64),
                 np.ascontiguousarray(data["history_u"], dtype=np.float64).reshape(-1, 3),
             )
+        except (TypeError, ValueError, RuntimeError, IndexError) as exc:
+            raise ValueError(f"checkpoint {path} does not hold a consistent engine state: "
+                             f"{exc}") from None
         return engine
+
+
+_CHECKPOINT_ARRAYS = (
+    "scene_hash", "step", "time", "builds_since_sort", "ids", "build_reference", "positions",
+    "velocities", "angular_velocities", "diameters", "fixed", "forces", "torques", "accel",
+    "jerk", "angular_accel", "angular_jerk", "history_i", "history_j", "history_u",
+)
+
+
+class EnergyGuard:
+    """Stops a run whose energy grows beyond what gravity can supply (an unstable step).
+
+    Contacts only store or dissipate energy (Eq 5-6 damping and Coulomb sliding dissipate;
+    a clamped attraction releases the elastic energy into nothing), and fixed particles do
+    no work, so K = kinetic + rotational + contact elastic energy of the mobile particles
+    obeys dK/dt <= P_gravity = g . p, with p = sum m v the momentum, |p| <= sqrt(2 M K_kin)
+    <= sqrt(2 M K) (Cauchy-Schwarz; M the mobile mass). Hence d sqrt(K)/dt <= g sqrt(M/2):
+
+        E_kin + E_rot <= K(t) <= (sqrt(K(t0)) + g (t - t0) sqrt(M/2))^2
+
+    an exact bound for the continuous system (free fall of the whole mobile mass is its
+    equality case). A stable step within the dt bound errs in energy by O((omega dt)^2/4)
+    <= 2.5 % of the contact energy; an unstable one grows geometrically. A run is stopped
+    when E_kin + E_rot exceeds :data:`ENERGY_GUARD_FACTOR` times the bound.
+    """
+
+    def __init__(self, engine: ReferenceEngine) -> None:
+        c = engine._core
+        mobile = ~engine.fixed
+        self.mass = float(np.asarray(engine.masses)[mobile].sum())
+        self.g = engine.scene.gravity.g
+        self.t0 = float(engine.time)
+        self.step0 = int(engine.step_count)
+        self.k0 = c.kinetic_energy() + c.rotational_energy() + max(c.contact_energy(), 0.0)
+
+    def allowed(self, time_now: float) -> float:
+        root = math.sqrt(self.k0) + self.g * (time_now - self.t0) * math.sqrt(0.5 * self.mass)
+        return root * root
+
+    def check(self, engine: ReferenceEngine) -> None:
+        energy = engine.kinetic_energy() + engine.rotational_energy()
+        allowed = self.allowed(float(engine.time))
+        if not energy <= ENERGY_GUARD_FACTOR * allowed:
+            scene = engine.scene
+            bound = scene.time_step_bound()
+            raise BlowUpError(
+                f"energy runaway at step {engine.step_count}: kinetic + rotational energy "
+                f"{energy:.4g} exceeds {ENERGY_GUARD_FACTOR:g} x {allowed:.4g}, the most that "
+                f"gravity can supply since step {self.step0} (dissipative "
+                f"contacts); the integration is unstable at [run] dt = {scene.run.dt:g} "
+                f"(stable bound {bound.describe()})")
+
+
+# A factor 2 on the exact bound: 40 times the energy error of a stable step at the dt bound,
+# while an unstable step passes it within a few of its growth times.
+ENERGY_GUARD_FACTOR = 2.0
+# The guard is checked at least every this many steps (a chunk of run() never runs longer),
+# so an exploding run stops within a few thousand steps whatever the output cadence.
+GUARD_EVERY = 1000
 
 
 # ---- the run loop: Scene -> run directory --------------------------------------------------
@@ -292,11 +376,16 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
             raise FileNotFoundError(f"cannot resume: {checkpoint} does not exist")
         engine = ReferenceEngine.from_checkpoint(scene, checkpoint, threads)
         start = engine.step_count
+        if total < start:
+            raise ValueError(f"--steps {total}: the checkpoint {checkpoint} is at step {start}; "
+                             f"a resumed run continues to a total of at least {start} steps")
         truncate_after(out, start)
         previous = _previous_summary(out)
         if previous is not None:
             invocations = list(previous.get("invocations") or [])
             initial_hash = previous.get("initial_state_hash")
+        for name in ("failure.json", "profiles.csv", "bulk.json"):
+            (out / name).unlink(missing_ok=True)
         how = "checkpoint"
     else:
         state = state if state is not None else build_initial_state(scene)
@@ -306,7 +395,9 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
         start = 0
         for old in list_snapshots(out):
             old.unlink()
-        for name in ("failure.json", "profiles.csv", "bulk.json"):
+        # Nothing of an earlier run in this directory may stay beside the new data.
+        for name in ("failure.json", "profiles.csv", "bulk.json", "summary.json",
+                     "final_state.csv", CHECKPOINT):
             (out / name).unlink(missing_ok=True)
         (out / "scene.toml").write_text(scene.to_toml())
         how = "fresh"
@@ -315,13 +406,17 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
         series.write(engine.series_row())
     run = scene.run
     bar = _Progress(total, start, engine.count, progress)
+    guard = EnergyGuard(engine)
     stepping = 0.0
     failure: str | None = None
+    interrupted = write_error = False
     step = start
+    checkpoint_step = start if resume else None
     try:
         while step < total:
             events = [_next_event(step, run.sample_every), _next_event(step, run.series_interval),
-                      _next_event(step, run.checkpoint_interval), total]
+                      _next_event(step, run.checkpoint_interval),
+                      _next_event(step, GUARD_EVERY), total]
             target = min(events)
             sample = target % run.sample_every == 0
             t0 = time.perf_counter()
@@ -330,15 +425,23 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
             finally:
                 stepping += time.perf_counter() - t0
                 step = engine.step_count
+            guard.check(engine)
             if sample:
                 write_snapshot(out, engine.snapshot())
             if target % run.series_interval == 0 or target == total:
                 series.write(engine.series_row())
             if target % run.checkpoint_interval == 0 or target == total:
                 engine.save_checkpoint(checkpoint)
+                checkpoint_step = step
             bar.update(step, engine.kinetic_energy())
     except BlowUpError as exc:
         failure = str(exc)
+    except KeyboardInterrupt:
+        interrupted = True
+        failure = f"interrupted at step {step}"
+    except OSError as exc:  # disk full, output made read-only under the run
+        write_error = True
+        failure = f"cannot write the run directory {out}: {exc.strerror or exc}"
     finally:
         series.close()
     bar.update(step, engine.kinetic_energy(), force=True)
@@ -360,16 +463,38 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
         initial_state_hash=initial_hash, engine_parameters=None,
         invocations=invocations,
     )
-    if failure is None:
-        write_final_state(out, engine.snapshot())
-    else:
-        (out / "failure.json").write_text(json.dumps(
-            {"message": failure, "step": int(step), "checkpoint": str(checkpoint)}, indent=2))
-    summary.write(out)
-    write_manifest(out)
+    resume_hint = (f"resume with: bagnold run --resume {out}" if checkpoint_step is not None
+                   else "no checkpoint was written yet; start again")
+    try:
+        if failure is None:
+            write_final_state(out, engine.snapshot())
+        else:
+            (out / "failure.json").write_text(json.dumps(
+                {"message": failure, "step": int(step), "checkpoint": str(checkpoint),
+                 "checkpoint_step": checkpoint_step, "resume": resume_hint}, indent=2))
+        summary.write(out)
+        write_manifest(out)
+    except OSError as exc:
+        failure = failure or f"cannot write the run directory {out}: {exc.strerror or exc}"
+        raise RunWriteError(f"{failure}; and the summary could not be written either "
+                            f"({exc.strerror or exc}); {resume_hint}") from None
+    if interrupted:
+        raise RunInterrupted(f"interrupted at step {step}; {resume_hint}"
+                             + (f" (from the checkpoint at step {checkpoint_step})"
+                                if checkpoint_step is not None else ""))
     if failure is not None:
-        raise BlowUpError(f"{failure}; the last good checkpoint is {checkpoint}")
+        where = (f"the last good checkpoint is {checkpoint} (step {checkpoint_step})"
+                 if checkpoint_step is not None else "no checkpoint was written")
+        raise (RunWriteError if write_error else BlowUpError)(f"{failure}; {where}")
     return summary
+
+
+class RunInterrupted(RuntimeError):
+    """Ctrl-C: the run stopped between steps; the message says where and how to resume."""
+
+
+class RunWriteError(RuntimeError):
+    """The run directory could not be written (disk full, read-only)."""
 
 
 def _previous_summary(out: Path) -> dict[str, Any] | None:

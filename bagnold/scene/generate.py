@@ -231,6 +231,10 @@ def build_initial_state(scene: Scene) -> ParticleState:
                                  scene.box.lx, scene.box.ly, z_floor, phi, rng))
     elif scene.state_file is not None:
         parts = [_state_from_file(scene)]  # a state file carries its own bottom
+        mobile = parts[0].diameters[~parts[0].fixed]
+        if mobile.size:  # the dt bound of the particles actually read
+            scene.check_time_step(float(mobile.min()),
+                                  where=f"[init] state_file {scene.state_file!r}")
     elif scene.particles:
         p = scene.particles
         explicit = ParticleState(

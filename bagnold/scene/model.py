@@ -18,12 +18,13 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from bagnold.scene import contact_physics, laws
+from bagnold.scene import contact_physics, laws, stability
 
 BOTTOM_KINDS = ("rough-rcp", "regular-array", "none")
 INTEGRATORS = ("velocity-verlet", "gear3")
 INERTIAS = ("sphere", "disk")
-# A time step must resolve a binary collision: at least this many steps per contact time.
+# The old rule, kept as the name of velocity Verlet's undamped bound (stability.MARGIN):
+# at least this many steps per undamped contact time.
 MIN_STEPS_PER_CONTACT = 10
 
 
@@ -363,13 +364,35 @@ class Scene:
         return scene
 
     def _check_time_step(self) -> None:
-        t_c = self.min_contact_time()
-        limit = t_c / MIN_STEPS_PER_CONTACT
-        if self.run.dt > limit and not self.run.allow_large_dt:
+        self.check_time_step(self._smallest_mobile_diameter())
+
+    def check_time_step(self, d_min: float, where: str = "") -> None:
+        """Refuse ``[run] dt`` above the bound of :mod:`bagnold.scene.stability` for mobile
+        particles of diameter ``d_min`` (``where``: what they came from, e.g. a state file)."""
+        bound = self.time_step_bound(d_min)
+        if self.run.dt > bound.dt_max and not self.run.allow_large_dt:
+            source = f" for the particles of {where}" if where else ""
             _fail("[run] dt", self.run.dt,
-                  f"must be in (0, {limit:.4g}]: at least {MIN_STEPS_PER_CONTACT} steps per "
-                  f"contact time t_c = {t_c:.4g} (set [run] allow_large_dt = true only to "
-                  "study instability)")
+                  f"must be in (0, {bound.dt_max:.4g}]{source}: the smallest pair (d = "
+                  f"{d_min:g}) with {self.run.integrator} needs {bound.describe()} "
+                  f"(stability limit / {stability.MARGIN:.3g}; set [run] allow_large_dt = "
+                  "true only to study instability)")
+
+    def time_step_bound(self, d_min: float | None = None) -> stability.TimeStepBound:
+        """The dt bound (:mod:`bagnold.scene.stability`) of the smallest mobile pair."""
+        c = self.contact
+        return stability.time_step_bound(
+            law=c.law, kn=c.kn, ks=c.kt, tau_n=c.tau_n, tau_s=c.tau_t,
+            has_friction=c.has_friction,
+            d_min=self._smallest_mobile_diameter() if d_min is None else d_min,
+            dimension=self.dimension, inertia=self.inertia, integrator=self.run.integrator,
+            max_overlap=self.run.max_overlap)
+
+    def _smallest_mobile_diameter(self) -> float:
+        ds = [p.diameter for p in self.particles if not p.fixed]
+        if self.fill.count or not ds:
+            ds.append(self.fill.diameter)
+        return min(ds)
 
     def _check_box(self) -> None:
         d_max = max(self.max_diameter(), 1e-300)

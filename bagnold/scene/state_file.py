@@ -13,6 +13,7 @@ without importing a later stage; :mod:`bagnold.rundir` re-exports it for the run
 from __future__ import annotations
 
 import csv
+import math
 from pathlib import Path
 
 import numpy as np
@@ -22,29 +23,67 @@ REQUIRED_COLUMNS = ("x", "y", "z", "diameter")
 
 
 def read_state_csv(path: Path) -> dict[str, np.ndarray]:
-    """Read a ``final_state.csv``-style file into named columns (missing velocities are 0)."""
+    """Read a ``final_state.csv``-style file into named columns (missing velocities are 0).
+
+    Refused with a ValueError naming the file (and, for a bad value, the row, counted as
+    lines of the file with the header line 1, and the column): a directory or binary file,
+    no header, a missing required or an unknown column, a row shorter or longer than the
+    header, a value that is not a finite number, an ``id`` that is not an integer, a
+    ``fixed`` other than 0 or 1, and a file with no particles.
+    """
     path = Path(path)
-    with path.open(newline="") as handle:
-        reader = csv.DictReader(handle)
-        if reader.fieldnames is None:
-            raise ValueError(
-                f"state file {path}: empty file, expected header {FINAL_STATE_COLUMNS}"
-            )
-        missing = set(REQUIRED_COLUMNS) - set(reader.fieldnames)
-        if missing:
-            raise ValueError(
-                f"state file {path}: missing required columns {sorted(missing)}; "
-                f"allowed columns are {list(FINAL_STATE_COLUMNS)}"
-            )
-        rows = list(reader)
+    if path.is_dir():
+        raise ValueError(f"state file {path} is a directory, not a CSV file")
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError:
+        raise ValueError(f"state file {path} is not a text (CSV) file") from None
+    reader = csv.reader(text.splitlines())
+    header = next(reader, None)
+    if header is None or not [h for h in header if h.strip()]:
+        raise ValueError(f"state file {path}: empty file, expected header {FINAL_STATE_COLUMNS}")
+    header = [h.strip() for h in header]
+    missing = set(REQUIRED_COLUMNS) - set(header)
+    unknown = [h for h in header if h not in FINAL_STATE_COLUMNS]
+    if missing or unknown or len(set(header)) != len(header):
+        faults = ([f"missing required columns {sorted(missing)}"] if missing else []) + \
+                 ([f"unknown column {unknown[0]!r}"] if unknown else [])
+        what = "; ".join(faults) or "a column is repeated"
+        raise ValueError(f"state file {path}: {what}; allowed columns are "
+                         f"{list(FINAL_STATE_COLUMNS)} (x, y, z, diameter required)")
+    values: list[list[float]] = []
+    for line, row in enumerate(reader, start=2):
+        if not row or not any(cell.strip() for cell in row):
+            continue  # blank line
+        if len(row) != len(header):
+            raise ValueError(f"state file {path}, row {line}: {len(row)} values, the header "
+                             f"has {len(header)} columns {header}")
+        parsed = []
+        for name, cell in zip(header, row):
+            try:
+                number = float(cell)
+            except ValueError:
+                number = math.nan
+            if not math.isfinite(number):
+                raise ValueError(f"state file {path}, row {line}, column {name}: {cell!r} is "
+                                 "not a finite number")
+            if name == "id" and number != int(number):
+                raise ValueError(f"state file {path}, row {line}, column id: {cell!r} is not "
+                                 "an integer")
+            if name == "fixed" and number not in (0.0, 1.0):
+                raise ValueError(f"state file {path}, row {line}, column fixed: {cell!r} must "
+                                 "be 0 (mobile) or 1 (fixed)")
+            parsed.append(number)
+        values.append(parsed)
+    if not values:
+        raise ValueError(f"state file {path} has a header but no particles")
+    table = np.array(values, dtype=float)
     columns: dict[str, np.ndarray] = {}
     for name in FINAL_STATE_COLUMNS:
-        if rows and name in rows[0]:
-            columns[name] = np.array([float(r[name]) for r in rows])
-        else:
-            columns[name] = np.zeros(len(rows))
-    if not rows or "id" not in rows[0]:
-        columns["id"] = np.arange(len(rows), dtype=float)
+        columns[name] = (table[:, header.index(name)] if name in header
+                         else np.zeros(len(values)))
+    if "id" not in header:
+        columns["id"] = np.arange(len(values), dtype=float)
     columns["id"] = columns["id"].astype(np.int64)
     columns["fixed"] = columns["fixed"].astype(bool)
     return columns

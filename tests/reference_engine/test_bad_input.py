@@ -33,7 +33,7 @@ def base_scene(**changes: Any) -> dict[str, Any]:
         ({"contact": {"kn": -1.0}}, ["[contact] kn", "-1.0", "> 0"]),
         ({"contact": {"mu": -0.1}}, ["[contact] mu", "-0.1", ">= 0"]),
         ({"contact": {"law": "hooke"}}, ["[contact] law", "'hooke'", "linear", "hertz"]),
-        ({"run": {"dt": 1e-3}}, ["[run] dt", "0.001", "steps per contact time"]),
+        ({"run": {"dt": 1e-3}}, ["[run] dt", "0.001", "stability limit"]),
         ({"dimension": 4}, ["dimension", "4", "2 or 3"]),
         ({"gravity": {"tilt_deg": 95.0}}, ["[gravity] tilt_deg", "95.0", "(-90, 90)"]),
         ({"run": {"integrator": "euler"}}, ["[run] integrator", "'euler'", "gear3"]),
@@ -85,7 +85,9 @@ def test_blow_up_stops_with_diagnostic_and_keeps_checkpoint(tmp_path: Any) -> No
     data["fill"] = {"count": 300}
     data["gravity"] = {"g": 1.0, "tilt_deg": 0.0}
     scene = Scene.from_dict(data)
-    with pytest.raises(BlowUpError, match=r"overlap .* exceeds the bound 0.05") as info:
+    # The energy guard (dK/dt <= gravity's power) or the overlap bound, whichever trips first.
+    stopped = r"energy runaway|overlap .* exceeds the bound 0.05"
+    with pytest.raises(BlowUpError, match=stopped) as info:
         run_scene(scene, tmp_path)
     assert "last good checkpoint" in str(info.value)
     failure = json.loads((tmp_path / "failure.json").read_text())

@@ -5,6 +5,7 @@ closed forms, the time-step check, the engines' mapping refusal)."""
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 from pathlib import Path
 
@@ -14,7 +15,7 @@ from bagnold.adapters import mapping
 from bagnold.adapters.lammps import LammpsAdapter
 from bagnold.adapters.liggghts import LiggghtsAdapter
 from bagnold.adapters.yade import YadeAdapter
-from bagnold.scene import Scene, SceneError, contact_physics, laws
+from bagnold.scene import Scene, SceneError, contact_physics, laws, stability
 from bagnold.scene.model import MIN_STEPS_PER_CONTACT
 from tests.scene import fixture_laws
 
@@ -157,12 +158,21 @@ def test_third_law_closed_form_and_time_step_check(third_law: laws.ForceLaw) -> 
     assert laws.LINEAR.restitution(kn, tau_n, 1.0, 0.5) - pair > 1e-2
     # at m_eff = 1/2 it is the paper's linear law
     assert pair == pytest.approx(laws.LINEAR.restitution(kn, tau_n, 0.5, 0.5), abs=1e-15)
-    # the time-step check uses the law's own contact time
-    t_c = third_law.contact_time(kn, tau_n, 0.5)
-    limit = t_c / MIN_STEPS_PER_CONTACT
+    # the time-step check uses the law's own force (bagnold.scene.stability): with Table I
+    # damping its spring kn limits, omega dt <= 2/MARGIN = pi/10 at m_eff = 1/2 ...
+    omega = math.sqrt(kn / 0.5)
+    limit = math.pi / MIN_STEPS_PER_CONTACT / omega
     scene_with({"law": third_law.name}, dt=0.99 * limit)
-    with pytest.raises(SceneError, match=r"\[run\] dt"):
+    with pytest.raises(SceneError, match=r"\[run\] dt.*normal stiffness"):
         scene_with({"law": third_law.name}, dt=1.01 * limit)
+    # ... and at a heavy tau_n its own damping kn tau_n sqrt(2 m_eff), rate c = 2 kn tau_n at
+    # m_eff = 1/2, sets velocity Verlet's c dt <= 1/MARGIN
+    heavy = 5e-3
+    limit = stability.STABILITY_LIMITS["velocity-verlet"][1] / (2 * kn * heavy)
+    limit /= stability.MARGIN
+    scene_with({"law": third_law.name, "tau_n": heavy}, dt=0.99 * limit)
+    with pytest.raises(SceneError, match=r"\[run\] dt.*normal damping rate"):
+        scene_with({"law": third_law.name, "tau_n": heavy}, dt=1.01 * limit)
 
 
 @pytest.mark.parametrize("adapter", [LammpsAdapter, LiggghtsAdapter, YadeAdapter])

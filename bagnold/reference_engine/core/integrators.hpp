@@ -14,8 +14,10 @@
 //   and step_mean = v(t+dt/2), exactly (x(t+dt) - x(t))/dt;
 //   v(t+dt) = v(t+dt/2) + dt/2 a(t+dt).
 //   Spins the same, without an angle. State: the predicted velocities (now), rewritten
-//   every step; before the first step they are zero, so the forces of the initial state
-//   (initialise_forces) carry no damping term.
+//   every step. At t = 0 there is no half step to predict from: start() sets now = v(0),
+//   w(0), the actual velocities, and re-evaluates F(0), so that a(0) carries the damping
+//   terms of Eqs 5 and 6 (with now = 0 two approaching overlapping spheres would start
+//   with F = kn delta instead of kn (delta + tau_n |v_n|)).
 //
 // GearFourValue ("gear3"): the Gear predictor-corrector with four values (x, v, a, b =
 // da/dt), "third order" in Allen & Tildesley's naming, for second-order equations:
@@ -83,10 +85,16 @@ public:
                 p.omega.data()};
     }
 
-    // Nothing to start: a(0) = F(0)/m is all the scheme needs.
+    // a(0) = F(0)/m is all the scheme needs, with F(0) damped by the velocities at t = 0:
+    // now = v(0), w(0), then the forces again (restore_forces() resets the contact history
+    // to the state before the first evaluation and evaluates).
     template <class EvaluateForces, class RestoreForces>
-    void start(Particles&, double /*dt*/, long /*contacts*/, EvaluateForces&&,
-               RestoreForces&&) {}
+    void start(Particles& p, double /*dt*/, long /*contacts*/, EvaluateForces&&,
+               RestoreForces&& restore_forces) {
+        predicted_velocity_ = p.velocity;
+        predicted_omega_ = p.omega;
+        restore_forces();
+    }
 
     // Half kick and drift; returns max |x - x_origin|^2 (NaN if some is not finite).
     double advance_to_force_time(Particles& p, double dt, const double* x_origin,

@@ -5,8 +5,14 @@
 //   1. CellGrid::bin wraps every position into the box, x <- x - lx floor(x/lx) (exact for
 //      x in [lx, 2 lx): the subtraction has no rounding), and bins particles into cells of
 //      side >= d_max + skin (counting sort). It refuses a non-finite position, a box
-//      shorter than two cells, and a pile spanning more than 5e7 cells in z (an escaped
-//      particle).
+//      shorter than two cells, and a z span beyond 2^50 cells (an escaped particle: at
+//      |z| ~ 2^50 d a double resolves only 1/4 d, so no contact can be resolved there).
+//      When the z span holds more cell layers than 2 N + 16 (a particle far above or below
+//      the pile), only the occupied layers are numbered, in z order: a cell's neighbours in
+//      that numbering include every geometrically adjacent occupied layer (and perhaps
+//      farther ones, which the distance test drops), so the list is the same, and the grid
+//      costs O(N) memory instead of O(z span) — no crawl over a 1e6-high box. Dense piles
+//      never reach that threshold, so their binning is unchanged.
 //   2. Every `sort_every` builds the rows are re-sorted by cell (CellGrid::spatial_order,
 //      applied by the caller to every per-particle array) for cache locality.
 //   3. NeighborList::build lists each pair (i, j) with j > i once, under i, j sorted, when
@@ -81,11 +87,21 @@ public:
         ncx = std::max(1L, static_cast<long>(std::floor(lx / cell)));
         ncy = D == 3 ? std::max(1L, static_cast<long>(std::floor(ly / cell))) : 1;
         const double zspan = zmax - zmin;
-        if (zspan / cell > 5e7)
+        if (zspan / cell > 1125899906842624.0)  // 2^50
             return {BinningFailure::particle_escaped,
                     "a particle escaped: the pile spans z = " + std::to_string(zmin) + " to " +
                         std::to_string(zmax) + " at step " + std::to_string(step)};
         ncz = static_cast<long>(std::floor(zspan / cell)) + 1;
+        const bool sparse = ncz > 2 * n + 16;
+        std::vector<long> layers;  // occupied z layers, sorted (sparse grids only)
+        if (sparse) {
+            layers.resize(n);
+            for (long i = 0; i < n; ++i)
+                layers[i] = static_cast<long>((p.position[3 * i + 2] - zmin) / cell);
+            std::sort(layers.begin(), layers.end());
+            layers.erase(std::unique(layers.begin(), layers.end()), layers.end());
+            ncz = static_cast<long>(layers.size());
+        }
         const double wx = lx / ncx, wy = ly / ncy;
         particle_cell.resize(n);
         for (long i = 0; i < n; ++i) {
@@ -93,7 +109,10 @@ public:
             const long cx = std::min(ncx - 1, static_cast<long>(x[0] / wx));
             long cy = 0;
             if constexpr (D == 3) cy = std::min(ncy - 1, static_cast<long>(x[1] / wy));
-            const long cz = std::min(ncz - 1, static_cast<long>((x[2] - zmin) / cell));
+            long cz = static_cast<long>((x[2] - zmin) / cell);
+            if (sparse)
+                cz = std::lower_bound(layers.begin(), layers.end(), cz) - layers.begin();
+            cz = std::min(ncz - 1, cz);
             particle_cell[i] = (cz * ncy + cy) * ncx + cx;
         }
         return {};

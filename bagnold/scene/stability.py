@@ -1,0 +1,148 @@
+"""The time-step bound of a scene: the stiffest and most damped contact it can produce.
+
+A contact of Eqs 5-6 between particles of effective mass ``m_eff`` obeys, in its normal
+and tangential relative coordinates (δ the overlap, u the tangential displacement),
+
+    m_eff δ'' = -kn f (δ + τ_n δ'),        m_t u'' = -ks f (u + τ_s u'),
+
+with f = 1 (linear) or f = sqrt(δ/d_eff) (Hertz). Linearised about an overlap δ, each is a
+damped oscillator x'' = -ω² x - c x' with
+
+    normal:      ω_n² = k_n(δ)/m_eff,  k_n(δ) = d(kn f δ)/dδ = kn (linear), 3/2 kn f (Hertz);
+                 c_n  = kn f τ_n/m_eff
+    tangential:  ω_t² = ks f/m_t,      c_t = ks f τ_s/m_t,
+                 1/m_t = 1/m1 + 1/m2 + a1²/I1 + a2²/I2 (the contact point also turns with
+                 the spins; a = d/2): m_t = 2/7 m_eff for equal solid spheres, 1/3 m_eff for
+                 equal disks.
+
+Each law's k_n(δ) and damping coefficient are taken from its registry entry
+(:mod:`bagnold.scene.laws`, ``normal_force``), so a registered law gets its own bound.
+The stiffest and most damped contact is the pair of the two smallest mobile particles
+(smallest m_eff = m_min/2; d_eff = d_min for Hertz) at the largest overlap a run tolerates,
+δ_max = min([run] max_overlap, d_min) (Hertz only; the linear law's ω and c do not depend on
+δ). A particle against a fixed one has m_eff = m: softer, so it never sets the bound.
+
+Each integrator is a linear map on (x, v, a[, b]) for x'' = -ω² x - c x', and it is stable
+(gains no energy) while its spectral radius is <= 1. Computed from the maps of
+``core/integrators.hpp`` (the damping term reads the velocity each predicts):
+
+    velocity Verlet:  ω dt < 2 (undamped),  c dt < 1 (damping alone, predicted velocity)
+    Gear 4-value:     ω dt < sqrt(2),        c dt < 0.545
+
+(:func:`spectral_radius` reproduces these maps; ``tests/scene/test_stability.py`` checks the
+limits and that the engine itself gains no energy at the bound.) A time step must be a
+factor :data:`MARGIN` inside both limits of its integrator. MARGIN = 20/π ≈ 6.4 is the
+factor that makes velocity Verlet's undamped bound ω dt <= 2/MARGIN = π/10 the rule used
+before: at least 10 steps per undamped contact time π/ω.
+
+So, per integrator I with limits (Ω_I, C_I):
+
+    dt_max = min(Ω_I/ω_n, Ω_I/ω_t, C_I/c_n, C_I/c_t) / MARGIN
+
+Only the scales present count (no tangential spring when μ = 0 or ks = 0, no damping when
+τ = 0). A critically damped linear contact (c_n = 2 ω_n) is therefore bounded by its damping
+rate, not by its (infinite) contact time.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from bagnold.scene import contact_physics, laws
+
+# Stability limits (ω dt, c dt) of each integrator's map (see the module docstring).
+STABILITY_LIMITS: dict[str, tuple[float, float]] = {
+    "velocity-verlet": (2.0, 1.0),
+    "gear3": (math.sqrt(2.0), 0.545),
+}
+MARGIN = 20.0 / math.pi
+
+
+@dataclass(frozen=True)
+class TimeStepBound:
+    """The largest stable dt and the time scale that sets it."""
+
+    dt_max: float
+    limiting: str  # e.g. "normal damping rate c_n = 1.2e5"
+
+    def describe(self) -> str:
+        return f"dt <= {self.dt_max:.4g}, set by the {self.limiting}"
+
+
+def _linearised_contact(law: str, kn: float, tau_n: float, m_eff: float, d_eff: float,
+                        overlap: float) -> tuple[float, float, float]:
+    """(k_n, eta_n, f) of a registered law at overlap δ: the spring dF/dδ and the damping
+    coefficient dF/dδ' of its normal force (central differences of the registry's
+    ``normal_force``, exact to ~1e-10 for the paper's laws: linear k = kn, eta = kn τ_n;
+    Hertz k = 3/2 kn f, eta = kn f τ_n), and f(δ/d_eff) of Eq 6."""
+    entry = laws.get(law)
+
+    def force(delta: float, rate: float) -> float:
+        return entry.normal_force(delta, rate, kn, tau_n, m_eff, d_eff)
+
+    h = 1e-6 * overlap
+    spring = (force(overlap + h, 0.0) - force(overlap - h, 0.0)) / (2.0 * h)
+    rate = 1e-6 * overlap / max(tau_n, 1e-300)  # a rate whose damping term is ~1e-6 δ
+    damping = (force(overlap, rate) - force(overlap, -rate)) / (2.0 * rate) if tau_n else 0.0
+    return spring, damping, entry.stiffness_factor(overlap / d_eff)
+
+
+def time_step_bound(*, law: str, kn: float, ks: float, tau_n: float, tau_s: float,
+                    has_friction: bool, d_min: float, dimension: int, inertia: str,
+                    integrator: str, max_overlap: float) -> TimeStepBound:
+    """The dt bound of the module docstring for the smallest particle pair (diameter d_min)."""
+    m = contact_physics.sphere_mass(d_min, dimension, inertia)
+    m_eff = m / 2.0
+    moment = contact_physics.moment_of_inertia(m, d_min, inertia)
+    m_t = 1.0 / (2.0 / m + 2.0 * (0.5 * d_min) ** 2 / moment)
+    overlap = min(max_overlap, d_min)
+    spring, eta, f = _linearised_contact(law, kn, tau_n, m_eff, d_min, overlap)
+    omega_limit, damping_limit = STABILITY_LIMITS[integrator]
+    scales: list[tuple[float, str]] = []
+    omega_n = math.sqrt(spring / m_eff)
+    scales.append((omega_limit / omega_n, f"normal stiffness omega_n = {omega_n:.4g}"))
+    c_n = eta / m_eff
+    if c_n > 0:
+        scales.append((damping_limit / c_n, f"normal damping rate c_n = {c_n:.4g}"))
+    if has_friction and ks > 0:
+        omega_t = math.sqrt(ks * f / m_t)
+        scales.append((omega_limit / omega_t, f"tangential stiffness omega_t = {omega_t:.4g}"))
+        c_t = ks * f * tau_s / m_t
+        if c_t > 0:
+            scales.append((damping_limit / c_t, f"tangential damping rate c_t = {c_t:.4g}"))
+    dt, which = min(scales)
+    return TimeStepBound(dt / MARGIN, which)
+
+
+def spectral_radius(integrator: str, omega: float, damping: float, dt: float) -> float:
+    """Spectral radius of one step of ``integrator`` on x'' = -ω² x - c x' (the maps of
+    core/integrators.hpp, damping read from each one's predicted velocity)."""
+    if integrator == "velocity-verlet":
+        size = 3
+    elif integrator == "gear3":
+        size = 4
+    else:
+        raise ValueError(f"integrator {integrator!r}")
+    h = dt
+    matrix = np.zeros((size, size))
+    for k in range(size):
+        s = np.zeros(size)
+        s[k] = 1.0
+        if integrator == "velocity-verlet":
+            x, v, a = s
+            v_half = v + 0.5 * h * a
+            x1 = x + h * v_half
+            v_pred = v_half + 0.5 * h * a
+            a1 = -omega**2 * x1 - damping * v_pred
+            matrix[:, k] = [x1, v_half + 0.5 * h * a1, a1]
+        else:
+            x, v, a, b = s
+            xp = x + h * v + h * h / 2 * a + h**3 / 6 * b
+            vp = v + h * a + h * h / 2 * b
+            ap = a + h * b
+            da = -omega**2 * xp - damping * vp - ap
+            matrix[:, k] = [xp + h * h / 12 * da, vp + 5 * h / 12 * da, ap + da, b + da / h]
+    return float(np.max(np.abs(np.linalg.eigvals(matrix))))
