@@ -4,16 +4,73 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 from pathlib import Path
 
 from bagnold.scene import SceneError, load_scene
 
+# Files whose presence makes a directory a run directory (bagnold.rundir).
+RUN_MARKERS = ("summary.json", "series.csv", "checkpoint.npz", "final_state.csv", "snapshots")
+
+
+def _positive_option(name: str, value: int | None) -> None:
+    if value is not None and value < 1:
+        raise SceneError(f"{name} {value}: must be >= 1")
+
+
+def _check_threads(threads: int | None) -> None:
+    _positive_option("--threads", threads)
+    cores = os.cpu_count() or 1
+    if threads is not None and threads > cores:
+        print(f"bagnold: warning: --threads {threads} is above the {cores} cores of this "
+              "machine; the threads will share cores and run slower, not faster",
+              file=sys.stderr)
+
+
+def _check_out_dir(out: Path, scene_file: Path | None, overwrite: bool) -> None:
+    """Refuse an --out that is a file, cannot be written, holds a run (without --overwrite)
+    or whose scene.toml is the user's own scene file."""
+    if out.exists() and not out.is_dir():
+        raise SceneError(f"--out {out}: is a file, not a directory")
+    held = [name for name in RUN_MARKERS if (out / name).exists()] if out.is_dir() else []
+    own = scene_file is not None and (out / "scene.toml").resolve() == scene_file.resolve()
+    if own and not (held and overwrite):  # a run's own scene.toml may be rerun in place
+        raise SceneError(f"--out {out}: the run would write its scene.toml over your scene file "
+                         f"{scene_file}; choose another --out")
+    if out.is_dir():
+        if held and not overwrite:
+            raise SceneError(f"--out {out} already holds a run ({', '.join(held)}); continue it "
+                             f"with --resume {out}, or replace it with --overwrite")
+        if (out / "scene.toml").exists() and not held:
+            raise SceneError(f"--out {out} holds a scene.toml that is not a run's; the run would "
+                             "overwrite it; choose another --out")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".bagnold-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise SceneError(f"--out {out}: cannot write there ({exc.strerror or exc})") from None
+
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    _check_threads(args.threads)
+    _positive_option("--mpi", args.mpi)
+    if args.steps is not None and args.steps < 0:
+        raise SceneError(f"--steps {args.steps}: must be >= 0")
     out = Path(args.out) if args.out else None
     if args.resume:
         run_dir = Path(args.resume)
+        if not run_dir.is_dir():
+            raise SceneError(f"--resume {run_dir}: not a run directory")
+        if args.scene:
+            raise SceneError(f"--resume {run_dir} with the scene {args.scene}: a resumed run "
+                             "continues with its own scene.toml; leave the scene out")
+        if args.overwrite:
+            raise SceneError("--overwrite with --resume: a resume continues the run; it "
+                             "replaces nothing")
         scene = load_scene(run_dir / "scene.toml")
         if args.out and Path(args.out).resolve() != run_dir.resolve():
             raise SceneError(f"--out {args.out} with --resume {run_dir}: a resumed run "
@@ -30,6 +87,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         scene = load_scene(args.scene)
         if out is None:
             raise SceneError("bagnold run: --out DIR is required")
+        _check_out_dir(out, Path(args.scene), args.overwrite)
     from bagnold.adapters import get_adapter
 
     adapter = get_adapter(args.engine or "reference")
@@ -56,7 +114,12 @@ def _recorded_engine(run_dir: Path) -> str:
 def _cmd_analyze(args: argparse.Namespace) -> int:
     from bagnold.analysis import analyze_run_dir
 
-    result = analyze_run_dir(Path(args.run_dir), bin_width=args.bin_width)
+    run_dir = Path(args.run_dir)
+    if not run_dir.is_dir():
+        raise SceneError(f"bagnold analyze {run_dir}: not a run directory")
+    if not (math.isfinite(args.bin_width) and args.bin_width > 0):
+        raise SceneError(f"--bin-width {args.bin_width}: must be a finite number > 0 (d)")
+    result = analyze_run_dir(run_dir, bin_width=args.bin_width)
     bulk = Path(args.run_dir) / "bulk.json"
     if bulk.exists():
         print(bulk.read_text())
@@ -82,7 +145,10 @@ def _cmd_study(args: argparse.Namespace) -> int:
 
     if args.workers is not None and args.workers < 1:
         raise SceneError(f"--workers {args.workers}: must be >= 1")
-    study_dir = run_study(args.name, preset=args.preset, out_dir=Path(args.out),
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise SceneError(f"--out {out}: is a file, not a directory")
+    study_dir = run_study(args.name, preset=args.preset, out_dir=out,
                           engines=args.engines, workers=args.workers,
                           dask_address=args.dask)
     md, page = render_report(study_dir)
@@ -105,6 +171,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--threads", type=int, help="threads (overrides [run] threads)")
     run.add_argument("--mpi", type=int, default=None, help="MPI ranks (lammps, liggghts)")
     run.add_argument("--resume", metavar="RUN_DIR", help="continue a run from its checkpoint")
+    run.add_argument("--overwrite", action="store_true",
+                     help="replace the run already in --out (default: refuse)")
     run.add_argument("--quiet", action="store_true", help="no progress lines")
     run.set_defaults(func=_cmd_run)
 
@@ -138,6 +206,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from bagnold.reference_engine.engine import RunInterrupted
+
     try:
         return int(args.func(args) or 0)
     except SceneError as exc:
@@ -146,9 +216,19 @@ def main(argv: list[str] | None = None) -> int:
     except (FileNotFoundError, ValueError) as exc:
         print(f"bagnold: error: {exc}", file=sys.stderr)
         return 2
+    except RunInterrupted as exc:  # Ctrl-C during a run: where it stopped, how to resume
+        print(f"bagnold: {exc}", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        print("bagnold: interrupted", file=sys.stderr)
+        return 130
     except RuntimeError as exc:  # blow-ups and engine failures carry their diagnostic
         print(f"bagnold: run failed: {exc}", file=sys.stderr)
         return 3
+    except OSError as exc:  # a path that is a directory, unreadable, a full disk
+        where = f" ({exc.filename})" if exc.filename else ""
+        print(f"bagnold: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

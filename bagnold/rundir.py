@@ -34,6 +34,8 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
+import math
+import zipfile
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -116,6 +118,15 @@ class Snapshot:
 
     @classmethod
     def load(cls, path: Path) -> Snapshot:
+        """Read a snapshot; a truncated or foreign file is a ValueError naming it."""
+        try:
+            return cls._load(path)
+        except (OSError, EOFError, KeyError, ValueError, IndexError, zipfile.BadZipFile) as exc:
+            raise ValueError(f"snapshot {path} cannot be read (truncated or not a bagnold "
+                             f"snapshot): {exc}") from None
+
+    @classmethod
+    def _load(cls, path: Path) -> Snapshot:
         with np.load(path) as data:
             return cls(
                 step=int(data["step"]),
@@ -143,9 +154,16 @@ def snapshot_path(run_dir: Path, step: int) -> Path:
 
 
 def write_snapshot(run_dir: Path, snapshot: Snapshot) -> Path:
+    """Write a snapshot atomically: a crash or a full disk leaves no half-written file."""
     path = snapshot_path(run_dir, snapshot.step)
     path.parent.mkdir(parents=True, exist_ok=True)
-    snapshot.save(path)
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    try:
+        snapshot.save(tmp)
+        tmp.replace(path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     return path
 
 
@@ -229,15 +247,50 @@ def truncate_after(run_dir: Path, step: int) -> None:
     series = Path(run_dir) / "series.csv"
     if series.exists():
         lines = series.read_text().splitlines()
-        kept = [lines[0]] + [ln for ln in lines[1:] if ln and int(float(ln.split(",")[0])) <= step]
+        width = len(SERIES_COLUMNS)
+        kept = [lines[0]] if lines else [",".join(SERIES_COLUMNS)]
+        for line in lines[1:]:  # a line cut short by a crash is dropped, not parsed
+            cells = line.split(",")
+            if len(cells) == width and _finite(cells[0]) and float(cells[0]) <= step:
+                kept.append(line)
         series.write_text("\n".join(kept) + "\n")
 
 
+def _finite(text: str) -> bool:
+    try:
+        return math.isfinite(float(text))
+    except ValueError:
+        return False
+
+
 def read_series(run_dir: Path) -> dict[str, np.ndarray]:
+    """``series.csv`` as columns; a truncated or foreign file is a ValueError naming the file
+    and the row (lines of the file, header line 1)."""
     path = Path(run_dir) / "series.csv"
-    data = np.genfromtxt(path, delimiter=",", names=True)
-    data = np.atleast_1d(data)
-    return {name: np.asarray(data[name]) for name in data.dtype.names}
+    try:
+        lines = path.read_text().splitlines()
+    except UnicodeDecodeError:
+        raise ValueError(f"series file {path} is not a text (CSV) file") from None
+    if not lines:
+        raise ValueError(f"series file {path} is empty; expected header {SERIES_COLUMNS}")
+    header = [h.strip() for h in lines[0].split(",")]
+    if "step" not in header or "time" not in header:
+        raise ValueError(f"series file {path}: header {header} lacks step and time")
+    rows = []
+    for number, line in enumerate(lines[1:], start=2):
+        if not line.strip():
+            continue
+        cells = line.split(",")
+        if len(cells) != len(header):
+            raise ValueError(f"series file {path}, row {number}: {len(cells)} values, the "
+                             f"header has {len(header)} (a truncated file?)")
+        try:
+            rows.append([float(c) for c in cells])
+        except ValueError:
+            raise ValueError(f"series file {path}, row {number}: {line!r} holds a value that "
+                             "is not a number") from None
+    table = np.array(rows, dtype=float).reshape(-1, len(header))
+    return {name: table[:, k] for k, name in enumerate(header)}
 
 
 # ---- the series row and the summary: one definition for every writer ------------------------

@@ -81,6 +81,11 @@ from bagnold.analysis.statistics import (
 )
 from bagnold.rundir import Snapshot
 
+# Most slices a profile may have: the analysis keeps about 30 arrays of this length per
+# snapshot window (densities, velocities, stress components, their errors), 8 bytes each,
+# so 10^6 slices is ~250 MB; a finer bin holds no particle anyway (a pile of 10^6 d is
+# 10^4 times the paper's).
+MAX_SLICES = 1_000_000
 STRESS_COMPONENTS = ("xx", "yy", "zz", "xy", "xz", "yz")
 _AXIS = {"x": 0, "y": 1, "z": 2}
 FIELD_NAMES: tuple[str, ...] = (
@@ -204,6 +209,11 @@ class SlabKernel:
         first = math.floor((z_min - origin) / bin_width)
         last = math.ceil((z_max - origin) / bin_width)
         last = max(last, first + 2)
+        if last - first > MAX_SLICES:
+            raise ValueError(
+                f"bin_width = {bin_width!r}: {last - first} slices over z = {z_min:.4g} to "
+                f"{z_max:.4g}; at most {MAX_SLICES} (bin_width >= "
+                f"{(z_max - z_min) / MAX_SLICES:.3g}) fit in memory")
         return cls(origin + bin_width * np.arange(first, last + 1))
 
     @property
@@ -318,6 +328,11 @@ class GaussianKernel:
         require_in_range("spacing", spacing, low=0.0, low_inclusive=False)
         require_in_range("z_max", z_max, low=float(z_min), low_inclusive=False)
         count = max(2, math.floor((z_max - z_min) / spacing + 1e-9) + 1)
+        if count > MAX_SLICES:
+            raise ValueError(
+                f"spacing = {spacing!r}: {count} stations over z = {z_min:.4g} to {z_max:.4g}; "
+                f"at most {MAX_SLICES} (spacing >= {(z_max - z_min) / MAX_SLICES:.3g}) fit in "
+                "memory")
         return cls(z_min + spacing * np.arange(count), width)
 
     @property

@@ -16,6 +16,7 @@ from the engines alone.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -223,6 +224,8 @@ def build_initial_state(scene: Scene) -> ParticleState:
                      default=0.0)
     if b.kind == "regular-array":
         _check_array_gap(scene, parts[0])
+    if b.kind == "rough-rcp":
+        _check_rough_bottom_holes(scene, parts[0])
 
     if scene.fill.count:
         phi = scene.fill.packing_fraction or (0.3 if scene.dimension == 3 else 0.4)
@@ -306,6 +309,42 @@ def _check_array_gap(scene: Scene, bottom: ParticleState) -> None:
             f"bottom particles lets flowing particles of diameter {scene.fill.diameter:g} fall "
             "through; it must be smaller than the flowing diameter"
         )
+
+
+def _check_rough_bottom_holes(scene: Scene, bottom: ParticleState) -> None:
+    """Refuse a rough bottom with a hole a flowing particle falls through.
+
+    Seen from above, a flowing sphere of diameter d_f passes a bottom of spheres d_b where
+    some point of the (periodic) x-y plane lies at least (d_b + d_f)/2 from every bottom
+    centre. The largest such distance is sampled on a grid of spacing h = d_f/10: the grid
+    maximum is a lower bound of the true one, so a hole found is a hole (no thick bottom is
+    refused); one missed is short of passing by at most h/sqrt(2) = 0.07 d_f.
+    """
+    mobile = [p.diameter for p in scene.particles if not p.fixed]
+    if scene.fill.count:
+        mobile.append(scene.fill.diameter)
+    if not mobile:
+        return
+    d_f, d_b = min(mobile), scene.bottom.diameter
+    lx, ly = scene.box.lx, scene.box.ly
+    pass_radius = 0.5 * (d_b + d_f)
+    if bottom.count == 0:
+        distance, where = math.inf, (0.0, 0.0)
+    else:
+        h = 0.1 * d_f
+        gx = (np.arange(max(1, int(math.ceil(lx / h)))) + 0.5) * (lx / math.ceil(lx / h))
+        gy = (np.arange(max(1, int(math.ceil(ly / h)))) + 0.5) * (ly / math.ceil(ly / h))
+        grid = np.stack(np.meshgrid(gx, gy, indexing="ij"), axis=-1).reshape(-1, 2)
+        centres = np.mod(bottom.positions[:, :2], [lx, ly])
+        dist, _ = cKDTree(centres, boxsize=[lx, ly]).query(grid, k=1)
+        k = int(np.argmax(dist))
+        distance, where = float(dist[k]), (float(grid[k, 0]), float(grid[k, 1]))
+    if distance >= pass_radius:
+        raise SceneError(
+            f"scene key [bottom] thickness = {scene.bottom.thickness!r}: the rough bottom has a "
+            f"hole at (x, y) = ({where[0]:.3g}, {where[1]:.3g}) that a flowing particle of "
+            f"diameter {d_f:g} falls through (it is {distance:.3g} from every bottom centre, "
+            f">= (d_b + d_f)/2 = {pass_radius:g}); make the bottom thicker (2 d has no hole)")
 
 
 def check_no_overlaps(state: ParticleState, scene: Scene) -> None:

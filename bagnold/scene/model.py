@@ -245,6 +245,8 @@ class Scene:
         ly = _number(box_t, "box", "ly", lx if dimension == 3 else 0.0)
         if dimension == 3:
             _positive("[box] ly", ly)
+        elif ly < 0:
+            _fail("[box] ly", ly, "must be >= 0 (unused in 2D: leave it out)")
 
         grav_t = _table(data, "gravity")
         _check_unknown(grav_t, "gravity", {"g", "tilt_deg"})
@@ -314,6 +316,8 @@ class Scene:
         state_file = init_t.get("state_file")
         if state_file is not None and (not isinstance(state_file, str) or not state_file):
             _fail("[init] state_file", state_file, "must be a path string")
+        if state_file is not None and source_dir is None and not Path(state_file).is_absolute():
+            source_dir = Path.cwd()  # relative to where the scene was made, not used later
 
         particles = _explicit_particles(data.get("particles", []))
         sources = sum([fill.count > 0, state_file is not None, len(particles) > 0])
@@ -357,7 +361,7 @@ class Scene:
             name=name, dimension=dimension, seed=seed, box=Box(lx, ly),
             gravity=Gravity(g, tilt), contact=contact, bottom=bottom, fill=fill,
             state_file=state_file, particles=particles, run=run, inertia=inertia,
-            source_dir=None if source_dir is None else str(source_dir),
+            source_dir=None if source_dir is None else str(Path(source_dir).absolute()),
         )
         scene._check_time_step()
         scene._check_box()
@@ -430,8 +434,8 @@ class Scene:
             "fill": {k: v for k, v in asdict(self.fill).items() if v is not None},
             "run": {k: v for k, v in asdict(self.run).items() if v is not None},
         }
-        if self.state_file is not None:
-            out["init"] = {"state_file": str(self.resolve_path(self.state_file))}
+        if self.state_file is not None:  # absolute: resolves the same from any directory
+            out["init"] = {"state_file": str(self.resolve_path(self.state_file).absolute())}
         if self.particles:
             out["particles"] = [asdict(p) for p in self.particles]
         return out
@@ -492,13 +496,19 @@ def _explicit_particles(items: Any) -> tuple[ExplicitParticle, ...]:
 def load_scene(path: str | Path) -> Scene:
     """Read and validate a scene TOML file."""
     path = Path(path)
+    if path.is_dir():
+        raise SceneError(f"scene file {path} is a directory, not a TOML file")
     try:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise SceneError(f"scene file {path} does not exist") from None
+    except UnicodeDecodeError:
+        raise SceneError(f"scene file {path} is not a text (TOML) file") from None
+    except OSError as exc:
+        raise SceneError(f"scene file {path} cannot be read: {exc.strerror or exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise SceneError(f"scene file {path} is not valid TOML: {exc}") from None
-    return Scene.from_dict(data, source_dir=path.parent)
+    return Scene.from_dict(data, source_dir=path.parent.absolute())
 
 
 def dumps_toml(data: dict[str, Any]) -> str:
