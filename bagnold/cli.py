@@ -120,6 +120,9 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.bin_width) and args.bin_width > 0):
         raise SceneError(f"--bin-width {args.bin_width}: must be a finite number > 0 (d)")
     result = analyze_run_dir(run_dir, bin_width=args.bin_width)
+    for warning in result.warnings:  # also in bulk.json
+        if warning.startswith("series file"):  # a damaged file is not only a footnote
+            print(f"bagnold: warning: {warning}", file=sys.stderr)
     bulk = Path(args.run_dir) / "bulk.json"
     if bulk.exists():
         print(bulk.read_text())

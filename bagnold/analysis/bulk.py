@@ -538,11 +538,20 @@ def _json_safe(value: Any) -> Any:
 
 
 def _steady_state_of(run_dir: Path, snapshots: Sequence[rundir.Snapshot],
-                     confidence: float) -> SteadyState:
+                     confidence: float, warnings: list[str] | None = None) -> SteadyState:
+    """The plateau test on series.csv, else on series computed from the snapshots; a
+    series.csv that cannot be read is named in ``warnings``."""
     series_path = run_dir / "series.csv"
-    sources = []
+    series = None
     if series_path.exists():
-        sources.append(lambda: rundir.read_series(run_dir))
+        try:
+            series = rundir.read_series(run_dir)
+        except ValueError as error:
+            if warnings is not None:
+                warnings.append(f"{error}; the steady state was tested on the snapshots")
+    sources = []
+    if series is not None:
+        sources.append(lambda: series)
     sources.append(lambda: series_from_snapshots(snapshots))
     reasons = []
     for source in sources:
@@ -606,8 +615,8 @@ def analyze_run_dir(
     if not snapshots:
         raise ValueError(f"run_dir={str(run_dir)!r} holds no snapshots in "
                          f"{rundir.SNAPSHOT_DIR}/; nothing to analyse")
-    steady = _steady_state_of(run_dir, snapshots, steady_state_confidence)
     warnings: list[str] = []
+    steady = _steady_state_of(run_dir, snapshots, steady_state_confidence, warnings)
     if steady.reached and steady.start_time is not None:
         window = [s for s in snapshots if s.time >= steady.start_time]
     else:

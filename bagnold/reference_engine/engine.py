@@ -401,9 +401,6 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
             (out / name).unlink(missing_ok=True)
         (out / "scene.toml").write_text(scene.to_toml())
         how = "fresh"
-    series = SeriesWriter(out, append=resume)
-    if not resume:
-        series.write(engine.series_row())
     run = scene.run
     bar = _Progress(total, start, engine.count, progress)
     guard = EnergyGuard(engine)
@@ -412,7 +409,11 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
     interrupted = write_error = False
     step = start
     checkpoint_step = start if resume else None
+    series: SeriesWriter | None = None
     try:
+        series = SeriesWriter(out, append=resume)
+        if not resume:
+            series.write(engine.series_row())
         while step < total:
             events = [_next_event(step, run.sample_every), _next_event(step, run.series_interval),
                       _next_event(step, run.checkpoint_interval),
@@ -443,7 +444,12 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
         write_error = True
         failure = f"cannot write the run directory {out}: {exc.strerror or exc}"
     finally:
-        series.close()
+        try:
+            if series is not None:
+                series.close()
+        except OSError as exc:  # the rows that could not be flushed: the same fault
+            write_error = True
+            failure = failure or f"cannot write the run directory {out}: {exc.strerror or exc}"
     bar.update(step, engine.kinetic_energy(), force=True)
     done = step - start
     invocations.append({"first_step": int(start), "last_step": int(step), "start": how})
