@@ -21,7 +21,11 @@ def _positive_option(name: str, value: int | None) -> None:
 
 
 def _check_threads(threads: int | None) -> None:
+    from bagnold.scene.model import MAX_THREADS
+
     _positive_option("--threads", threads)
+    if threads is not None and threads > MAX_THREADS:
+        raise SceneError(f"--threads {threads}: must be in [1, {MAX_THREADS}]")
     cores = os.cpu_count() or 1
     if threads is not None and threads > cores:
         print(f"bagnold: warning: --threads {threads} is above the {cores} cores of this "
@@ -88,6 +92,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if out is None:
             raise SceneError("bagnold run: --out DIR is required")
         _check_out_dir(out, Path(args.scene), args.overwrite)
+    if args.threads is None:
+        _check_threads(scene.run.threads)  # the scene's own count may be too many too
     from bagnold.adapters import get_adapter
 
     adapter = get_adapter(args.engine or "reference")
@@ -228,6 +234,11 @@ def main(argv: list[str] | None = None) -> int:
     except RuntimeError as exc:  # blow-ups and engine failures carry their diagnostic
         print(f"bagnold: run failed: {exc}", file=sys.stderr)
         return 3
+    except MemoryError:
+        print("bagnold: error: out of memory: the scene or analysis needs more memory than "
+              "this machine has (check the box size, particle counts and bin width)",
+              file=sys.stderr)
+        return 2
     except OSError as exc:  # a path that is a directory, unreadable, a full disk
         where = f" ({exc.filename})" if exc.filename else ""
         print(f"bagnold: error: {exc.strerror or exc}{where}", file=sys.stderr)

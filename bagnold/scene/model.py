@@ -26,6 +26,10 @@ INERTIAS = ("sphere", "disk")
 # The old rule, kept as the name of velocity Verlet's undamped bound (stability.MARGIN):
 # at least this many steps per undamped contact time.
 MIN_STEPS_PER_CONTACT = 10
+# Integer keys the engine stores as C int (2^31 - 1), and the most threads a scene may ask
+# for (more than any one node has cores; OpenMP would try to start them all).
+INT32_MAX = 2**31 - 1
+MAX_THREADS = 4096
 
 
 class SceneError(ValueError):
@@ -352,10 +356,12 @@ class Scene:
             value = getattr(run, key)
             if value is not None and value < 1:
                 _fail(f"[run] {key}", value, "must be >= 1")
-        if run.threads < 1:
-            _fail("[run] threads", run.threads, "must be >= 1")
-        if run.sort_every < 0:
-            _fail("[run] sort_every", run.sort_every, "must be >= 0 (0: never re-sort)")
+        if not 1 <= run.threads <= MAX_THREADS:
+            _fail("[run] threads", run.threads,
+                  f"must be in [1, {MAX_THREADS}] (OpenMP would start every one of them)")
+        if not 0 <= run.sort_every <= INT32_MAX:
+            _fail("[run] sort_every", run.sort_every,
+                  f"must be in [0, {INT32_MAX}] (0: never re-sort)")
 
         scene = cls(
             name=name, dimension=dimension, seed=seed, box=Box(lx, ly),
@@ -365,7 +371,30 @@ class Scene:
         )
         scene._check_time_step()
         scene._check_box()
+        scene._check_particle_count()
         return scene
+
+    def _check_particle_count(self) -> None:
+        """The engine indexes particles with 32-bit integers (its neighbour list): refuse a
+        scene whose bottom and fill would hold more, before generating them."""
+        b = self.bottom
+        if b.kind == "regular-array":
+            if b.spacing is not None and b.spacing < 0.5 * b.diameter:
+                _fail("[bottom] spacing", b.spacing,
+                      f"must be >= diameter/2 = {0.5 * b.diameter:g}: closer, each disk's "
+                      "centre lies inside its neighbours and the row is a flat wall")
+            bottom = self.box.lx / (b.spacing or b.diameter)
+        elif b.kind == "rough-rcp":  # a packing at 0.62 over the slab and 2 d of margin
+            volume = self.box.lx * self.box.ly * (b.thickness + 2.0 * b.diameter)
+            bottom = 0.62 * volume / (math.pi * b.diameter**3 / 6.0)
+        else:
+            bottom = 0.0
+        total = bottom + self.fill.count + len(self.particles)
+        if total > INT32_MAX:
+            key, value = (("[fill] count", self.fill.count) if self.fill.count > bottom
+                          else ("[box] lx", self.box.lx))
+            _fail(key, value, f"the scene would hold {total:.3g} particles; the engine "
+                  f"indexes at most {INT32_MAX} (2^31 - 1)")
 
     def _check_time_step(self) -> None:
         self.check_time_step(self._smallest_mobile_diameter())

@@ -322,3 +322,19 @@ def test_full_disk_leaves_failure_json_and_no_tmp_file(tmp_path: Path, scene: Pa
     failure = json.loads((tmp_path / "run" / "failure.json").read_text())
     assert "cannot write" in failure["message"]
     assert not list((tmp_path / "run").rglob("*.tmp*"))
+
+
+# ---- found by the fuzzer and its edge cases (tests/reference_engine/test_fuzz_inputs.py) ----
+@pytest.mark.parametrize(("edit", "fragments"), [
+    (("steps = 400", "steps = 400\nthreads = 1000000"), ("[run] threads", "[1, 4096]")),
+    (("steps = 400", "steps = 400\nsort_every = 1000000000000000"), ("[run] sort_every",)),
+    (("lx = 12.0", "lx = 1e12"), ("[box] lx", "2^31 - 1")),
+    (('diameter = 2.0', 'diameter = 2.0\nspacing = 1e-6'), ("[bottom] spacing", "diameter/2")),
+])
+def test_values_that_crashed_the_engine_or_memory(tmp_path: Path, edit: tuple[str, str],
+                                                  fragments: tuple[str, ...],
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text(SCENE.replace(*edit))
+    code, err = run_cli("run", str(path), "--out", str(tmp_path / "o"), capsys=capsys)
+    assert_refused(code, err, *fragments)
