@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from bagnold.scene import contact_physics
 
 # Impact speed (units of sqrt(g d)) at which a speed-dependent contact time is quoted for the
-# time-step check; the paper's chute flows have relative speeds well below it.
+# contact time; the paper's chute flows have relative speeds well below it.
 REFERENCE_IMPACT_SPEED = contact_physics.HERTZ_REFERENCE_SPEED
 
 
@@ -80,7 +80,8 @@ class ForceLaw:
     ``(kn, tau_n, m_eff, impact_speed, d_eff, clamp_attractive) -> HeadOnCollision``; without
     it :meth:`collision` integrates the ODE (:func:`contact_physics.integrate_head_on_collision`).
     ``time_scale(kn, tau_n, m_eff, impact_speed, d_eff)`` is the collision's duration scale (the
-    ODE's horizon, and at :data:`REFERENCE_IMPACT_SPEED` the time-step check's contact time).
+    ODE's horizon, and at :data:`REFERENCE_IMPACT_SPEED` :meth:`contact_time`; the time-step
+    check uses :attr:`normal_force` itself, :mod:`bagnold.scene.stability`).
     """
 
     name: str
