@@ -28,8 +28,8 @@ from dataclasses import dataclass
 
 from bagnold.scene import contact_physics
 
-# Impact speed (units of sqrt(g d)) at which a speed-dependent contact time is quoted for the
-# contact time; the paper's chute flows have relative speeds well below it.
+# Impact speed (units of sqrt(g d)) at which a speed-dependent contact time is quoted
+# (ForceLaw.contact_time); the paper's chute flows have relative speeds well below it.
 REFERENCE_IMPACT_SPEED = contact_physics.HERTZ_REFERENCE_SPEED
 
 
