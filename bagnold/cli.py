@@ -113,8 +113,15 @@ def _recorded_engine(run_dir: Path) -> str:
     try:
         return str(read_summary(run_dir)["engine"])
     except FileNotFoundError:
+        # Killed before its first summary: only the reference engine checkpoints meanwhile.
+        from bagnold.reference_engine.engine import CHECKPOINT, ENGINE_NAME
+
+        if (run_dir / CHECKPOINT).exists():
+            return ENGINE_NAME
         raise FileNotFoundError(f"cannot resume: {run_dir / 'summary.json'} does not "
                                 "exist") from None
+    except KeyError:
+        raise ValueError(f"cannot resume: {run_dir / 'summary.json'} names no engine") from None
 
 
 def _cmd_analyze(args: argparse.Namespace) -> int:

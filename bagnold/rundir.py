@@ -177,13 +177,33 @@ def read_snapshots(run_dir: Path, first_step: int = 0) -> list[Snapshot]:
     return [s for s in snaps if s.step >= first_step]
 
 
+def _replace_atomically(path: Path, write: Any) -> None:
+    """``write(tmp)`` then rename onto ``path``: a crash or a full disk leaves the old file (or
+    none), never half of the new one, and no temporary file."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        write(tmp)
+        tmp.replace(path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
 def write_summary(run_dir: Path, summary: dict[str, Any]) -> None:
-    path = Path(run_dir) / "summary.json"
-    path.write_text(json.dumps(summary, indent=2, sort_keys=True, default=_json_default) + "\n")
+    text = json.dumps(summary, indent=2, sort_keys=True, default=_json_default) + "\n"
+    _replace_atomically(Path(run_dir) / "summary.json", lambda tmp: tmp.write_text(text))
 
 
 def read_summary(run_dir: Path) -> dict[str, Any]:
-    return json.loads((Path(run_dir) / "summary.json").read_text())
+    """``summary.json``; FileNotFoundError when absent, ValueError naming it when damaged."""
+    path = Path(run_dir) / "summary.json"
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"summary {path} is not valid JSON (truncated?): {exc}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"summary {path} is not a JSON object")
+    return data
 
 
 def _json_default(value: Any) -> Any:
@@ -209,14 +229,16 @@ def write_final_state(run_dir: Path, snapshot: Snapshot) -> None:
             snapshot.fixed[order].astype(np.int64),
         ]
     )
-    path = Path(run_dir) / "final_state.csv"
-    with path.open("w", newline="") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(FINAL_STATE_COLUMNS)
-        for row in table:
-            writer.writerow(
-                [int(row[0])] + [repr(float(v)) for v in row[1:11]] + [int(row[11])]
-            )
+    def write(tmp: Path) -> None:
+        with tmp.open("w", newline="") as handle:
+            writer = csv.writer(handle)
+            writer.writerow(FINAL_STATE_COLUMNS)
+            for row in table:
+                writer.writerow(
+                    [int(row[0])] + [repr(float(v)) for v in row[1:11]] + [int(row[11])]
+                )
+
+    _replace_atomically(Path(run_dir) / "final_state.csv", write)
 
 
 class SeriesWriter:

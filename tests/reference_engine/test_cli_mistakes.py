@@ -338,3 +338,25 @@ def test_values_that_crashed_the_engine_or_memory(tmp_path: Path, edit: tuple[st
     path.write_text(SCENE.replace(*edit))
     code, err = run_cli("run", str(path), "--out", str(tmp_path / "o"), capsys=capsys)
     assert_refused(code, err, *fragments)
+
+
+def test_kill_9_then_resume_is_bit_identical(tmp_path: Path) -> None:
+    path = tmp_path / "long.toml"
+    path.write_text(SCENE.replace("steps = 400\nsample_every = 200",
+                                  "steps = 60000\nsample_every = 20000\ncheckpoint_every = 500"))
+    whole = subprocess_cli("run", str(path), "--out", "whole", "--quiet", cwd=tmp_path)
+    assert whole.wait(timeout=300) == 0, whole.communicate()[1]
+    killed = subprocess_cli("run", str(path), "--out", "killed", "--quiet", cwd=tmp_path)
+    deadline = time.monotonic() + 120
+    while not (tmp_path / "killed" / "checkpoint.npz").exists():
+        assert time.monotonic() < deadline and killed.poll() is None
+        time.sleep(0.01)
+    killed.send_signal(signal.SIGKILL)  # wherever it is: mid-step, mid-write
+    killed.communicate(timeout=60)
+    resumed = subprocess_cli("run", "--resume", "killed", "--quiet", cwd=tmp_path)
+    _, err = resumed.communicate(timeout=300)
+    assert resumed.returncode == 0, err
+    for name in ("final_state.csv", "series.csv"):
+        assert (tmp_path / "killed" / name).read_text() == (tmp_path / "whole" / name).read_text()
+    summary = json.loads((tmp_path / "killed" / "summary.json").read_text())
+    assert summary["invocations"][-1]["start"] == "checkpoint"
