@@ -353,9 +353,12 @@ def check_no_overlaps(state: ParticleState, scene: Scene) -> None:
         return
     lx, ly = scene.box.lx, scene.box.ly
     pos = state.positions.copy()
+    # mod of a tiny negative number rounds to L itself: wrap that to 0 (as the engine does)
     pos[:, 0] = np.mod(pos[:, 0], lx)
+    pos[pos[:, 0] >= lx, 0] = 0.0
     if scene.dimension == 3:
         pos[:, 1] = np.mod(pos[:, 1], ly)
+        pos[pos[:, 1] >= ly, 1] = 0.0
         zspan = np.ptp(pos[:, 2]) + 4.0 * state.diameters.max()
         box = np.array([lx, ly, zspan * 2 + 1.0])
     else:

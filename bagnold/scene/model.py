@@ -29,6 +29,8 @@ MIN_STEPS_PER_CONTACT = 10
 # Integer keys the engine stores as C int (2^31 - 1), and the most threads a scene may ask
 # for (more than any one node has cores; OpenMP would try to start them all).
 INT32_MAX = 2**31 - 1
+# Heights beyond 2^50 d: a double resolves only 1/4 d there (the engine's escape bound too).
+MAX_HEIGHT = float(2**50)
 MAX_THREADS = 4096
 
 
@@ -314,6 +316,15 @@ class Scene:
         if fill.packing_fraction is not None and not 0 < fill.packing_fraction <= limit:
             _fail("[fill] packing_fraction", fill.packing_fraction,
                   f"must be in (0, {limit}] for a random fill in {dimension}D")
+        if fill.count and fill.packing_fraction is not None:
+            unit = (math.pi / 6 * fill.diameter**3 if dimension == 3
+                    else math.pi / 4 * fill.diameter**2)
+            area = lx * (ly if dimension == 3 else 1.0)
+            height = fill.count * unit / (fill.packing_fraction * area)
+            if not height <= MAX_HEIGHT:
+                _fail("[fill] packing_fraction", fill.packing_fraction,
+                      f"the loose fill would be {height:.3g} d tall; beyond {MAX_HEIGHT:.3g} d "
+                      "(2^50) a double no longer resolves a contact")
 
         init_t = _table(data, "init")
         _check_unknown(init_t, "init", {"state_file"})
@@ -402,7 +413,12 @@ class Scene:
     def check_time_step(self, d_min: float, where: str = "") -> None:
         """Refuse ``[run] dt`` above the bound of :mod:`bagnold.scene.stability` for mobile
         particles of diameter ``d_min`` (``where``: what they came from, e.g. a state file)."""
-        bound = self.time_step_bound(d_min)
+        try:
+            bound = self.time_step_bound(d_min)
+        except (ZeroDivisionError, OverflowError) as exc:  # d^3 under- or overflows
+            _fail("[run] dt", self.run.dt, f"no time step can be derived for mobile particles "
+                  f"of diameter {d_min:g} (their mass or stiffness is out of floating-point "
+                  f"range: {exc}); use reduced units, d of order 1")
         if self.run.dt > bound.dt_max and not self.run.allow_large_dt:
             source = f" for the particles of {where}" if where else ""
             _fail("[run] dt", self.run.dt,

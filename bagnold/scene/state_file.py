@@ -20,6 +20,8 @@ import numpy as np
 
 FINAL_STATE_COLUMNS = ("id", "x", "y", "z", "vx", "vy", "vz", "wx", "wy", "wz", "diameter", "fixed")
 REQUIRED_COLUMNS = ("x", "y", "z", "diameter")
+# |x|, |y|, |z| beyond 2^50 d: a double resolves only 1/4 d there.
+MAX_COORDINATE = float(2**50)
 
 
 def read_state_csv(path: Path) -> dict[str, np.ndarray]:
@@ -67,9 +69,12 @@ def read_state_csv(path: Path) -> dict[str, np.ndarray]:
             if not math.isfinite(number):
                 raise ValueError(f"state file {path}, row {line}, column {name}: {cell!r} is "
                                  "not a finite number")
-            if name == "id" and number != int(number):
+            if name == "id" and (number != int(number) or abs(number) > 2**53):
                 raise ValueError(f"state file {path}, row {line}, column id: {cell!r} is not "
-                                 "an integer")
+                                 "an integer in [-2^53, 2^53] (exact as read)")
+            if name in ("x", "y", "z") and abs(number) > MAX_COORDINATE:
+                raise ValueError(f"state file {path}, row {line}, column {name}: {cell!r} is "
+                                 f"beyond +-2^50 d, where a double no longer resolves a contact")
             if name == "fixed" and number not in (0.0, 1.0):
                 raise ValueError(f"state file {path}, row {line}, column fixed: {cell!r} must "
                                  "be 0 (mobile) or 1 (fixed)")

@@ -245,6 +245,9 @@ GOOD_ROW = "0,2.0,0.0,3.0,0,0,0,0,0,0,1.0,0"
     (f"{HEADER}\n", ("no particles",)),
     ("", ("empty file",)),
     ("x,y,z,diam\n1,0,1,1\n", ("unknown column 'diam'",)),
+    # found by the fuzzer: an id beyond int64, a height whose square overflows
+    (f"{HEADER}\n9.223372036854776e+18,2.0,0.0,3.0,0,0,0,0,0,0,1.0,0\n", ("row 2", "column id")),
+    (f"{HEADER}\n0,0.0,0.0,1.3e154,0,0,0,0,0,0,1.0,0\n", ("row 2", "column z", "2^50")),
 ])
 def test_bad_state_file(tmp_path: Path, body: str, fragments: tuple[str, ...],
                         capsys: pytest.CaptureFixture[str]) -> None:
@@ -330,6 +333,10 @@ def test_full_disk_leaves_failure_json_and_no_tmp_file(tmp_path: Path, scene: Pa
     (("steps = 400", "steps = 400\nsort_every = 1000000000000000"), ("[run] sort_every",)),
     (("lx = 12.0", "lx = 1e12"), ("[box] lx", "2^31 - 1")),
     (('diameter = 2.0', 'diameter = 2.0\nspacing = 1e-6'), ("[bottom] spacing", "diameter/2")),
+    (("count = 30", "count = 30\ndiameter = 1e-300"), ("[run] dt", "floating-point range")),
+    (("count = 30", "count = 30\ndiameter = 1e300"), ("[run] dt", "floating-point range")),
+    (("count = 30", "count = 30\npacking_fraction = 1e-300"), ("[fill] packing_fraction",
+                                                              "2^50")),
 ])
 def test_values_that_crashed_the_engine_or_memory(tmp_path: Path, edit: tuple[str, str],
                                                   fragments: tuple[str, ...],
@@ -360,3 +367,18 @@ def test_kill_9_then_resume_is_bit_identical(tmp_path: Path) -> None:
         assert (tmp_path / "killed" / name).read_text() == (tmp_path / "whole" / name).read_text()
     summary = json.loads((tmp_path / "killed" / "summary.json").read_text())
     assert summary["invocations"][-1]["start"] == "checkpoint"
+
+
+def test_tiny_negative_coordinate_wraps_into_the_box(tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    # Found by the fuzzer: y = -1e-161 wraps to ly itself in floating point (mod rounds),
+    # which the overlap check's tree refused with a scipy error. It is position 0.
+    state = tmp_path / "state.csv"
+    state.write_text(f"{HEADER}\n0,1.0,-1.1e-161,3.0,0,0,0,0,0,0,1.0,0\n"
+                     "1,4.0,0.0,3.0,0,0,0,0,0,0,1.0,0\n")
+    path = tmp_path / "tiny.toml"
+    path.write_text('dimension = 3\n[box]\nlx = 12.0\nly = 12.0\n[init]\n'
+                    'state_file = "state.csv"\n[run]\nsteps = 10\n')
+    code, err = run_cli("run", str(path), "--out", str(tmp_path / "o"), "--quiet",
+                        capsys=capsys)
+    assert code == 0, err

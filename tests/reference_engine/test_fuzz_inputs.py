@@ -193,7 +193,7 @@ def test_state_file_reader_reads_or_names_file_row_and_column(tmp_path_factory: 
     except ValueError as exc:
         message = str(exc)
         assert FILE_FAULT.match(message) and str(path) in message, message
-        if "not a finite number" in message or "must be 0" in message:
+        if any(m in message for m in ("not a finite number", "must be 0", "beyond +-2^50")):
             assert re.search(r"row \d+, column \w+", message), message
         OUTCOMES["state_file"]["refused naming the file"] += 1
         return
@@ -201,6 +201,17 @@ def test_state_file_reader_reads_or_names_file_row_and_column(tmp_path_factory: 
     assert all(math.isfinite(v) for v in state.positions.ravel())
     assert (state.diameters > 0).all()
     OUTCOMES["state_file"]["read"] += 1
+    # The same file as a scene's [init] state_file: built, or refused naming the key.
+    dimension = 3 if state.positions[:, 1].any() else 2
+    try:
+        scene = Scene.from_dict({"dimension": dimension, "box": {"lx": 25.0, "ly": 25.0},
+                                 "init": {"state_file": str(path)}, "run": {"dt": 1e-5}})
+        build_initial_state(scene)
+    except SceneError as exc:
+        assert KEY_NAMED.search(str(exc)), str(exc)
+        OUTCOMES["state_file"]["read, scene refused (key named)"] += 1
+        return
+    OUTCOMES["state_file"]["read, scene built"] += 1
 
 
 @FUZZ
