@@ -12,7 +12,8 @@ from pathlib import Path
 from bagnold.scene import SceneError, load_scene
 
 # Files whose presence makes a directory a run directory (bagnold.rundir).
-RUN_MARKERS = ("summary.json", "series.csv", "checkpoint.npz", "final_state.csv", "snapshots")
+RUN_MARKERS = ("summary.json", "series.csv", "checkpoint.npz", "final_state.csv", "snapshots",
+               "manifest.json")
 
 
 def _positive_option(name: str, value: int | None) -> None:
