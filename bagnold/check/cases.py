@@ -491,9 +491,12 @@ def balance_cases(snapshots: list[Any]) -> list[CaseResult]:
 
 def pile_cases(engine: Any, workdir: Path, law: str = laws.HERTZ.name) -> list[CaseResult]:
     state = settled_pile(workdir, law)
-    # sampled every 37 steps: not commensurate with the contact vibrations, whose
-    # instantaneous force imbalance would otherwise alias into the time average
-    static = pile_scene("check-pile-static", law, state, STATIC_TILT, 6000, 37)
+    # The state file carries no tangential history (no engine can be handed one), so the
+    # restarted pile first re-loads its friction springs and creeps: the first 12000 steps are
+    # rest, only what follows is averaged. Sampled every 137 steps: not commensurate with
+    # the contact vibrations (period ~100 steps), whose instantaneous force imbalance would
+    # otherwise alias into the time average.
+    static = pile_scene("check-pile-static", law, state, STATIC_TILT, 30000, 137)
     flowing = pile_scene("check-pile-flowing", law, state, FLOWING_TILT, 6000, 200)
     s = run(engine, static, workdir / f"pile-static-{law}")
     f = run(engine, flowing, workdir / f"pile-flowing-{law}")
@@ -503,5 +506,5 @@ def pile_cases(engine: Any, workdir: Path, law: str = laws.HERTZ.name) -> list[C
                      "history-incremental-rotation" in deviation_ids(engine, flowing)),
         missed_contact_case("no missed contacts (dense flowing pile)", flow_snaps,
                             flowing.box.lx, flowing.box.ly),
-        *balance_cases(read_snapshots(s, first_step=1000)),
+        *balance_cases(read_snapshots(s, first_step=12000)),
     ]
