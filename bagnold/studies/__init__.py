@@ -16,7 +16,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 from bagnold.studies.chute import PRESETS, chute_scenes
 from bagnold.studies.chute import run_study as run_chute_study
@@ -32,7 +31,7 @@ STUDIES: dict[str, Callable[..., Path]] = {
 
 def run_study(name: str = "chute", preset: str = "smoke", out_dir: str | Path = "out",
               engines: list[str] | None = None, workers: int | None = None,
-              dask_address: str | None = None, **_: Any) -> Path:
+              dask_address: str | None = None) -> Path:
     """Run (or resume) study ``name``; returns its directory."""
     if name not in STUDIES:
         raise ValueError(f"study {name!r} is not one of {sorted(STUDIES)}")
