@@ -20,16 +20,13 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-import pytest
+from hypothesis import HealthCheck, given, settings  # in the test extra: missing is a failure
+from hypothesis import strategies as st
 
-hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import HealthCheck, given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
-
-from bagnold.reference_engine import BlowUpError, ReferenceEngine  # noqa: E402
-from bagnold.rundir import FINAL_STATE_COLUMNS  # noqa: E402
-from bagnold.scene import Scene, SceneError, build_initial_state, load_scene  # noqa: E402
-from bagnold.scene.generate import read_state_file  # noqa: E402
+from bagnold.reference_engine import BlowUpError, ReferenceEngine
+from bagnold.rundir import FINAL_STATE_COLUMNS
+from bagnold.scene import Scene, SceneError, build_initial_state, load_scene
+from bagnold.scene.generate import read_state_file
 
 EXAMPLES = int(os.environ.get("BAGNOLD_FUZZ_EXAMPLES", "60"))
 FUZZ = settings(max_examples=EXAMPLES, deadline=None, derandomize="BAGNOLD_FUZZ_EXAMPLES"
