@@ -13,6 +13,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -53,11 +54,16 @@ def _default_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-def subprocess_cli(*args: str, cwd: Path, **kwargs: object) -> subprocess.Popen[str]:
+def subprocess_cli(*args: str, cwd: Path, preexec_fn: Any = None,
+                   **kwargs: object) -> subprocess.Popen[str]:
+    def prepare() -> None:
+        _default_sigint()
+        if preexec_fn is not None:
+            preexec_fn()
+
     return subprocess.Popen([sys.executable, "-m", "bagnold.cli", *args], cwd=cwd,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=_default_sigint,
-                            **kwargs)  # type: ignore[call-overload]
+                            preexec_fn=prepare, **kwargs)  # type: ignore[call-overload]
 
 
 @pytest.fixture
