@@ -113,8 +113,8 @@ def _contact(law: str, dimension: int) -> dict[str, Any]:
     return {"law": laws.get(law).name, **row.as_dict()}
 
 
-def _scene(system: str, p: SystemPreset, tilt: float, law: str, name: str,
-           state_file: Path | None) -> Scene:
+def _scene(p: SystemPreset, tilt: float, law: str, name: str, state_file: Path | None
+           ) -> Scene:
     box: dict[str, float] = {"lx": p.lx}
     if p.dimension == 3:
         box["ly"] = p.ly
@@ -155,7 +155,7 @@ def tilt_jobs(preset: str, study_dir: Path, engines: Sequence[str] | None = None
                                                                f"-{law}")
                 run_dir = root / f"{kind}-{tilt:g}{'' if law == p.law else '-' + law}"
                 state = None if depends is None else Path(depends.run_dir) / "final_state.csv"
-                scene = _scene(system, p, tilt, law, name.replace("/", "_"), state)
+                scene = _scene(p, tilt, law, name.replace("/", "_"), state)
                 labels = {"system": system, "dimension": p.dimension, "law": law,
                           "tilt_deg": tilt, "sweep": kind, "engine": engine}
                 return Job(name, engine, scene, run_dir, policy,

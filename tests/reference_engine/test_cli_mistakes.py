@@ -179,18 +179,6 @@ def test_steps_below_the_checkpoint_on_resume(finished: Path,
     assert_refused(code, err, "--steps 100", "step 400")
 
 
-@pytest.mark.parametrize(("edit", "fragments"), [
-    (("[box]\nlx = 12.0", "[box]\nlx = 12.0\nly = -3.0"), ("[box] ly", "-3.0", ">= 0")),
-])
-def test_scene_values_silently_accepted_before(tmp_path: Path, edit: tuple[str, str],
-                                               fragments: tuple[str, ...],
-                                               capsys: pytest.CaptureFixture[str]) -> None:
-    path = tmp_path / "bad.toml"
-    path.write_text(SCENE.replace(*edit))
-    code, err = run_cli("run", str(path), "--out", str(tmp_path / "o"), capsys=capsys)
-    assert_refused(code, err, *fragments)
-
-
 def test_rough_bottom_too_thin_to_hold_a_pile(tmp_path: Path,
                                               capsys: pytest.CaptureFixture[str]) -> None:
     path = tmp_path / "thin.toml"
@@ -343,6 +331,8 @@ def test_full_disk_leaves_failure_json_and_no_tmp_file(tmp_path: Path, scene: Pa
 
 # ---- found by the fuzzer and its edge cases (tests/reference_engine/test_fuzz_inputs.py) ----
 @pytest.mark.parametrize(("edit", "fragments"), [
+    # silently accepted before
+    (("[box]\nlx = 12.0", "[box]\nlx = 12.0\nly = -3.0"), ("[box] ly", "-3.0", ">= 0")),
     (("steps = 400", "steps = 400\nthreads = 1000000"), ("[run] threads", "[1, 4096]")),
     (("steps = 400", "steps = 400\nsort_every = 1000000000000000"), ("[run] sort_every",)),
     (("lx = 12.0", "lx = 1e12"), ("[box] lx", "2^31 - 1")),
@@ -352,9 +342,9 @@ def test_full_disk_leaves_failure_json_and_no_tmp_file(tmp_path: Path, scene: Pa
     (("count = 30", "count = 30\npacking_fraction = 1e-300"), ("[fill] packing_fraction",
                                                               "2^50")),
 ])
-def test_values_that_crashed_the_engine_or_memory(tmp_path: Path, edit: tuple[str, str],
-                                                  fragments: tuple[str, ...],
-                                                  capsys: pytest.CaptureFixture[str]) -> None:
+def test_scene_values_once_accepted_or_crashing_are_refused(
+        tmp_path: Path, edit: tuple[str, str], fragments: tuple[str, ...],
+        capsys: pytest.CaptureFixture[str]) -> None:
     path = tmp_path / "bad.toml"
     path.write_text(SCENE.replace(*edit))
     code, err = run_cli("run", str(path), "--out", str(tmp_path / "o"), capsys=capsys)
