@@ -175,6 +175,8 @@ def _cmd_study(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from bagnold.studies import STUDIES  # the registry: a new study is one module
+
     parser = argparse.ArgumentParser(prog="bagnold", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -202,7 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
     engines.set_defaults(func=_cmd_engines)
 
     study = sub.add_parser("study", help="run a study and write its report")
-    study.add_argument("name", nargs="?", default="chute", choices=["chute", "tilt"])
+    study.add_argument("name", nargs="?", default="chute", choices=sorted(STUDIES))
     study.add_argument("--preset", default="smoke", choices=["smoke", "quick", "paper"])
     study.add_argument("--out", default="out")
     study.add_argument("--engines", nargs="*", default=None,

@@ -35,6 +35,7 @@ import csv
 import hashlib
 import json
 import math
+import re
 import zipfile
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -167,8 +168,24 @@ def write_snapshot(run_dir: Path, snapshot: Snapshot) -> Path:
     return path
 
 
+_SNAPSHOT_NAME = re.compile(r"snapshot_(\d+)\.npz")
+
+
 def list_snapshots(run_dir: Path) -> list[Path]:
-    return sorted((Path(run_dir) / SNAPSHOT_DIR).glob("snapshot_*.npz"))
+    """The run's snapshot files in step order; a temporary file that a killed writer left
+    (``snapshot_N.tmp.npz``) is not a snapshot."""
+    return sorted(p for p in (Path(run_dir) / SNAPSHOT_DIR).glob("snapshot_*.npz")
+                  if _SNAPSHOT_NAME.fullmatch(p.name))
+
+
+def remove_temporaries(run_dir: Path) -> None:
+    """Delete the temporary files of an atomic write that a ``kill -9`` interrupted (they
+    are never read, but they must not pile up beside the data)."""
+    run_dir = Path(run_dir)
+    for folder in (run_dir, run_dir / SNAPSHOT_DIR):
+        if folder.is_dir():
+            for leftover in list(folder.glob("*.tmp.npz")) + list(folder.glob("*.tmp")):
+                leftover.unlink(missing_ok=True)
 
 
 def read_snapshots(run_dir: Path, first_step: int = 0) -> list[Snapshot]:
@@ -263,6 +280,7 @@ class SeriesWriter:
 def truncate_after(run_dir: Path, step: int) -> None:
     """Drop the snapshots and series rows a run wrote after ``step`` (where it resumes), so
     that an interrupted invocation leaves nothing that the resumed one would write twice."""
+    remove_temporaries(run_dir)
     for snap in list_snapshots(run_dir):
         if int(snap.stem.split("_")[-1]) > step:
             snap.unlink()

@@ -79,6 +79,13 @@ class ReferenceAdapter:
                 "law": c.law, "clamp_attractive": c.clamp_attractive,
                 "derivation": "the paper's constants are used as given (Eqs 1-7)"}
 
+    def resume_point(self, out_dir: str | Path) -> int | None:
+        """The step of the checkpoint in ``out_dir`` that a resume continues from (written
+        every ``checkpoint_every`` steps, so a killed run loses at most that much), or None."""
+        from bagnold.reference_engine import checkpoint_step
+
+        return checkpoint_step(Path(out_dir))
+
     def run_scene(self, scene: Scene, out_dir: str | Path, steps: int | None = None,
                   threads: int | None = None, progress: bool = False,
                   mpi_ranks: int | None = None, timeout: float | None = None, *,

@@ -36,6 +36,7 @@ from bagnold.rundir import (
     Snapshot,
     list_snapshots,
     read_summary,
+    remove_temporaries,
     state_hash,
     truncate_after,
     write_final_state,
@@ -467,6 +468,7 @@ class Adapter(ABC):
             for name in (FAILURE, "profiles.csv", "bulk.json"):
                 (out / name).unlink(missing_ok=True)
         else:
+            remove_temporaries(out)
             for old in list_snapshots(out):
                 old.unlink()
             for name in ("series.csv", "final_state.csv", FAILURE, "summary.json",
@@ -532,6 +534,19 @@ class Adapter(ABC):
         if failure is not None:
             raise EngineRunError(failure)
         return summary
+
+    def resume_point(self, out_dir: str | Path) -> int | None:
+        """The step a ``resume=True`` run in ``out_dir`` would continue from, or None when
+        there is nothing to continue (an adapter resumes from the final state of a completed
+        invocation only; an invocation killed mid-run restarts from the one before)."""
+        out = Path(out_dir)
+        try:
+            previous = read_summary(out)
+        except (FileNotFoundError, ValueError):
+            return None
+        if not previous.get("completed") or not (out / "final_state.csv").exists():
+            return None
+        return int(previous["steps"])
 
     def _resumable(self, out: Path, total: int) -> dict[str, Any]:
         """The summary of the completed run in ``out`` that a resume continues."""

@@ -11,7 +11,9 @@ from bagnold.reference_engine.engine import (
     ReferenceEngine,
     RunInterrupted,
     RunWriteError,
+    checkpoint_step,
     run_scene,
 )
 
-__all__ = ["BlowUpError", "ReferenceEngine", "RunInterrupted", "RunWriteError", "run_scene"]
+__all__ = ["BlowUpError", "ReferenceEngine", "RunInterrupted", "RunWriteError", "checkpoint_step",
+           "run_scene"]

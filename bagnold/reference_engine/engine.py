@@ -22,6 +22,7 @@ from bagnold.rundir import (
     Snapshot,
     list_snapshots,
     read_summary,
+    remove_temporaries,
     series_row,
     state_hash,
     truncate_after,
@@ -351,6 +352,19 @@ class _Progress:
               f"ETA {eta:7.1f} s", file=sys.stderr, flush=True)
 
 
+def checkpoint_step(out_dir: Path) -> int | None:
+    """The step of ``out_dir/checkpoint.npz``, or None when there is none or it is unreadable
+    (a resume would then have nothing to continue from)."""
+    path = Path(out_dir) / CHECKPOINT
+    if not path.exists():
+        return None
+    try:
+        with np.load(path) as npz:
+            return int(npz["step"])
+    except (OSError, EOFError, KeyError, ValueError, zipfile.BadZipFile):
+        return None
+
+
 def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
               threads: int | None = None, resume: bool = False, progress: bool = False,
               state: ParticleState | None = None) -> RunSummary:
@@ -393,6 +407,7 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
                                   state.angular_velocities, state.diameters, state.fixed)
         engine = ReferenceEngine(scene, state=state, threads=threads)
         start = 0
+        remove_temporaries(out)
         for old in list_snapshots(out):
             old.unlink()
         # Nothing of an earlier run in this directory may stay beside the new data.

@@ -206,7 +206,9 @@ def execute_job(job: Job, key: str, dependency: JobResult | None) -> JobResult:
     from bagnold.scene.generate import read_state_file
 
     adapter = get_adapter(job.engine)
-    resume = bool(record and record.get("key") == key and (run_dir / "summary.json").exists())
+    # an interrupted job of the same content continues from whatever its engine can resume
+    resume_step = adapter.resume_point(run_dir) if record and record.get("key") == key else None
+    resume = resume_step is not None
     if record and record.get("key") != key and run_dir.exists():
         print(f"runner: {job.name}: content changed, running again", file=sys.stderr)
     state = None
@@ -217,9 +219,20 @@ def execute_job(job: Job, key: str, dependency: JobResult | None) -> JobResult:
     done_steps = 0
     regime, reason = "transient", "not run yet"
     try:
+        stop = False
         if resume:
-            done_steps = _completed_steps(run_dir)
-        while done_steps < policy.max_steps:
+            done_steps = int(resume_step or 0)
+            at_decision = done_steps >= policy.max_steps or done_steps % policy.chunk_steps == 0
+            if at_decision and done_steps > 0:
+                # killed at a chunk's end before its analysis: finish that invocation (zero
+                # steps) and take the decision the uninterrupted run took there
+                if _summary_steps(run_dir) != done_steps:
+                    adapter.run_scene(job.scene, run_dir, steps=done_steps, state=state,
+                                      resume=True)
+                regime, reason = _regime_of(run_dir)
+                stop = (policy.until_steady and done_steps >= policy.min_steps
+                        and regime in ("steady", "stopped"))
+        while not stop and done_steps < policy.max_steps:
             target = min(policy.max_steps, (done_steps // policy.chunk_steps + 1)
                          * policy.chunk_steps)
             _write_job_file(run_dir, {"key": key, "status": "running", "steps": done_steps,
@@ -260,11 +273,13 @@ def execute_job(job: Job, key: str, dependency: JobResult | None) -> JobResult:
                   state_regime=final_regime)
 
 
-def _completed_steps(run_dir: Path) -> int:
+def _summary_steps(run_dir: Path) -> int | None:
     from bagnold.rundir import read_summary
 
-    summary = read_summary(run_dir)
-    return int(summary.get("steps") or 0)
+    try:
+        return int(read_summary(run_dir)["steps"])
+    except (FileNotFoundError, ValueError, KeyError):
+        return None
 
 
 def _mean_vx(analysis: Any) -> float | None:
