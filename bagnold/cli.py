@@ -165,9 +165,15 @@ def _cmd_study(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise SceneError(f"--out {out}: is a file, not a directory")
-    study_dir = run_study(args.name, preset=args.preset, out_dir=out,
-                          engines=args.engines, workers=args.workers,
-                          dask_address=args.dask)
+    try:
+        study_dir = run_study(args.name, preset=args.preset, out_dir=out,
+                              engines=args.engines, workers=args.workers,
+                              dask_address=args.dask)
+    except KeyboardInterrupt:
+        print(f"bagnold: study {args.name} interrupted; what finished is kept in {out}: run "
+              "the same command again to resume (finished jobs are skipped, interrupted ones "
+              "continue from their last checkpoint)", file=sys.stderr)
+        return 130
     md, page = render_report(study_dir)
     print(md.read_text())
     print(f"report: {page}")

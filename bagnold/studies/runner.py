@@ -45,6 +45,7 @@ JOB_FILE = "job.json"
 NOT_RUN = "not-run"
 FAILED = "failed"
 UNSUPPORTED = "unsupported"
+INTERRUPTED = "interrupted"  # Ctrl-C: resumed by the next run of the study
 
 
 @dataclass(frozen=True)
@@ -203,6 +204,7 @@ def execute_job(job: Job, key: str, dependency: JobResult | None) -> JobResult:
 
     from bagnold.adapters import get_adapter
     from bagnold.analysis import analyze_run_dir
+    from bagnold.reference_engine.engine import RunInterrupted
     from bagnold.scene.generate import read_state_file
 
     adapter = get_adapter(job.engine)
@@ -248,6 +250,10 @@ def execute_job(job: Job, key: str, dependency: JobResult | None) -> JobResult:
         analysis = analyze_run_dir(run_dir)
     except SceneError as exc:
         return finish(UNSUPPORTED, None, done_steps, str(exc))
+    except (KeyboardInterrupt, RunInterrupted) as exc:
+        # Ctrl-C is not a result: the job stays resumable, and the study stops
+        _write_job_file(run_dir, {"key": key, "status": INTERRUPTED, "steps": done_steps})
+        raise KeyboardInterrupt(str(exc)) from None
     except Exception as exc:  # a failing engine is a result of the study, not a crash
         (run_dir / "job_error.txt").parent.mkdir(parents=True, exist_ok=True)
         (run_dir / "job_error.txt").write_text(traceback.format_exc())

@@ -192,3 +192,32 @@ def test_dask_local_cluster_runs_the_smoke_preset_like_the_process_pool(tmp_path
     for column in ("phi", "mean_vx", "stress_ratio", "steps"):
         assert np.array_equal(pool[column].to_numpy(float), dask[column].to_numpy(float),
                               equal_nan=True), column
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_a_study_in_one_line_and_the_same_command_resumes(tmp_path: Path) -> None:
+    command = [sys.executable, "-m", "bagnold.cli", "study", "tilt", "--preset", "smoke",
+               "--out", "out", "--workers", "2", "--engines", "reference"]
+    # a terminal's Ctrl-C: SIGINT to the whole process group, workers included, with the
+    # default disposition (a background test runner may have inherited it ignored)
+    proc = subprocess.Popen(command, cwd=tmp_path, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    study = tmp_path / "out" / "tilt-smoke"
+    deadline = time.time() + 120
+    while not any((f.parent / "checkpoint.npz").exists()
+                  and '"running"' in f.read_text() for f in study.rglob("job.json")):
+        assert time.time() < deadline and proc.poll() is None, "no job was ever in flight"
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    assert "run the same command again to resume" in err.strip().splitlines()[-1]
+    statuses = [json.loads(f.read_text())["status"] for f in study.rglob("job.json")]
+    assert "failed" not in statuses  # an interrupted job is not a result
+
+    again = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr
+    statuses = [json.loads(f.read_text())["status"] for f in study.rglob("job.json")]
+    assert set(statuses) <= {"done", NOT_RUN}, statuses
