@@ -17,6 +17,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+from bagnold.studies.accuracy import run_accuracy_study
 from bagnold.studies.chute import PRESETS, chute_scenes
 from bagnold.studies.chute import run_study as run_chute_study
 from bagnold.studies.tilt import run_tilt_study
@@ -25,6 +26,8 @@ STUDIES: dict[str, Callable[..., Path]] = {
     "chute": lambda preset, out_dir, engines, workers, dask_address: run_chute_study(
         "chute", preset, out_dir, engines, workers, dask_address),
     "tilt": lambda preset, out_dir, engines, workers, dask_address: run_tilt_study(
+        preset, out_dir, engines, workers, dask_address),
+    "accuracy": lambda preset, out_dir, engines, workers, dask_address: run_accuracy_study(
         preset, out_dir, engines, workers, dask_address),
 }
 
@@ -38,5 +41,5 @@ def run_study(name: str = "chute", preset: str = "smoke", out_dir: str | Path = 
     return STUDIES[name](preset, out_dir, engines, workers, dask_address)
 
 
-__all__ = ["PRESETS", "STUDIES", "chute_scenes", "run_chute_study", "run_study",
-           "run_tilt_study"]
+__all__ = ["PRESETS", "STUDIES", "chute_scenes", "run_accuracy_study", "run_chute_study",
+           "run_study", "run_tilt_study"]

@@ -1,0 +1,189 @@
+"""The accuracy study: restitution errors against the closed forms converge at the integrator's
+order, the k_n sweep keeps the paper's restitution, the spread and order helpers can fail,
+the recommendation picks the cheapest setting inside the budget on a synthetic table, and the
+smoke preset runs end to end with its report."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bagnold.adapters import get_adapter
+from bagnold.scene import laws
+from bagnold.studies import accuracy
+from tests.reference_engine.helpers import order_tolerance
+
+REQUIRED_COLUMNS = {"system", "law", "engine", "integrator", "dt", "kn", "quantity", "value",
+                    "reference_value", "error", "wall_seconds", "particle_steps_per_second",
+                    "spread", "within_spread"}
+
+
+def restitution_errors(system: str, integrator: str, dts: list[float], tmp_path: Path,
+                       speed: float = 0.5) -> list[float]:
+    """The study's head-on restitution measurement on the reference engine: the relative error
+    of the phase-mean e against the registry's closed form / ODE oracle, per dt."""
+    p = dataclasses.replace(accuracy.PRESETS["quick"][system], speeds=(speed,), phases=8)
+    base = [s for s in accuracy.settings(p) if s.sweep == "dt"][0]
+    engine = get_adapter("reference")
+    out = []
+    for dt in dts:
+        s = dataclasses.replace(base, dt=dt, integrator=integrator)
+        run_dir = tmp_path / f"{system}-{integrator}-{dt:g}"
+        engine.run_scene(accuracy.restitution_scene(p, s, "t"), run_dir)
+        e = accuracy.measured_restitution(run_dir, p.speeds, p.phases)[speed]
+        truth = laws.get(p.law).collision(s.kn, s.tau_n, 0.5, speed).restitution
+        out.append(float(np.mean(e) - truth) / truth)
+    return out
+
+
+def test_hertz_restitution_converges_at_velocity_verlet_order(tmp_path: Path) -> None:
+    """Halving dt divides the Hertz restitution error by 2^2 (velocity Verlet is second
+    order; the Hertz force and its damping vanish continuously at contact, so no step-level
+    jump adds a lower order). The neglected next term is O(omega dt) = O(pi dt/t_c) relative
+    to the leading one, at the coarser step of each pair: order_tolerance of that."""
+    dts = [4e-4, 2e-4, 1e-4]
+    errors = restitution_errors("3d-hertz", accuracy.VERLET, dts, tmp_path)
+    c = laws.TABLE_I_HERTZ
+    t_c = laws.HERTZ.collision(c.kn, c.tau_n, 0.5, 0.5).contact_time
+    orders = accuracy.observed_orders(dts[::-1], errors[::-1])[1:]
+    for dt_fine, order in zip(dts[::-1][1:], orders):
+        tolerance = order_tolerance(math.pi * dt_fine / t_c)
+        assert abs(order - 2) <= tolerance, (dts, errors, orders, tolerance)
+    assert abs(errors[-1]) < abs(errors[0])
+
+
+def test_linear_restitution_error_within_the_step_bound_and_shrinking(tmp_path: Path) -> None:
+    """The linear law's damping force jumps at contact end, so its error per collision is
+    bounded by one step of that jump, (kn tau_n/m_eff) dt / 2 relative, plus the smooth
+    error (omega dt)^2/4 (tests/validation/test_restitution.py); averaged over onset phases
+    it falls with dt."""
+    dts = [4e-4, 1e-4, 2.5e-5]
+    errors = restitution_errors("2d-linear", accuracy.VERLET, dts, tmp_path)
+    c = laws.TABLE_I_LINEAR
+    exact = laws.LINEAR.collision(c.kn, c.tau_n, 0.5, 1.0)
+    omega = math.sqrt(c.kn / 0.5)
+    for dt, error in zip(dts, errors):
+        bound = c.kn * c.tau_n / 0.5 * dt / 2 / exact.restitution + (omega * dt) ** 2 / 4
+        assert abs(error) <= bound, (dt, error, bound)
+    assert abs(errors[0]) > abs(errors[1]) > abs(errors[2])
+
+
+@pytest.mark.parametrize("law, exponent", [(laws.LINEAR.name, 0.5), (laws.HERTZ.name, 0.4)])
+def test_tau_n_at_fixed_restitution_follows_the_laws_scaling(law: str, exponent: float) -> None:
+    """At fixed e the linear law's e depends on tau_n sqrt(kn/m) only, the Hertz law's (at a
+    fixed impact speed) on tau_n/T with T ~ (m/(kn v^1/2))^(2/5): so tau_n ~ kn^-1/2 and
+    kn^-2/5. The solver knows neither scaling."""
+    entry = laws.get(law)
+    kn0, tau0 = entry.defaults.kn, entry.defaults.tau_n
+    e0 = entry.restitution(kn0, tau0, 0.5, accuracy.restitution_speed(law))
+    for kn in (2e4, 2e6):
+        tau = accuracy.tau_n_for_restitution(law, kn, e0)
+        assert tau == pytest.approx(tau0 * (kn0 / kn) ** exponent, rel=1e-6)
+
+
+def test_tau_n_solver_refuses_an_impossible_restitution() -> None:
+    with pytest.raises(ValueError, match="restitution = 1.2"):
+        accuracy.tau_n_for_restitution(laws.LINEAR.name, 2e5, 1.2)
+
+
+def test_observed_order_and_spread_helpers_can_fail() -> None:
+    dts = [4e-4, 2e-4, 1e-4]
+    assert accuracy.observed_orders(dts, [3.0 * dt**2 for dt in dts])[1:] == pytest.approx(
+        [2.0, 2.0])
+    assert accuracy.observed_orders(dts, [3.0 * dt for dt in dts])[1:] == pytest.approx(
+        [1.0, 1.0])
+    assert math.isnan(accuracy.observed_orders(dts, [1.0, 0.0, 1.0])[1])
+    assert accuracy.chaotic_spread([0.5, 0.5, 0.5]) == 0.0
+    assert math.isnan(accuracy.chaotic_spread([0.5]))
+    # two realisations 0.1 apart: s = 0.1/sqrt(2), t(0.995, 1 dof) = 63.66
+    assert accuracy.chaotic_spread([0.0, 0.1]) == pytest.approx(63.657 * 0.1, rel=1e-4)
+
+
+def synthetic_table(rows: list[tuple[str, float, float, float, float]]) -> pd.DataFrame:
+    """(integrator, dt, restitution relative error, phi error, chute wall seconds) per
+    setting, the Table I k_n, as results_table writes them."""
+    out = []
+    for integrator, dt, rest, phi, wall in rows:
+        base = {"system": "3d-hertz", "engine": "reference", "integrator": integrator,
+                "dt": dt, "kn": 2e5, "sweep": "dt", "status": "done", "chute_wall_seconds": wall,
+                "steps": 10.0 / dt}
+        out.append({**base, "quantity": "restitution_v0.5", "relative_error": rest,
+                    "error": rest * 0.9, "reference_value": 0.9, "spread": 0.0})
+        out.append({**base, "quantity": "phi", "error": phi, "relative_error": phi / 0.6,
+                    "reference_value": 0.6, "spread": 0.001})
+    return pd.DataFrame(out)
+
+
+def test_recommendation_picks_the_cheapest_setting_inside_the_budget() -> None:
+    table = synthetic_table([
+        ("velocity-verlet", 2.5e-5, 1e-6, 0.0, 40.0),
+        ("velocity-verlet", 1e-4, 1e-4, 0.0005, 10.0),     # the paper's setting
+        ("velocity-verlet", 4e-4, 0.004, 0.0015, 2.5),     # inside: the answer
+        ("gear3", 4e-4, 0.0001, 0.0030, 2.0),              # cheaper, but phi outside
+        ("velocity-verlet", 1.6e-3, 0.02, 0.0001, 0.7),    # cheapest, restitution outside
+    ])
+    (entry,) = accuracy.recommend(table)
+    best = entry["recommended"]
+    assert (best["integrator"], best["dt"]) == ("velocity-verlet", 4e-4)
+    assert entry["cheaper_than_paper_wall"] == pytest.approx(10.0 / 2.5)
+    assert entry["cheaper_than_paper_steps"] == pytest.approx(4.0)
+    assert best["checks"]["phi"]["below_spread"] is False  # 0.0015 > spread 0.001
+    assert "unresolved" not in entry
+
+
+def test_recommendation_says_when_nothing_is_inside_the_budget_or_chaos_hides_it() -> None:
+    table = synthetic_table([("velocity-verlet", 1e-4, 0.05, 0.01, 10.0)])
+    table.loc[table["quantity"] == "phi", "spread"] = 0.005  # wider than the 0.002 budget
+    (entry,) = accuracy.recommend(table)
+    assert entry["recommended"] is None and "no measured setting" in entry["reason"]
+    assert "phi" in entry["unresolved"]
+
+
+def test_smoke_preset_end_to_end(tmp_path: Path) -> None:
+    from bagnold.report import render_report
+    from bagnold.studies import run_study
+
+    study = run_study("accuracy", preset="smoke", out_dir=tmp_path, engines=[], workers=2)
+    table = pd.read_csv(study / "results.csv")
+    assert REQUIRED_COLUMNS <= set(table.columns)
+    meta = json.loads((study / "study.json").read_text())
+    assert meta["study"] == "accuracy" and meta["engines"] == ["reference"]
+    for system, p in accuracy.PRESETS["smoke"].items():
+        rows = table[table["system"] == system]
+        labelled = {(r.integrator, round(r.dt, 12), r.kn) for r in rows.itertuples()
+                    if r.sweep != "replica"}
+        wanted = {(s.integrator, round(s.dt, 12), s.kn) for s in accuracy.settings(p)}
+        assert labelled == wanted
+        assert (rows["status"] == "done").all(), rows[rows["status"] != "done"]
+        rest = rows[rows["quantity"].str.startswith("restitution")]
+        # every restitution error is finite and within 1 % at these steps (the budget)
+        assert rest["relative_error"].abs().max() < 0.01
+        assert len(rows[rows["sweep"] == "replica"]) == p.replicas * len(
+            accuracy.CHUTE_QUANTITIES)
+        # the finest velocity-Verlet run is its own reference
+        finest = rows[(rows["sweep"] == "dt") & (rows["integrator"] == accuracy.VERLET)
+                      & (rows["quantity"] == "mean_vx")].sort_values("dt").iloc[0]
+        assert finest["error"] == 0.0 and finest["value"] == finest["reference_value"]
+    # every run started from the one settled state (same hash in each summary)
+    hashes = {json.loads(f.read_text())["initial_state_hash"]
+              for f in (study / "3d-hertz" / "reference" / "chute").glob("*/summary.json")}
+    assert len(hashes) == 1
+    recommendation = json.loads((study / "recommendation.json").read_text())
+    assert {e["system"] for e in recommendation["systems"]} == set(accuracy.PRESETS["smoke"])
+    md, page = render_report(study)
+    text = page.read_text()
+    assert text.count("<img") == 2 * len(accuracy.PRESETS["smoke"])
+    assert "Recommendation" in text and "Results" in text
+    # a rerun finds every job done and re-tabulates the same numbers
+    again = run_study("accuracy", preset="smoke", out_dir=tmp_path, engines=[], workers=2)
+    assert json.loads((again / "study.json").read_text())["jobs_skipped"] == meta["jobs"]
+    pd.testing.assert_frame_equal(pd.read_csv(again / "results.csv").drop(
+        columns=["wall_seconds", "chute_wall_seconds", "particle_steps_per_second"]),
+        table.drop(columns=["wall_seconds", "chute_wall_seconds",
+                            "particle_steps_per_second"]))
