@@ -1,4 +1,5 @@
-"""The report as a person sees it: the smoke study's report.html in headless Chromium.
+"""The report as a person sees it: the smoke studies' report.html (chute, tilt, accuracy) in
+headless Chromium.
 
 Checked: the page loads offline (no external URL in it; network name resolution is blocked
 for the browser) with no console message; every figure is decoded, visible and sized, and
@@ -241,3 +242,45 @@ def test_tilt_report_is_offline_quiet_and_its_figures_visible(tilt_page: Path,
     ascending = found["sorted"]["ascending"]
     assert ascending[:3] == ["9", "10 m", "100"] and ascending[-1] == "\u2014"
     assert ascending[3:-1] == sorted(ascending[3:-1])
+
+
+@pytest.fixture(scope="module")
+def accuracy_page(tmp_path_factory) -> Path:
+    """The accuracy study's report, at smoke size on the reference engine."""
+    browser()
+    from bagnold.report import render_report
+    from bagnold.studies import run_study
+
+    study = run_study("accuracy", preset="smoke", out_dir=tmp_path_factory.mktemp("accuracy"),
+                      engines=[], workers=2)
+    _, page = render_report(study)
+    return page
+
+
+def test_accuracy_report_is_offline_quiet_and_its_figures_visible(accuracy_page: Path,
+                                                                  tmp_path: Path) -> None:
+    import matplotlib.image
+
+    assert external_urls(accuracy_page.read_text()) == []
+    found = probe(accuracy_page, tmp_path / "profile")
+    done = run_browser(accuracy_page, tmp_path / "profile2", "--dump-dom",
+                       f"--window-size={WIDTH},1000")
+    assert console_messages(done.stderr) == []
+    images = found["images"]
+    assert len(images) == 4  # the Pareto and the convergence figure of each system
+    for image in images:
+        assert image["complete"] and image["natural"] > 0 and image["visible"], image
+        assert image["width"] >= 600 and image["height"] >= 250, image
+    shot = tmp_path / "page.png"
+    done = run_browser(accuracy_page, tmp_path / "profile3", f"--screenshot={shot}",
+                       f"--window-size={WIDTH},{int(found['height']) + 10}")
+    assert done.returncode == 0 and shot.exists(), done.stderr[-2000:]
+    pixels = matplotlib.image.imread(shot)[..., :3]
+    for image in images:
+        x, y = int(image["x"]), int(image["y"])
+        region = pixels[y:y + int(image["height"]), x:x + int(image["width"])]
+        ink = np.mean(np.any(region < 0.9, axis=-1))  # fraction of non-white pixels
+        assert 0.02 < ink < 0.6, (image, ink)
+    # the first sortable table is the recommendation: its engine column sorts as text
+    ascending = found["sorted"]["ascending"]
+    assert ascending[:3] == ["9", "10 m", "100"] and ascending[-1] == "\u2014"
