@@ -35,7 +35,9 @@ INTEGRATOR_MARKERS = {"velocity-verlet": "o", "gear3": "s"}
 CHUTE_LABELS = {"phi": "bulk φ (dimensionless)", "mean_vx": "mean v_x (√(gd))",
                 "stress_ratio": "−σ_xz/σ_zz (dimensionless)",
                 "dissipation_rate": "dissipated power per grain (mg√(gd))"}
-VERDICT_STYLE = {"inside the budget": "#1a7f37", "none inside the budget": "#b42318"}
+VERDICT_STYLE = {"inside the budget": "#1a7f37", "none inside the budget": "#b42318",
+                 "unresolved by the spread": "#9a6700", "agrees": "#1a7f37",
+                 "differs beyond the spread": "#b42318"}
 
 
 def _log_axes(ax: Any) -> bool:
@@ -68,7 +70,8 @@ def _restitution_worst(table: pd.DataFrame) -> pd.DataFrame:
 
 
 def _pareto(table: pd.DataFrame, system: str, budget: dict[str, Any]) -> bytes | None:
-    """|error| against the cost of each setting (its chute run's wall seconds)."""
+    """|error| against the cost of each setting: its chute run's steps times the median
+    measured wall time per step of its engine and integrator."""
     rows = table[(table["system"] == system) & (table["sweep"] != "replica")]
     if rows.empty:
         return None
@@ -86,12 +89,12 @@ def _pareto(table: pd.DataFrame, system: str, budget: dict[str, Any]) -> bytes |
             y = data["error"].abs()
         for (engine, integrator, sweep), group in data.assign(y=y).groupby(
                 ["engine", "integrator", "sweep"]):
-            group = group[(group["y"] > 0) & group["chute_wall_seconds"].notna()]
+            group = group[(group["y"] > 0) & group["cost_seconds"].notna()]
             if group.empty:
                 continue
             colour = ENGINE_COLOURS.get(str(engine))
             filled = sweep == "dt"
-            ax.plot(group["chute_wall_seconds"], group["y"], ls="none",
+            ax.plot(group["cost_seconds"], group["y"], ls="none",
                     marker=INTEGRATOR_MARKERS.get(str(integrator), "x"), color=colour,
                     mfc=colour if filled else "white",
                     label=f"{engine}, {integrator}, {sweep} sweep")
@@ -106,7 +109,7 @@ def _pareto(table: pd.DataFrame, system: str, budget: dict[str, Any]) -> bytes |
         if rule and drawn:
             ax.axhline(rule["limit"], color="#b42318", ls="--", lw=1,
                        label=f"budget: {rule['text']}")
-        ax.set_xlabel("cost: chute run wall time (s)")
+        ax.set_xlabel("cost: chute steps × median wall s per step")
         ax.set_ylabel(label)
         ax.set_title(quantity, fontsize=9)
     handles, labels = axes[0].get_legend_handles_labels()
@@ -184,19 +187,24 @@ def _verdicts(recommendation: dict[str, Any]) -> list[list[str]]:
     rows = []
     for entry in recommendation["systems"]:
         best, paper = entry.get("recommended"), entry.get("paper_setting")
+        shown = best or entry.get("recommended_unresolved")
         if best:
             verdict = "inside the budget"
-            saving = entry.get("cheaper_than_paper_wall")
-            steps = entry.get("cheaper_than_paper_steps")
-            detail = (f"{_setting_text(best)}: {saving:.2f}x cheaper than the paper's setting "
-                      f"in wall time, {steps:.2f}x in steps" if saving and steps else
-                      _setting_text(best))
-            worst = ", ".join(f"{q} {c['error']:.2g} (limit {c['limit']:g}"
-                              + ("; below the chaotic spread" if c["below_spread"] else "")
-                              + ")" for q, c in best["checks"].items())
-            detail += f"; errors {worst}"
+        elif shown:
+            verdict = "unresolved by the spread"
         else:
             verdict = "none inside the budget"
+        if shown:
+            saving = entry.get("cheaper_than_paper")
+            steps = entry.get("cheaper_than_paper_steps")
+            detail = _setting_text(shown) + (
+                f": {saving:.2f}x cheaper than the paper's setting ({steps:.2f}x fewer steps)"
+                if saving and steps else "")
+            errors = ", ".join(f"{q} {c['error']:.2g} (limit {c['limit']:g}, spread "
+                               f"{c['spread']:.2g}: {c['verdict']})"
+                               for q, c in shown["checks"].items())
+            detail += f"; errors {errors}"
+        else:
             detail = entry.get("reason", "")
         if entry.get("unresolved"):
             detail += f". {entry['unresolved']}"

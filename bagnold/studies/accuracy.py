@@ -374,51 +374,64 @@ def replica_jobs(preset: str, study_dir: Path, engines: Sequence[str],
 
 
 # ---- measurements ------------------------------------------------------------------------------
+def measurement_band(snapshot: Any) -> tuple[float, float]:
+    """The heights over which phi and the stress ratio are averaged: the middle half of the
+    mobile grains by height in ``snapshot`` (the shared initial state), so that every run of a
+    system is measured over the same slabs, clear of the rough bottom and the free surface."""
+    z = snapshot.positions[~snapshot.fixed, 2]
+    low, high = np.quantile(z, [0.25, 0.75])
+    return float(low), float(high)
+
+
 def chute_quantities(run_dir: Path, tilt_deg: float, dimension: int) -> dict[str, float]:
-    """Bulk phi and the stress ratio over every snapshot after the start (one fixed window
-    for every run: all start from the same state and run the same time), the time-mean
-    v_x and the dissipated power per mobile particle from the energy budget."""
-    from bagnold.analysis.bulk import analyze_profiles
+    """Over every snapshot after the start (one window for every run: all start from the same
+    state and run the same time) and the slabs of :func:`measurement_band`: bulk phi and the
+    stress ratio -sum sigma_xz / sum sigma_zz (Eq 11), with block-jackknife errors; the
+    time-mean v_x; the dissipated power per mobile grain from the energy budget."""
     from bagnold.analysis.profiles import SlabKernel, compute_profiles, height_range
     from bagnold.rundir import read_series, read_snapshots
+    from bagnold.scene import load_scene
     from bagnold.scene.generate import read_state_file
 
     run_dir = Path(run_dir)
     snapshots = read_snapshots(run_dir)
-    window = [s for s in snapshots if s.time > snapshots[0].time] or snapshots
+    if len(snapshots) < 3:
+        raise ValueError(f"{run_dir}: {len(snapshots)} snapshot(s), need the start and two more")
+    window = [s for s in snapshots if s.time > snapshots[0].time]
     z_min, z_max = height_range(window)
     profiles = compute_profiles(window, kernel=SlabKernel.uniform(z_min, z_max, 1.0))
-    bulk = analyze_profiles(profiles)
+    low, high = measurement_band(snapshots[0])
+    band = (profiles.z >= low) & (profiles.z <= high)
+    if not band.any():
+        raise ValueError(f"{run_dir}: no slab between z = {low:.3g} and {high:.3g}")
+    phi, phi_err = profiles.jackknife(lambda f: float(np.mean(f["phi"][band])))
+    ratio, ratio_err = profiles.jackknife(
+        lambda f: float(-np.sum(f["sxz"][band]) / np.sum(f["szz"][band])))
     series = read_series(run_dir)
     t = np.asarray(series["time"], dtype=float)
     vx = np.asarray(series["mean_vx"], dtype=float)
     vz = np.asarray(series["mean_vz"], dtype=float)
     energy = np.asarray(series["kinetic_energy"], dtype=float) + np.asarray(
         series["rotational_energy"], dtype=float)
-    from bagnold.scene import load_scene
-
     inertia = load_scene(run_dir / "scene.toml").inertia
     state = read_state_file(run_dir / "final_state.csv")
-    masses = state.masses(dimension, inertia)
     mobile = ~np.asarray(state.fixed, dtype=bool)
-    mass, count = float(masses[mobile].sum()), int(mobile.sum())
+    mass = float(state.masses(dimension, inertia)[mobile].sum())
     theta = math.radians(tilt_deg)
     # work of gravity (Eq 7) on the centre of mass, trapezoid over the series
     power = mass * (math.sin(theta) * vx - math.cos(theta) * vz)
     work = float(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(t)))
     span = float(t[-1] - t[0])
     dissipated = work - float(energy[-1] - energy[0])
-    out = {
-        "phi": math.nan if bulk.phi is None else bulk.phi.value,
-        "phi_err": math.nan if bulk.phi is None else bulk.phi.error,
-        "stress_ratio": math.nan if bulk.stress_ratio is None else bulk.stress_ratio.value,
-        "stress_ratio_err": math.nan if bulk.stress_ratio is None else bulk.stress_ratio.error,
+    return {
+        "phi": float(phi), "phi_err": float(phi_err),
+        "stress_ratio": float(ratio), "stress_ratio_err": float(ratio_err),
         "mean_vx": float(np.sum(0.5 * (vx[1:] + vx[:-1]) * np.diff(t)) / span),
         "mean_vx_err": math.nan,
-        "dissipation_rate": dissipated / (span * count),
+        "dissipation_rate": dissipated / (span * int(mobile.sum())),
         "dissipation_rate_err": math.nan,
+        "band_low": low, "band_high": high,
     }
-    return out
 
 
 def chaotic_spread(values: Sequence[float], confidence: float = SPREAD_CONFIDENCE) -> float:
@@ -447,7 +460,8 @@ RESULT_COLUMNS = (
     "system", "law", "engine", "integrator", "dt", "kn", "tau_n", "sweep", "quantity", "value",
     "value_err", "reference_value", "error", "relative_error", "max_phase_error", "spread",
     "within_spread", "observed_order", "nominal_order", "status", "reason", "steps",
-    "wall_seconds", "particle_steps_per_second", "chute_wall_seconds", "replica", "run_dir",
+    "wall_seconds", "particle_steps_per_second", "chute_wall_seconds", "cost_seconds",
+    "replica", "run_dir",
 )
 
 
@@ -550,6 +564,18 @@ def _against_finest(table: pd.DataFrame) -> pd.DataFrame:
                     table["kn"]))
     table["chute_wall_seconds"] = [costs.get(k, math.nan) if k in costs.index else math.nan
                                    for k in keys]
+    # Cost of a setting: its chute steps x the median wall time per step of its engine and
+    # integrator. Wall times of single runs on a shared machine scatter by 2x; the median
+    # per step keeps the ranking of settings to what they cost, not to when they ran.
+    chute_runs = table[(table["quantity"] == "phi") & (table["status"] == "done")
+                       & (table["steps"] > 0)]
+    per_step = (chute_runs["wall_seconds"] / chute_runs["steps"]).groupby(
+        [chute_runs["system"], chute_runs["engine"], chute_runs["integrator"]]).median()
+    steps = table[(table["quantity"] == "phi") & (table["sweep"] != "replica")].set_index(
+        ["system", "engine", "integrator", "dt", "kn"])["steps"]
+    table["cost_seconds"] = [
+        float(steps[k]) * float(per_step[k[:3]]) if k in steps.index and k[:3] in per_step.index
+        else math.nan for k in keys]
     return table
 
 
@@ -566,13 +592,25 @@ def _orders(table: pd.DataFrame) -> pd.DataFrame:
 
 
 # ---- the recommendation ------------------------------------------------------------------------
+def _check(worst: float, limit: float, spread: float) -> str:
+    """A quantity's verdict against its budget: ``passes`` (inside the limit, and the chaotic
+    spread is too), ``fails`` (beyond both the limit and the spread: a real error),
+    ``unresolved`` (otherwise: chaos hides whether the limit holds)."""
+    if worst <= limit and spread <= limit:
+        return "passes"
+    if worst > max(limit, spread):
+        return "fails"
+    return "unresolved"
+
+
 def recommend(table: pd.DataFrame, budget: dict[str, dict[str, Any]] | None = None
               ) -> list[dict[str, Any]]:
-    """Per system and engine: every setting with all its budget quantities measured, whether
-    it is inside the budget, and the cheapest that is (by its chute run's wall seconds),
-    with the saving against the paper's setting (velocity Verlet, dt = 1e-4, Table I k_n) in
-    wall seconds and in steps. A budget below the chaotic spread is flagged: there the
-    measurement cannot tell the setting's error from chaos."""
+    """Per system and engine: every setting with all its budget quantities measured, each
+    quantity's verdict (:func:`_check`), and the cheapest setting (by ``cost_seconds``) that
+    passes every quantity, with the saving against the paper's setting (velocity Verlet,
+    dt = 1e-4, Table I k_n) in cost and in steps. Where none passes, the cheapest with no
+    failure is given as ``recommended_unresolved``: no error is detectable there, but the
+    chaotic spread of this preset is wider than the budget."""
     budget = BUDGET if budget is None else budget
     out = []
     main = table[(table["sweep"] != "replica")]
@@ -592,45 +630,56 @@ def recommend(table: pd.DataFrame, budget: dict[str, dict[str, Any]] | None = No
                     break
                 worst = float(errors.max())
                 spread = float(rows["spread"].max()) if rows["spread"].notna().any() else 0.0
-                if rule["relative"] and len(rows) and rows["reference_value"].notna().all():
+                if rule["relative"] and rows["reference_value"].notna().all():
                     spread = spread / float(rows["reference_value"].abs().min() or 1.0)
-                checks[quantity] = {"error": worst, "limit": rule["limit"],
-                                    "passes": worst <= rule["limit"],
-                                    "spread": spread,
-                                    "below_spread": bool(worst <= spread),
-                                    "budget_below_spread": bool(spread > rule["limit"])}
+                checks[quantity] = {"error": worst, "limit": rule["limit"], "spread": spread,
+                                    "verdict": _check(worst, rule["limit"], spread),
+                                    "below_spread": bool(worst <= spread)}
             if not complete:
                 continue
-            wall = float(setting["chute_wall_seconds"].dropna().iloc[0]) \
-                if setting["chute_wall_seconds"].notna().any() else math.nan
+            verdicts = {c["verdict"] for c in checks.values()}
             steps = setting.loc[setting["quantity"] == "phi", "steps"]
-            candidates.append({"integrator": integrator, "dt": float(dt), "kn": float(kn),
-                               "sweep": str(setting["sweep"].iloc[0]),
-                               "passes": all(c["passes"] for c in checks.values()),
-                               "checks": checks, "wall_seconds": wall,
-                               "steps": float(steps.iloc[0]) if len(steps) else math.nan})
+            candidates.append({
+                "integrator": integrator, "dt": float(dt), "kn": float(kn),
+                "sweep": str(setting["sweep"].iloc[0]),
+                "verdict": ("fails" if "fails" in verdicts else
+                            "unresolved" if "unresolved" in verdicts else "passes"),
+                "checks": checks, "cost_seconds": _first(setting["cost_seconds"]),
+                "wall_seconds": _first(setting["chute_wall_seconds"]),
+                "steps": float(steps.iloc[0]) if len(steps) else math.nan})
+
+        def cheapest(verdicts: set[str]) -> dict[str, Any] | None:
+            chosen = sorted((c for c in candidates if c["verdict"] in verdicts),
+                            key=lambda c: (c["cost_seconds"], c["steps"]))
+            return chosen[0] if chosen else None
+
         paper = next((c for c in candidates if c["integrator"] == VERLET
                       and math.isclose(c["dt"], PAPER_DT) and c["sweep"] == "dt"), None)
-        passing = sorted((c for c in candidates if c["passes"]),
-                         key=lambda c: (c["wall_seconds"], c["steps"]))
-        best = passing[0] if passing else None
+        best = cheapest({"passes"})
         entry: dict[str, Any] = {"system": system, "engine": engine,
                                  "budget": {q: r["text"] for q, r in budget.items()},
                                  "recommended": best, "paper_setting": paper,
                                  "candidates": candidates}
-        if best is not None and paper is not None and best["wall_seconds"] > 0:
-            entry["cheaper_than_paper_wall"] = paper["wall_seconds"] / best["wall_seconds"]
-            entry["cheaper_than_paper_steps"] = paper["steps"] / best["steps"]
         if best is None:
-            entry["reason"] = "no measured setting is inside the budget"
+            entry["reason"] = "no measured setting passes every budget quantity"
+            entry["recommended_unresolved"] = cheapest({"passes", "unresolved"})
+        shown = best or entry.get("recommended_unresolved")
+        if shown is not None and paper is not None and shown["cost_seconds"] > 0:
+            entry["cheaper_than_paper"] = paper["cost_seconds"] / shown["cost_seconds"]
+            entry["cheaper_than_paper_steps"] = paper["steps"] / shown["steps"]
         unresolved = sorted({q for c in candidates for q, v in c["checks"].items()
-                             if v["budget_below_spread"]})
+                             if v["spread"] > v["limit"]})
         if unresolved:
-            entry["unresolved"] = (f"the chaotic spread exceeds the budget for {unresolved}: "
-                                   "an error there cannot be told from chaos with these "
-                                   "replicas")
+            entry["unresolved"] = (f"the chaotic spread exceeds the budget for "
+                                   f"{', '.join(unresolved)}: an error below the spread "
+                                   "cannot be told from chaos with this preset's replicas")
         out.append(entry)
     return out
+
+
+def _first(values: pd.Series) -> float:
+    finite = values.dropna()
+    return float(finite.iloc[0]) if len(finite) else math.nan
 
 
 def engines_agree(table: pd.DataFrame) -> list[dict[str, Any]]:

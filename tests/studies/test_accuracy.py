@@ -112,6 +112,7 @@ def synthetic_table(rows: list[tuple[str, float, float, float, float]]) -> pd.Da
     for integrator, dt, rest, phi, wall in rows:
         base = {"system": "3d-hertz", "engine": "reference", "integrator": integrator,
                 "dt": dt, "kn": 2e5, "sweep": "dt", "status": "done", "chute_wall_seconds": wall,
+                "cost_seconds": wall,
                 "steps": 10.0 / dt}
         out.append({**base, "quantity": "restitution_v0.5", "relative_error": rest,
                     "error": rest * 0.9, "reference_value": 0.9, "spread": 0.0})
@@ -131,9 +132,12 @@ def test_recommendation_picks_the_cheapest_setting_inside_the_budget() -> None:
     (entry,) = accuracy.recommend(table)
     best = entry["recommended"]
     assert (best["integrator"], best["dt"]) == ("velocity-verlet", 4e-4)
-    assert entry["cheaper_than_paper_wall"] == pytest.approx(10.0 / 2.5)
+    assert entry["cheaper_than_paper"] == pytest.approx(10.0 / 2.5)
     assert entry["cheaper_than_paper_steps"] == pytest.approx(4.0)
     assert best["checks"]["phi"]["below_spread"] is False  # 0.0015 > spread 0.001
+    verdicts = {(c["integrator"], c["dt"]): c["verdict"] for c in entry["candidates"]}
+    assert verdicts[("gear3", 4e-4)] == "fails"  # 0.003 beyond the limit and the spread
+    assert verdicts[("velocity-verlet", 1.6e-3)] == "fails"
     assert "unresolved" not in entry
 
 
@@ -142,7 +146,21 @@ def test_recommendation_says_when_nothing_is_inside_the_budget_or_chaos_hides_it
     table.loc[table["quantity"] == "phi", "spread"] = 0.005  # wider than the 0.002 budget
     (entry,) = accuracy.recommend(table)
     assert entry["recommended"] is None and "no measured setting" in entry["reason"]
+    assert entry["recommended_unresolved"] is None  # restitution fails: nothing to offer
     assert "phi" in entry["unresolved"]
+
+
+def test_a_setting_whose_error_chaos_hides_is_unresolved_not_recommended() -> None:
+    table = synthetic_table([("velocity-verlet", 1e-4, 1e-4, 0.001, 10.0),
+                             ("velocity-verlet", 4e-4, 0.004, 0.004, 2.5)])
+    table.loc[table["quantity"] == "phi", "spread"] = 0.005  # wider than the 0.002 budget
+    (entry,) = accuracy.recommend(table)
+    assert entry["recommended"] is None
+    shown = entry["recommended_unresolved"]
+    assert (shown["dt"], shown["verdict"]) == (4e-4, "unresolved")
+    assert shown["checks"]["phi"]["verdict"] == "unresolved"
+    assert shown["checks"]["restitution"]["verdict"] == "passes"
+    assert entry["cheaper_than_paper"] == pytest.approx(4.0)
 
 
 def test_smoke_preset_end_to_end(tmp_path: Path) -> None:
