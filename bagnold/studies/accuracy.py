@@ -648,7 +648,8 @@ def recommend(table: pd.DataFrame, budget: dict[str, dict[str, Any]] | None = No
                 "wall_seconds": _first(setting["chute_wall_seconds"]),
                 "steps": float(steps.iloc[0]) if len(steps) else math.nan})
 
-        def cheapest(verdicts: set[str]) -> dict[str, Any] | None:
+        def cheapest(verdicts: set[str], candidates: list[dict[str, Any]] = candidates
+                     ) -> dict[str, Any] | None:
             chosen = sorted((c for c in candidates if c["verdict"] in verdicts),
                             key=lambda c: (c["cost_seconds"], c["steps"]))
             return chosen[0] if chosen else None
