@@ -26,7 +26,10 @@ error on top. Every setting is measured against independent truths:
   ``1e-6`` relative: an error below the spread of two realisations is reported
   ``within_spread`` ("below the chaotic spread"), not as a trend.
 
-Cost: wall seconds and particle-steps/s of each chute run (its summary.json). Outputs in
+Cost: wall seconds and particle-steps/s of each run (its summary.json); a setting's cost is
+its chute run's steps times the median wall time per step of its engine and integrator. Each
+budget quantity passes (inside the limit, the spread too), fails (beyond the limit and the
+spread) or is unresolved (chaos hides it). Outputs in
 ``OUT/accuracy-PRESET/``: ``results.csv`` (one row per setting x quantity), ``recommendation.json``
 (per system and engine: the cheapest setting inside :data:`BUDGET` and how much cheaper
 than the paper's dt = 1e-4 it is), ``study.json``.
@@ -710,7 +713,7 @@ def run_accuracy_study(preset: str = "smoke", out_dir: str | Path = "out",
                        engines: Sequence[str] | None = None, workers: int | None = None,
                        dask_address: str | None = None) -> Path:
     """Run (or resume) the accuracy study; returns its directory."""
-    from bagnold.studies.tilt import _installed
+    from bagnold.studies.chute import installed_engines
 
     if preset not in PRESETS:
         raise ValueError(f"preset {preset!r} is not one of {sorted(PRESETS)}")
@@ -718,7 +721,7 @@ def run_accuracy_study(preset: str = "smoke", out_dir: str | Path = "out",
     study_dir.mkdir(parents=True, exist_ok=True)
     wanted = list(engines) if engines is not None else sorted(
         {e for p in PRESETS[preset].values() for e in p.engines})
-    chosen = sorted(_installed(wanted, preset))
+    chosen = sorted(installed_engines([e for e in wanted if e != "reference"]))
     t0 = time.perf_counter()
     jobs, refused = accuracy_jobs(preset, study_dir, chosen)
     # phase 1: the settled states (the replicas perturb them)
