@@ -37,6 +37,7 @@ CHUTE_LABELS = {"phi": "bulk φ (dimensionless)", "mean_vx": "mean v_x (√(gd))
                 "dissipation_rate": "dissipated power per grain (mg√(gd))"}
 VERDICT_STYLE = {"inside the budget": "#1a7f37", "none inside the budget": "#b42318",
                  "unresolved by the spread": "#9a6700", "agrees": "#1a7f37",
+                 "inside the budget by the trend": "#1a7f37",
                  "differs beyond the spread": "#b42318"}
 
 
@@ -210,6 +211,17 @@ def _verdicts(recommendation: dict[str, Any]) -> list[list[str]]:
             detail += f". {entry['unresolved']}"
         rows.append([entry["system"], entry["engine"], "; ".join(entry["budget"].values()),
                      verdict, detail, _setting_text(paper)])
+        trend = entry.get("recommended_by_trend")
+        if trend:
+            bounds = ", ".join(f"{q} {c['trend_bound']:.2g}" for q, c in trend["checks"].items()
+                               if c.get("trend_bound") is not None)
+            steps = (paper["steps"] / trend["steps"]) if paper else math.nan
+            rows.append([entry["system"], entry["engine"], "; ".join(entry["budget"].values())
+                         + " (pooled first-order trend over the dt sweep)",
+                         "inside the budget by the trend",
+                         f"{_setting_text(trend)}: {steps:.2f}x fewer steps than the paper's "
+                         f"setting; 99 % bound on the shift from dt → 0: {bounds}",
+                         _setting_text(paper)])
     for agree in recommendation.get("engines_agree", []):
         rows.append([agree["system"], agree["engine"], f"{agree['quantity']} at the paper's "
                      "setting vs the reference engine's realisations",

@@ -595,6 +595,46 @@ def _orders(table: pd.DataFrame) -> pd.DataFrame:
 
 
 # ---- the recommendation ------------------------------------------------------------------------
+def dt_trends(table: pd.DataFrame, confidence: float = SPREAD_CONFIDENCE
+              ) -> list[dict[str, Any]]:
+    """A first-order trend of each chute quantity along each dt sweep, value = c0 + c1 dt,
+    pooling every dt of the sweep, with the scatter of one realisation taken from the
+    replicas (s, that engine's realisations of the paper's setting): se(c1) = s /
+    sqrt(sum (dt - mean dt)^2). The pooled fit resolves a systematic shift that no single
+    run can (each run's error is one realisation's). ``bound_per_dt`` = |c1| + t se(c1), t the
+    Student quantile of the replicas' dof: ``bound_per_dt * dt`` bounds the shift from
+    dt -> 0 at ``confidence`` while the shift is at most linear in dt. ``residual_ratio``
+    (the fit's residual standard deviation over s) near 1 says the linear form fits."""
+    out = []
+    rows = table[table["quantity"].isin(CHUTE_QUANTITIES) & (table["status"] == "done")]
+    for (system, engine, quantity), group in rows.groupby(["system", "engine", "quantity"]):
+        realisations = group[(group["sweep"] == "replica") | _is_paper(group)]["value"].dropna()
+        if len(realisations) < 2:
+            continue
+        scatter = float(realisations.std(ddof=1))
+        t = float(scipy_stats.t.ppf(0.5 + confidence / 2, len(realisations) - 1))
+        for integrator, sweep in group[group["sweep"] == "dt"].groupby("integrator"):
+            sweep = sweep.dropna(subset=["value"])
+            if len(sweep) < 3:
+                continue
+            dt = sweep["dt"].to_numpy(dtype=float)
+            value = sweep["value"].to_numpy(dtype=float)
+            slope, intercept = np.polyfit(dt, value, 1)
+            spread_dt = float(np.sum((dt - dt.mean()) ** 2))
+            slope_err = scatter / math.sqrt(spread_dt) if spread_dt > 0 else math.nan
+            residual = value - (intercept + slope * dt)
+            out.append({
+                "system": system, "engine": engine, "integrator": integrator,
+                "quantity": quantity, "slope": float(slope), "slope_err": slope_err,
+                "intercept": float(intercept), "points": len(sweep),
+                "replica_scatter": scatter, "t": t,
+                "bound_per_dt": abs(float(slope)) + t * slope_err,
+                "residual_ratio": float(np.std(residual, ddof=2) / scatter) if scatter > 0
+                else math.nan,
+            })
+    return out
+
+
 def _check(worst: float, limit: float, spread: float) -> str:
     """A quantity's verdict against its budget: ``passes`` (inside the limit, and the chaotic
     spread is too), ``fails`` (beyond both the limit and the spread: a real error),
@@ -613,8 +653,12 @@ def recommend(table: pd.DataFrame, budget: dict[str, dict[str, Any]] | None = No
     passes every quantity, with the saving against the paper's setting (velocity Verlet,
     dt = 1e-4, Table I k_n) in cost and in steps. Where none passes, the cheapest with no
     failure is given as ``recommended_unresolved``: no error is detectable there, but the
-    chaotic spread of this preset is wider than the budget."""
+    chaotic spread of this preset is wider than the budget. ``recommended_by_trend`` is the
+    cheapest dt-sweep setting whose unresolved quantities are bounded inside the budget by
+    the pooled first-order trend of :func:`dt_trends` (``trend_bound`` in its checks)."""
     budget = BUDGET if budget is None else budget
+    trend_by = {(t["system"], t["engine"], t["integrator"], t["quantity"]): t
+                for t in dt_trends(table)}
     out = []
     main = table[(table["sweep"] != "replica")]
     for (system, engine), group in main.groupby(["system", "engine"]):
@@ -659,6 +703,21 @@ def recommend(table: pd.DataFrame, budget: dict[str, dict[str, Any]] | None = No
 
         paper = next((c for c in candidates if c["integrator"] == VERLET
                       and math.isclose(c["dt"], PAPER_DT) and c["sweep"] == "dt"), None)
+        for c in candidates:  # the pooled trend bounds what a single run cannot resolve
+            c["trend_verdict"] = c["verdict"]
+            if c["verdict"] != "unresolved" or c["sweep"] != "dt":
+                continue
+            bounded = True
+            for quantity, check in c["checks"].items():
+                if check["verdict"] != "unresolved":
+                    continue
+                trend = trend_by.get((system, engine, c["integrator"], quantity))
+                check["trend_bound"] = None if trend is None else trend["bound_per_dt"] * c["dt"]
+                bounded &= check["trend_bound"] is not None and \
+                    check["trend_bound"] <= check["limit"]
+            c["trend_verdict"] = "passes" if bounded else "unresolved"
+        by_trend = sorted((c for c in candidates if c["trend_verdict"] == "passes"),
+                          key=lambda c: (c["cost_seconds"], c["steps"]))
         best = cheapest({"passes"})
         entry: dict[str, Any] = {"system": system, "engine": engine,
                                  "budget": {q: r["text"] for q, r in budget.items()},
@@ -667,6 +726,7 @@ def recommend(table: pd.DataFrame, budget: dict[str, dict[str, Any]] | None = No
         if best is None:
             entry["reason"] = "no measured setting passes every budget quantity"
             entry["recommended_unresolved"] = cheapest({"passes", "unresolved"})
+        entry["recommended_by_trend"] = by_trend[0] if by_trend else None
         shown = best or entry.get("recommended_unresolved")
         if shown is not None and paper is not None and shown["cost_seconds"] > 0:
             entry["cheaper_than_paper"] = paper["cost_seconds"] / shown["cost_seconds"]
@@ -736,7 +796,8 @@ def run_accuracy_study(preset: str = "smoke", out_dir: str | Path = "out",
     agreement = engines_agree(table)
     (study_dir / "recommendation.json").write_text(
         json.dumps(_finite({"budget": BUDGET, "systems": recommendation,
-                            "engines_agree": agreement}), indent=2, default=_json) + "\n")
+                            "engines_agree": agreement, "dt_trends": dt_trends(table)}),
+                   indent=2, default=_json) + "\n")
     (study_dir / "study.json").write_text(json.dumps({
         "study": STUDY, "preset": preset, "engines": chosen,
         "systems": sorted(PRESETS[preset]), "jobs": len(jobs) + len(replicas),

@@ -115,9 +115,10 @@ def synthetic_table(rows: list[tuple[str, float, float, float, float]]) -> pd.Da
                 "cost_seconds": wall,
                 "steps": 10.0 / dt}
         out.append({**base, "quantity": "restitution_v0.5", "relative_error": rest,
-                    "error": rest * 0.9, "reference_value": 0.9, "spread": 0.0})
-        out.append({**base, "quantity": "phi", "error": phi, "relative_error": phi / 0.6,
-                    "reference_value": 0.6, "spread": 0.001})
+                    "value": 0.9 * (1 + rest), "error": rest * 0.9, "reference_value": 0.9,
+                    "spread": 0.0})
+        out.append({**base, "quantity": "phi", "value": 0.6 + phi, "error": phi,
+                    "relative_error": phi / 0.6, "reference_value": 0.6, "spread": 0.001})
     return pd.DataFrame(out)
 
 
@@ -161,6 +162,51 @@ def test_a_setting_whose_error_chaos_hides_is_unresolved_not_recommended() -> No
     assert shown["checks"]["phi"]["verdict"] == "unresolved"
     assert shown["checks"]["restitution"]["verdict"] == "passes"
     assert entry["cheaper_than_paper"] == pytest.approx(4.0)
+
+
+def test_dt_trend_recovers_a_linear_shift_and_bounds_it_with_the_replica_scatter() -> None:
+    """A phi falling by 2 per unit dt, measured at five dts with no noise, and six
+    realisations of the paper's setting with sample standard deviation s: the fit returns the
+    slope, se = s / sqrt(sum (dt - mean)^2), and the bound |c1| + t(0.995, 5) se."""
+    dts = [2.5e-5, 1e-4, 4e-4, 8e-4, 1.6e-3]
+    table = synthetic_table([("velocity-verlet", dt, 1e-4, 0.0, 1.0) for dt in dts])
+    phi = table["quantity"] == "phi"
+    table.loc[phi, "value"] = 0.6 - 2.0 * table.loc[phi, "dt"]
+    replicas = 0.6 - 2.0 * 1e-4 + np.array([-0.002, -0.001, 0.0, 0.0, 0.001, 0.002])
+    rows = [{"system": "3d-hertz", "engine": "reference", "integrator": "velocity-verlet",
+             "dt": 1e-4, "kn": 2e5, "sweep": "replica", "status": "done", "quantity": "phi",
+             "value": v} for v in replicas[1:]]
+    table.loc[phi & np.isclose(table["dt"], 1e-4), "value"] = replicas[0]
+    table = pd.concat([table, pd.DataFrame(rows)], ignore_index=True)
+    (trend,) = [t for t in accuracy.dt_trends(table) if t["quantity"] == "phi"]
+    s = float(np.std(replicas, ddof=1))
+    spread_dt = float(np.sum((np.array(dts) - np.mean(dts)) ** 2))
+    # one point (dt = 1e-4) carries the first replica's offset: the slope moves by its share
+    lever = (1e-4 - np.mean(dts)) / spread_dt
+    assert trend["slope"] == pytest.approx(-2.0 + lever * -0.002, rel=1e-9)
+    assert trend["slope_err"] == pytest.approx(s / math.sqrt(spread_dt), rel=1e-12)
+    assert trend["bound_per_dt"] == pytest.approx(abs(trend["slope"]) + 4.0321 * trend[
+        "slope_err"], rel=1e-4)
+
+
+def test_the_pooled_trend_resolves_what_single_runs_cannot() -> None:
+    """Each run's phi error hides in a 0.005 spread, but the sweep has no trend and the
+    replicas scatter by 0.0004: the trend bound (|c1| + t se) dt stays inside 0.002 up to
+    the dt where it reaches it, and the cheapest such setting is recommended by the trend."""
+    dts = [2.5e-5, 1e-4, 4e-4, 1.6e-3]
+    table = synthetic_table([("velocity-verlet", dt, 1e-4, 0.0, 1e-4 / dt) for dt in dts])
+    table.loc[table["quantity"] == "phi", "spread"] = 0.005
+    replicas = [{"system": "3d-hertz", "engine": "reference", "integrator": "velocity-verlet",
+                 "dt": 1e-4, "kn": 2e5, "sweep": "replica", "status": "done",
+                 "quantity": "phi", "value": 0.6 + d} for d in (-4e-4, 0.0, 4e-4)]
+    table = pd.concat([table, pd.DataFrame(replicas)], ignore_index=True)
+    (entry,) = accuracy.recommend(table)
+    assert entry["recommended"] is None  # every single run is unresolved
+    (trend,) = [t for t in accuracy.dt_trends(table) if t["quantity"] == "phi"]
+    limit = accuracy.BUDGET["phi"]["limit"]
+    allowed = [dt for dt in dts if trend["bound_per_dt"] * dt <= limit]
+    assert allowed and allowed != dts  # the bound grows with dt: it cuts the sweep
+    assert entry["recommended_by_trend"]["dt"] == max(allowed)
 
 
 def test_smoke_preset_end_to_end(tmp_path: Path) -> None:
