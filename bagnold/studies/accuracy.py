@@ -24,15 +24,18 @@ error on top. Every setting is measured against independent truths:
   velocity Verlet, Table I k_n) of the same engine. The chaotic spread is measured by
   replicas of the paper's setting from the same state with velocities perturbed by
   ``1e-6`` relative: an error below the spread of two realisations is reported
-  ``within_spread`` ("below the chaotic spread"), not as a trend.
+  ``within_spread`` ("below the chaotic spread"), not as a trend. A systematic shift is
+  looked for where it can be resolved: in a first-order trend pooled over the whole dt sweep,
+  its error from the replicas' scatter (:func:`dt_trends`).
 
 Cost: wall seconds and particle-steps/s of each run (its summary.json); a setting's cost is
 its chute run's steps times the median wall time per step of its engine and integrator. Each
 budget quantity passes (inside the limit, the spread too), fails (beyond the limit and the
 spread) or is unresolved (chaos hides it). Outputs in
 ``OUT/accuracy-PRESET/``: ``results.csv`` (one row per setting x quantity), ``recommendation.json``
-(per system and engine: the cheapest setting inside :data:`BUDGET` and how much cheaper
-than the paper's dt = 1e-4 it is), ``study.json``.
+(per system and engine: the cheapest setting inside :data:`BUDGET`, by single runs and by
+the pooled trend, and how much cheaper than the paper's dt = 1e-4 it is; the trends; LAMMPS
+against the reference engine at the paper's setting), ``study.json``.
 """
 
 from __future__ import annotations
