@@ -20,6 +20,7 @@ from pathlib import Path
 from bagnold.studies.accuracy import run_accuracy_study
 from bagnold.studies.chute import PRESETS, chute_scenes
 from bagnold.studies.chute import run_study as run_chute_study
+from bagnold.studies.stability import run_stability_study
 from bagnold.studies.tilt import run_tilt_study
 
 STUDIES: dict[str, Callable[..., Path]] = {
@@ -28,6 +29,8 @@ STUDIES: dict[str, Callable[..., Path]] = {
     "tilt": lambda preset, out_dir, engines, workers, dask_address: run_tilt_study(
         preset, out_dir, engines, workers, dask_address),
     "accuracy": lambda preset, out_dir, engines, workers, dask_address: run_accuracy_study(
+        preset, out_dir, engines, workers, dask_address),
+    "stability": lambda preset, out_dir, engines, workers, dask_address: run_stability_study(
         preset, out_dir, engines, workers, dask_address),
 }
 
@@ -42,4 +45,4 @@ def run_study(name: str = "chute", preset: str = "smoke", out_dir: str | Path = 
 
 
 __all__ = ["PRESETS", "STUDIES", "chute_scenes", "run_accuracy_study", "run_chute_study",
-           "run_study", "run_tilt_study"]
+           "run_stability_study", "run_study", "run_tilt_study"]

@@ -80,6 +80,9 @@ class Job:
     depends_on: str | None = None       # name of the job whose final state starts this one
     skip_after: frozenset[str] = frozenset()
     labels: dict[str, Any] = field(default_factory=dict)  # study columns (system, tilt, ...)
+    # False: the run directory is not analysed (a study that reads the run's own files, e.g.
+    # two-body collisions, which have no depth profile)
+    analyze: bool = True
 
 
 @dataclass
@@ -247,7 +250,7 @@ def execute_job(job: Job, key: str, dependency: JobResult | None) -> JobResult:
             if (policy.until_steady and done_steps >= policy.min_steps
                     and regime in ("steady", "stopped")):
                 break
-        analysis = analyze_run_dir(run_dir)
+        analysis = analyze_run_dir(run_dir) if job.analyze else None
     except SceneError as exc:
         return finish(UNSUPPORTED, None, done_steps, str(exc))
     except (KeyboardInterrupt, RunInterrupted) as exc:
@@ -261,7 +264,7 @@ def execute_job(job: Job, key: str, dependency: JobResult | None) -> JobResult:
     from bagnold.rundir import read_summary
 
     summary_dict = read_summary(run_dir)
-    row = analysis.to_row()
+    row = analysis.to_row() if analysis is not None else {}
     row.update({
         "engine_version": summary_dict.get("engine_version"),
         "particles": summary_dict.get("particles"),
@@ -270,11 +273,11 @@ def execute_job(job: Job, key: str, dependency: JobResult | None) -> JobResult:
         "particle_steps_per_second": summary_dict.get("particle_steps_per_second"),
         "deviations": len(summary_dict.get("deviations") or []),
         "initial_state_hash": summary_dict.get("initial_state_hash"),
-        "mean_vx": _mean_vx(analysis),
-        "surface_vx": _surface_vx(analysis),
+        "mean_vx": _mean_vx(analysis) if analysis is not None else None,
+        "surface_vx": _surface_vx(analysis) if analysis is not None else None,
         "steady_reason": reason,
     })
-    final_regime = str(analysis.steady_state.regime)
+    final_regime = str(analysis.steady_state.regime) if analysis is not None else regime
     return finish("done", final_regime, done_steps, reason, row, state_dir=str(run_dir),
                   state_regime=final_regime)
 
