@@ -153,7 +153,9 @@ class ReferenceEngine:
             return
         status = self._core.run(int(steps), bool(record))
         if status["code"] != 0:
-            raise BlowUpError(status["message"])
+            # the core says what diverged; the time step and its stable bound say why
+            raise BlowUpError(f"{status['message']}; [run] dt = {self.scene.run.dt:g} "
+                              f"(stable bound {self.scene.time_step_bound().describe()})")
 
     def snapshot(self) -> Snapshot:
         """A copy of the current state with the contacts recorded on the last step."""

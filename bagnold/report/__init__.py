@@ -4,7 +4,8 @@ Takes ``OUT/<study>-<preset>/`` (the study's tables -- ``table.csv`` or ``result
 ``fits.json``, ``claims.json`` -- ``study.json`` and each run's ``profiles.csv``,
 ``bulk.json``); gives ``report.md`` and ``report.html`` with figures in the paper's style
 (Fig 1 profiles for the chute study; Figs 2 and 3 and the hysteresis for the tilt study;
-error against cost and convergence with dt for the accuracy study),
+error against cost and convergence with dt for the accuracy study; the measured dt_crit
+against the theory for the stability study),
 tables and verdicts. Reads files only: it imports neither engines nor studies. Each study's
 renderer is one entry of :data:`RENDERERS`, chosen by the ``study`` key of ``study.json``.
 """
@@ -17,12 +18,14 @@ from pathlib import Path
 
 from bagnold.report.accuracy import render_accuracy_report
 from bagnold.report.render import render_report as render_chute_report
+from bagnold.report.stability import render_stability_report
 from bagnold.report.tilt import render_tilt_report
 
 RENDERERS: dict[str, Callable[[str | Path], tuple[Path, Path]]] = {
     "chute": render_chute_report,
     "tilt": render_tilt_report,
     "accuracy": render_accuracy_report,
+    "stability": render_stability_report,
 }
 
 
@@ -39,4 +42,4 @@ def render_report(study_dir: str | Path) -> tuple[Path, Path]:
 
 
 __all__ = ["RENDERERS", "render_accuracy_report", "render_chute_report", "render_report",
-           "render_tilt_report"]
+           "render_stability_report", "render_tilt_report"]

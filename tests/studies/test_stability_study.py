@@ -1,0 +1,213 @@
+"""The stability study: the outcome classifier (synthetic and real run directories), the
+theory's critical time step, the engine's guard on an unstable contact (stopped within the
+number of steps the integrator's growth rate allows, with a message naming dt and its bound),
+and the smoke preset end to end through run_study and render_report."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bagnold.reference_engine import BlowUpError, run_scene
+from bagnold.rundir import SERIES_COLUMNS
+from bagnold.scene import Scene, stability
+from bagnold.studies import stability as study
+
+# ---- the classifier on synthetic run directories ---------------------------------------------
+
+
+def _series(path: Path, rows: list[dict[str, float]]) -> None:
+    table = pd.DataFrame([{c: row.get(c, 0.0) for c in SERIES_COLUMNS} for row in rows])
+    table.to_csv(path / "series.csv", index=False)
+
+
+def _run_dir(tmp_path: Path, name: str, energies: list[float], overlaps: list[float] | None = None,
+             failure: str | None = None) -> Path:
+    run_dir = tmp_path / name
+    run_dir.mkdir()
+    overlaps = overlaps or [0.001] * len(energies)
+    _series(run_dir, [{"step": 10 * k, "time": 0.01 * k, "kinetic_energy": e,
+                       "max_overlap": o} for k, (e, o) in enumerate(zip(energies, overlaps))])
+    (run_dir / "summary.json").write_text(json.dumps(
+        {"steps": 10 * (len(energies) - 1), "completed": failure is None, "failure": failure}))
+    if failure:
+        (run_dir / "failure.json").write_text(json.dumps({"message": failure, "step": 10}))
+    return run_dir
+
+
+def test_a_quiet_run_is_stable(tmp_path: Path) -> None:
+    run = _run_dir(tmp_path, "quiet", [1.0, 0.9, 0.8])
+    got = study.classify_run_dir(run, max_overlap=0.1,
+                                 energy_limit=lambda t: np.full_like(t, 2.0))
+    assert got.outcome == study.STABLE and not got.nan_written
+
+
+def test_a_non_finite_series_value_is_a_blow_up_that_corrupted_the_output(tmp_path: Path) -> None:
+    run = _run_dir(tmp_path, "nan", [1.0, math.nan, 0.5])
+    got = study.classify_run_dir(run, max_overlap=0.1)
+    assert got.outcome == study.BLOW_UP and got.nan_written
+    assert got.diverged_quantity == "series.csv:kinetic_energy" and got.step == 10
+
+
+def test_engine_stops_are_read_with_their_step_and_value(tmp_path: Path) -> None:
+    cases = {
+        "energy": ("energy runaway at step 3000: kinetic + rotational energy 1.5e+09 exceeds "
+                   "2 x 40, the most", "kinetic_energy", 1.5e9, 3000, "energy guard"),
+        "overlap": ("maximum overlap 0.132428 exceeds the bound 0.100000 at step 8; [run] dt",
+                    "max_overlap", 0.132428, 8, "overlap bound"),
+        "lost": ("engine lammps reported an error: ERROR: Lost atoms: original 121 current 103 "
+                 "at step 400", "lost atoms", 18.0, 400, "engine (lost atoms)"),
+    }
+    for name, (message, quantity, value, step, stopper) in cases.items():
+        got = study.classify_run_dir(_run_dir(tmp_path, name, [1.0, 1.0], failure=message),
+                                     max_overlap=0.1)
+        assert (got.outcome, got.diverged_quantity, got.step, got.stopped_by) == (
+            study.BLOW_UP, quantity, step, stopper), name
+        assert got.diverged_value == pytest.approx(value)
+
+
+def test_growth_the_engine_did_not_stop_is_a_blow_up_with_no_stopper(tmp_path: Path) -> None:
+    # energy over the limit at the third row; then an overlap case
+    run = _run_dir(tmp_path, "grow", [1.0, 1.5, 3.0, 9.0])
+    got = study.classify_run_dir(run, max_overlap=0.1,
+                                 energy_limit=lambda t: np.full_like(t, 2.0))
+    assert (got.outcome, got.diverged_quantity, got.step, got.stopped_by) == (
+        study.BLOW_UP, "kinetic_energy", 20, "")
+    deep = _run_dir(tmp_path, "deep", [1.0, 1.0], overlaps=[0.01, 0.2])
+    got = study.classify_run_dir(deep, max_overlap=0.1)
+    assert (got.diverged_quantity, got.diverged_value) == ("max_overlap", 0.2)
+    # an isolated collision: more energy at the end than brought in
+    gain = _run_dir(tmp_path, "gain", [1.0, 0.2, 1.01])
+    assert study.classify_run_dir(gain, max_overlap=0.1,
+                                  final_energy_limit=1.0).outcome == study.BLOW_UP
+    assert study.classify_run_dir(gain, max_overlap=0.1,
+                                  final_energy_limit=1.02).outcome == study.STABLE
+
+
+def test_an_engine_error_that_is_not_a_blow_up_is_failed(tmp_path: Path) -> None:
+    run = _run_dir(tmp_path, "broken", [1.0], failure="cannot write the run directory: full")
+    assert study.classify_run_dir(run, max_overlap=0.1).outcome == study.FAILED
+
+
+# ---- the theory's critical dt -------------------------------------------------------------------
+@pytest.mark.parametrize("integrator", study.INTEGRATORS)
+def test_critical_dt_is_the_undamped_limit_and_damping_lowers_it(integrator: str) -> None:
+    omega_limit, damping_limit = stability.STABILITY_LIMITS[integrator]
+    assert study.critical_dt(integrator, 100.0, 0.0) == pytest.approx(omega_limit / 100.0,
+                                                                       rel=1e-6)
+    # damping alone: its own limit (quoted to 3 digits: Gear's is 6/11 = 0.5454...); both
+    # together: below the smaller
+    assert study.critical_dt(integrator, 1e-3, 50.0) == pytest.approx(damping_limit / 50.0,
+                                                                      rel=1e-3)
+    both = study.critical_dt(integrator, 100.0, 30.0)
+    assert both <= min(omega_limit / 100.0, damping_limit / 30.0) * (1 + 1e-6)
+
+
+def test_network_frequency_of_a_pair_is_the_pair_frequency() -> None:
+    # two free unit spheres overlapping: omega^2 = k/m_eff = 2 k (linear); fixed: k/m
+    positions = np.array([[0.0, 0.0, 0.0], [0.99, 0.0, 0.0]])
+    kn = 2e5
+    free = study.network_frequency(positions, np.ones(2), np.ones(2), np.array([False, False]),
+                                   (50.0, 50.0), 3, "linear", kn, 0.0)
+    assert free[0] == pytest.approx(math.sqrt(2 * kn), rel=1e-9) and free[2] == 1
+    held = study.network_frequency(positions, np.ones(2), np.ones(2), np.array([True, False]),
+                                   (50.0, 50.0), 3, "linear", kn, 0.0)
+    assert held[0] == pytest.approx(math.sqrt(kn), rel=1e-9)
+
+
+# ---- the engine's guard on an unstable contact --------------------------------------------------
+def _resting_pair(dt: float, kn: float, g: float, perturbation: float, max_overlap: float
+                  ) -> Scene:
+    """A unit sphere on a fixed one under gravity g, undamped linear contact, displaced by
+    ``perturbation`` below its static overlap m g / k_n."""
+    static = g / kn
+    return Scene.from_dict({
+        "name": "resting", "dimension": 3, "seed": 1, "box": {"lx": 20.0, "ly": 20.0},
+        "gravity": {"g": g, "tilt_deg": 0.0},
+        "contact": {"law": "linear", "kn": kn, "tau_n": 0.0, "mu": 0.0},
+        "particles": [{"x": 5.0, "y": 5.0, "z": 5.0, "fixed": True},
+                      {"x": 5.0, "y": 5.0, "z": 6.0 - static - perturbation}],
+        "run": {"dt": dt, "steps": 10_000, "allow_large_dt": True, "max_overlap": max_overlap,
+                "sample_every": 10_000, "series_every": 1},
+    })
+
+
+def test_guard_stops_an_unstable_contact_within_the_steps_its_growth_rate_allows(
+        tmp_path: Path) -> None:
+    # In contact, the deviation x from the static overlap obeys x'' = -omega^2 x exactly
+    # (linear law, constant gravity), omega^2 = k_n/m (the partner is fixed). At omega dt =
+    # 2.5 velocity Verlet's map has eigenvalues lambda, 1/lambda with |lambda| = rho > 1, so
+    # x_n = c1 lambda^n + c2 lambda^-n from x_0 = a0, x_1 = a0 (1 - (omega dt)^2/2). The
+    # overlap passes the bound when |x_n| > max_overlap - static: by the first n with
+    # |c1| rho^n - |c2| > max_overlap - static; the contact cannot open first, as its
+    # amplitude would have to exceed the static overlap, which is larger.
+    kn, g, a0, max_overlap = 2e5, 5e3, 1e-6, 0.04
+    omega = math.sqrt(kn)
+    dt = 2.5 / omega
+    rho = stability.spectral_radius("velocity-verlet", omega, 0.0, dt)
+    lam = -rho  # omega dt > 2: the growing eigenvalue is real and negative
+    c1 = (a0 * (1 - (omega * dt) ** 2 / 2) - a0 / lam) / (lam - 1 / lam)
+    c2 = a0 - c1
+    static = g / kn
+    reach = max_overlap - static
+    assert reach < static  # the bound is met before the contact can open
+    bound_steps = next(n for n in range(1, 10_000) if abs(c1) * rho**n - abs(c2) > reach)
+    scene = _resting_pair(dt, kn, g, a0, max_overlap)
+    with pytest.raises(BlowUpError) as info:
+        run_scene(scene, tmp_path)
+    failure = json.loads((tmp_path / "failure.json").read_text())
+    assert failure["step"] <= bound_steps
+    # not before the linear growth could have reached the bound from the largest start
+    assert failure["step"] >= bound_steps - 2
+    message = str(info.value)
+    assert f"[run] dt = {dt:g}" in message and "stable bound dt <=" in message
+    assert f"exceeds the bound {max_overlap:f}" in message
+    got = study.classify_run_dir(tmp_path, max_overlap=max_overlap)
+    assert (got.outcome, got.stopped_by, got.nan_written) == (study.BLOW_UP, "overlap bound",
+                                                              False)
+
+
+def test_the_same_contact_inside_the_limit_runs_to_the_end(tmp_path: Path) -> None:
+    # omega dt = 1.9 < 2: stable; the guard lets it run
+    kn, g = 2e5, 5e3
+    scene = _resting_pair(1.9 / math.sqrt(kn), kn, g, 1e-6, 0.04).with_run(steps=2000)
+    summary = run_scene(scene, tmp_path)
+    assert summary.completed
+    assert study.classify_run_dir(tmp_path, max_overlap=0.04).outcome == study.STABLE
+
+
+# ---- end to end ---------------------------------------------------------------------------
+@pytest.mark.slow
+def test_smoke_preset_end_to_end(tmp_path: Path) -> None:
+    from bagnold.report import render_report
+    from bagnold.studies import run_study
+
+    study_dir = run_study("stability", preset="smoke", out_dir=tmp_path, engines=[], workers=2)
+    results = pd.read_csv(study_dir / "results.csv")
+    for column in ("law", "integrator", "kn", "dt", "outcome", "dt_crit_predicted",
+                   "diverged_quantity", "step", "engine", "impact_speed"):
+        assert column in results.columns
+    assert set(results["outcome"]) <= {study.STABLE, study.BLOW_UP, study.REFUSED,
+                                       study.FAILED}
+    boundaries = pd.read_csv(study_dir / "boundaries.csv")
+    # every series bracketed: a stable dt below a blowing-up one
+    assert (boundaries["dt_stable"] < boundaries["dt_blow_up"]).all()
+    # the linear pair theory is exact for the pair; a collision fails within a factor 2 of it
+    assert ((boundaries["measured_over_predicted"] > 0.5)
+            & (boundaries["measured_over_predicted"] < 2.0)).all()
+    verdicts = json.loads((study_dir / "verdicts.json").read_text())
+    by_claim = {(v["claim"], v.get("integrator")): v for v in verdicts}
+    assert by_claim[("no non-finite output", None)]["verdict"] == "holds"
+    assert by_claim[("elastic box keeps its energy", "velocity-verlet")]["verdict"] == "holds"
+    md, page = render_report(study_dir)
+    assert "dt_crit" in md.read_text() and page.read_text().count("<img") >= 3
+    # a rerun re-runs nothing
+    again = run_study("stability", preset="smoke", out_dir=tmp_path, engines=[], workers=2)
+    meta = json.loads((again / "study.json").read_text())
+    assert meta["jobs_skipped"] >= 1
+    assert pd.read_csv(again / "results.csv")["outcome"].tolist() == results["outcome"].tolist()
