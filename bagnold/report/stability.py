@@ -11,10 +11,16 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
-from bagnold.report.common import ENGINE_COLOURS, SORTABLE_TABLE_SCRIPT, fmt, png_bytes, \
-    sortable_table
+from bagnold.report.common import (
+    ENGINE_COLOURS,
+    SORTABLE_TABLE_SCRIPT,
+    fmt,
+    png_bytes,
+    sortable_table,
+)
 
 VERDICT_STYLE = {"holds": "#2a7d2a", "violated": "#b22222", "measured": "#555555",
                  "inconclusive": "#b8860b"}
@@ -25,56 +31,85 @@ def _finite(value: Any) -> bool:
     return isinstance(value, (int, float)) and math.isfinite(value)
 
 
+PALETTE = ("#1b9e77", "#d95f02", "#7570b3", "#e7298a", "#66a61e", "#e6ab02", "#a6761d")
+
+
 def map_figure(boundaries: pd.DataFrame) -> bytes | None:
-    """dt_crit against k_n, one panel per law x integrator: measured brackets (points with
-    the stable..blow-up interval as error bar), the pair prediction (lines) and the pile's
-    network prediction (open markers)."""
+    """dt_crit against k_n, one panel per law x integrator. Measured: the geometric midpoint
+    of the last bracket, the bar spanning its stable and blowing-up dt (reference engine
+    filled circles, other engines open diamonds); theory, in the same colour: the pair at the
+    largest overlap reached (solid line) and, for the piles, the contact network's highest
+    mode (dotted line)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
     if not len(boundaries):
         return None
+    boundaries = boundaries.assign(
+        parameter=boundaries["impact_speed"].fillna(boundaries["layers"]))
     panels = sorted({(r.law, r.integrator) for r in boundaries.itertuples()})
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 4.0), squeeze=False)
-    for ax, (law, integrator) in zip(axes[0], panels):
+    kinds = sorted({(r.system, r.parameter) for r in boundaries.itertuples()})
+    colour_of = {k: PALETTE[n % len(PALETTE)] for n, k in enumerate(kinds)}
+    columns = 2 if len(panels) > 1 else 1
+    rows = math.ceil(len(panels) / columns)
+    # a last row holds the legend (png_bytes lays the figure out tight, so it stays inside)
+    fig = plt.figure(figsize=(5.6 * columns, 3.9 * rows + 1.0))
+    layout = fig.add_gridspec(rows + 1, columns, height_ratios=[3.9] * rows + [1.0])
+    axes = np.array([[fig.add_subplot(layout[r, c]) for c in range(columns)]
+                     for r in range(rows)])
+    legend_axis = fig.add_subplot(layout[rows, :])
+    legend_axis.axis("off")
+    engines = sorted(boundaries["engine"].unique(), key=lambda e: (e != "reference", e))
+    for ax, (law, integrator) in zip(axes.flat, panels):
         group = boundaries[(boundaries["law"] == law) & (boundaries["integrator"] == integrator)]
-        for (system, engine, parameter), sub in group.groupby(
-                ["system", "engine", group["impact_speed"].fillna(group["layers"])]):
-            sub = sub.sort_values("kn")
-            colour = ENGINE_COLOURS.get(engine, "#777777")
-            what = f"v={parameter:g}" if system == "collision" else f"depth {parameter:g}"
-            label = f"{engine} {system} {what}"
-            ok = sub[sub["dt_crit_measured"].notna()]
-            if len(ok):
-                lower = ok["dt_crit_measured"] - ok["dt_stable"]
-                upper = ok["dt_blow_up"] - ok["dt_crit_measured"]
-                ax.errorbar(ok["kn"], ok["dt_crit_measured"], yerr=[lower, upper],
-                            marker=SYSTEM_MARKERS.get(system, "^"), color=colour, ls="none",
-                            ms=5, capsize=2, label=f"{label}: measured")
-            if engine == "reference":
-                ax.plot(sub["kn"], sub["dt_crit_predicted"], color=colour,
-                        ls="-" if system == "collision" else "--", lw=1,
-                        label=f"{system} {what}: pair theory")
-                net = sub[sub["dt_crit_network"].notna()]
-                if len(net):
-                    ax.plot(net["kn"], net["dt_crit_network"], marker="x", color="#999999",
-                            ls=":", lw=1, label=f"pile {what}: network theory")
+        for (system, parameter), sub in group.groupby(["system", "parameter"]):
+            colour = colour_of[(system, parameter)]
+            theory = sub[sub["engine"] == "reference"].sort_values("kn")
+            if not len(theory):
+                theory = sub.drop_duplicates("kn").sort_values("kn")
+            ax.plot(theory["kn"], theory["dt_crit_predicted"], color=colour, ls="-", lw=1)
+            net = theory[theory["dt_crit_network"].notna()]
+            if len(net):
+                ax.plot(net["kn"], net["dt_crit_network"], color=colour, ls=":", lw=1.4)
+            for k, engine in enumerate(engines):
+                ok = sub[(sub["engine"] == engine) & sub["dt_crit_measured"].notna()]
+                if not len(ok):
+                    continue
+                shift = 1.0 + 0.06 * k  # engines side by side at one k_n
+                ax.errorbar(ok["kn"] * shift, ok["dt_crit_measured"],
+                            yerr=[ok["dt_crit_measured"] - ok["dt_stable"],
+                                  ok["dt_blow_up"] - ok["dt_crit_measured"]],
+                            marker="o" if engine == "reference" else "D", ms=5, ls="none",
+                            color=colour, mfc=colour if engine == "reference" else "white",
+                            capsize=2)
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel("k_n / (mg/d)")
         ax.set_ylabel("dt_crit / √(d/g)")
         ax.set_title(f"{law}, {integrator}", fontsize=10)
         ax.grid(True, which="both", alpha=0.3)
-    handles, labels = axes[0][0].get_legend_handles_labels()
-    axes[0][-1].legend(handles, labels, fontsize=6, loc="lower left")
+    for ax in list(axes.flat)[len(panels):]:
+        ax.set_visible(False)
+    handles = [Line2D([], [], color=colour_of[k], marker="s", ls="none",
+                      label=(f"collision, v = {k[1]:g} √(gd)" if k[0] == "collision"
+                             else f"pile, {k[1]:g} d deep")) for k in kinds]
+    handles += [Line2D([], [], color="#444444", ls="-", label="theory: pair"),
+                Line2D([], [], color="#444444", ls=":", lw=1.4,
+                       label="theory: pile network")]
+    handles += [Line2D([], [], color="#444444", marker="o" if e == "reference" else "D",
+                       mfc="#444444" if e == "reference" else "white", ls="none",
+                       label=f"measured: {e}") for e in engines]
+    legend_axis.legend(handles=handles, loc="center", ncol=min(len(handles), 5), fontsize=8,
+                       frameon=False)
     return png_bytes(fig)
 
 
 def probe_figure(results: pd.DataFrame) -> bytes | None:
     """Every probe's dt relative to its series' pair prediction, by outcome, with the
-    scene's refusal (x marks: the scene without allow_large_dt refuses that dt)."""
+    scene's own dt bound (dashes: the scene without allow_large_dt refuses any dt above)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -92,15 +127,16 @@ def probe_figure(results: pd.DataFrame) -> bytes | None:
         if len(sub):
             ax.scatter(sub["series"].map(where), sub["dt"] / sub["dt_crit_predicted"],
                        color=colour, marker=marker, s=14, label=outcome)
-    refused = results[results["refused_by_scene"].astype(bool)]
-    if len(refused):
-        ax.scatter(refused["series"].map(where), refused["dt"] / refused["dt_crit_predicted"],
-                   color="black", marker="x", s=8, lw=0.6, label="refused by the scene")
+    # the scene's own bound: every dt above it is refused without allow_large_dt
+    bounds = results.groupby("series")[["scene_dt_bound", "dt_crit_predicted"]].first()
+    ax.scatter(bounds.index.map(where), bounds["scene_dt_bound"] / bounds["dt_crit_predicted"],
+               color="black", marker="_", s=60, lw=1.2,
+               label="scene's bound (above it: refused)")
     ax.axhline(1.0, color="#777777", lw=0.8, ls="--")
     ax.set_yscale("log")
     ax.set_xlabel("series (system x engine x law x integrator x k_n x speed/depth), index")
     ax.set_ylabel("dt / dt_crit,pair (dimensionless)")
-    ax.legend(fontsize=7, ncol=5, loc="upper left")
+    ax.legend(fontsize=7, ncol=5, loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
     return png_bytes(fig)
 
 

@@ -94,7 +94,8 @@ class StabilityPreset:
 PRESETS: dict[str, StabilityPreset] = {
     "smoke": StabilityPreset((TABLE_I_KN,), (1.0,), (2.0,), 2, 600, 10.0, 2_000, 40,
                              ("reference",)),
-    "quick": StabilityPreset((2e4, 2e5, 2e6), (0.3, 3.0), (2.0, 8.0), 5, 4_000, 20.0,
+    "quick": StabilityPreset((2e4, 6.3e4, 2e5, 6.3e5, 2e6), (0.3, 3.0), (2.0, 8.0), 5, 4_000,
+                             20.0,
                              1_000_000, 60, ("reference", "lammps")),
     "paper": StabilityPreset((2e4, 6.3e4, 2e5, 6.3e5, 2e6), (0.1, 1.0, 10.0), (2.0, 8.0, 30.0),
                              8, 20_000, 60.0, 10_000_000, 200, ("reference", "lammps")),
@@ -421,6 +422,7 @@ class Series:
     kn: float
     parameter: float               # impact speed (collision) or depth in d (pile)
     predicted: float               # first guess of dt_crit, for the bracket
+    scene_bound: float             # the largest dt the scene accepts without allow_large_dt
     lo: float | None = None        # largest dt found stable
     hi: float | None = None        # smallest dt found blowing up
     probes: list[float] = field(default_factory=list)
@@ -434,10 +436,11 @@ class Series:
                 f"{what}{self.parameter:g}")
 
     def next_dt(self) -> float | None:
-        """The next probe: the bracket's ends first (widened x4 until it brackets), then its
+        """The next probe: first the scene's own bound (the largest dt it accepts, which must
+        be stable), then the bracket's other end (widened x4 until it brackets), then its
         geometric midpoint."""
         if self.lo is None and self.hi is None:
-            return self.predicted / 4.0
+            return self.scene_bound
         if self.hi is None:
             return self.lo * 4.0 if self.lo * 4.0 <= self.predicted * 256 else None
         if self.lo is None:
@@ -588,17 +591,21 @@ def build_series(preset: StabilityPreset, engines: set[str]) -> list[Series]:
                     for speed in preset.impact_speeds:
                         overlap = laws.get(law).collision(kn, tau_n, PAIR_MASS,
                                                           speed).max_overlap
+                        bound = collision_scene(law, integrator, kn, speed, 1e-9
+                                                ).time_step_bound().dt_max
                         out.append(Series("collision", engine, law, integrator, kn, speed,
                                           predicted_dt_crit(law, integrator, kn, tau_n,
-                                                            overlap)))
+                                                            overlap), bound))
                     for layers in preset.pile_layers:
                         # first guess: a pair at the overlap of the pile's weight on one
                         # contact, m g layers (Hertz); refined after the settling run
                         weight = layers * 1.0
                         overlap = (weight / kn) ** (2 / 3) if law == "hertz" else weight / kn
+                        bound = pile_scene(law, integrator, kn, layers, 1e-9, 1, None
+                                           ).time_step_bound().dt_max
                         out.append(Series("pile", engine, law, integrator, kn, layers,
                                           predicted_dt_crit(law, integrator, kn, tau_n,
-                                                            overlap)))
+                                                            overlap), bound))
     return out
 
 
@@ -870,6 +877,8 @@ def boundary_table(all_series: Sequence[Series], table: pd.DataFrame,
 def guard_verdicts(table: pd.DataFrame, boundaries: pd.DataFrame) -> list[dict[str, Any]]:
     """The engine's guard judged against the map (issue 9), one verdict per rule and engine:
 
+    0. ``every dt the scene accepts is stable``: each series' first probe is the scene's own
+       bound (the largest dt it accepts); it, and any other accepted point, must be stable;
     1. ``every blow-up refused or stopped``: each blow-up point is refused by the scene (dt
        above its bound) or, with ``allow_large_dt``, stopped by the run guard;
     2. ``no non-finite output``: no blow-up wrote a NaN or infinity into any file;
@@ -893,6 +902,10 @@ def guard_verdicts(table: pd.DataFrame, boundaries: pd.DataFrame) -> list[dict[s
                                        + "; ".join(violations[:3]))})
 
     for engine, group in table.groupby("engine"):
+        accepted = group[~group["refused_by_scene"].astype(bool)]
+        unsafe = [f"{r.series} dt={r.dt:.4g}: {r.outcome} ({r.diverged_quantity})"
+                  for r in accepted.itertuples() if r.outcome != STABLE]
+        add("every dt the scene accepts is stable", engine, not unsafe, unsafe, len(accepted))
         blow = group[group["outcome"] == BLOW_UP]
         missed = [f"{r.series} dt={r.dt:.4g}" for r in blow.itertuples()
                   if not r.refused_by_scene and not r.stopped_by]

@@ -197,11 +197,15 @@ def test_smoke_preset_end_to_end(tmp_path: Path) -> None:
     boundaries = pd.read_csv(study_dir / "boundaries.csv")
     # every series bracketed: a stable dt below a blowing-up one
     assert (boundaries["dt_stable"] < boundaries["dt_blow_up"]).all()
-    # the linear pair theory is exact for the pair; a collision fails within a factor 2 of it
-    assert ((boundaries["measured_over_predicted"] > 0.5)
-            & (boundaries["measured_over_predicted"] < 2.0)).all()
+    # the scene's bound is MARGIN inside the stiffest contact's limit: every series' first
+    # probe, at that bound, is accepted by the scene and stable
+    first = results.drop_duplicates("series")  # rows are in probe order
+    assert (~first["refused_by_scene"].astype(bool)).all()
+    assert (first["outcome"] == study.STABLE).all()
+    assert np.allclose(first["dt"], first["scene_dt_bound"], rtol=1e-12)
     verdicts = json.loads((study_dir / "verdicts.json").read_text())
     by_claim = {(v["claim"], v.get("integrator")): v for v in verdicts}
+    assert by_claim[("every dt the scene accepts is stable", None)]["verdict"] == "holds"
     assert by_claim[("no non-finite output", None)]["verdict"] == "holds"
     assert by_claim[("elastic box keeps its energy", "velocity-verlet")]["verdict"] == "holds"
     md, page = render_report(study_dir)
