@@ -71,6 +71,11 @@ TABLE_I_KN = laws.TABLE_I_KN
 PAIR_MASS = 0.5        # m_eff of two unit spheres
 PILE_BOX = 5.0         # lx = ly of the pile, in d
 PILE_PER_LAYER = 30    # spheres per d of depth in a 5 x 5 box at φ ≈ 0.6: 25 x 0.6/(π/6) ≈ 29
+# The scan up from the scene's bound steps dt by this factor until a probe blows up; only
+# then is the bracket bisected. A collision's outcome is not monotonic in dt (its energy
+# error depends on how the few steps in contact fall), so the first blow-up is looked for on
+# this grid rather than bisected from a wide bracket, which could land in a later window.
+WIDEN = 1.5
 # A point "stable by a wide margin" lies this factor below the measured dt_crit; the guard
 # must not refuse it (issue 9).
 WIDE_MARGIN = 3.0
@@ -437,14 +442,14 @@ class Series:
 
     def next_dt(self) -> float | None:
         """The next probe: first the scene's own bound (the largest dt it accepts, which must
-        be stable), then the bracket's other end (widened x4 until it brackets), then its
-        geometric midpoint."""
+        be stable), then up by WIDEN until a probe blows up, then the bracket's geometric
+        midpoint."""
         if self.lo is None and self.hi is None:
             return self.scene_bound
         if self.hi is None:
-            return self.lo * 4.0 if self.lo * 4.0 <= self.predicted * 256 else None
+            return self.lo * WIDEN if self.lo * WIDEN <= self.predicted * 64 else None
         if self.lo is None:
-            return self.hi / 4.0 if self.hi / 4.0 >= self.predicted / 256 else None
+            return self.hi / WIDEN if self.hi / WIDEN >= self.predicted / 256 else None
         return math.sqrt(self.lo * self.hi)
 
 
@@ -882,9 +887,11 @@ def guard_verdicts(table: pd.DataFrame, boundaries: pd.DataFrame) -> list[dict[s
     1. ``every blow-up refused or stopped``: each blow-up point is refused by the scene (dt
        above its bound) or, with ``allow_large_dt``, stopped by the run guard;
     2. ``no non-finite output``: no blow-up wrote a NaN or infinity into any file;
-    3. ``run guard stops divergence``: with ``allow_large_dt``, every pile blow-up found by the
-       independent classifier was stopped by the engine itself (a collision's bounded energy
-       gain is not a divergence: the scene's refusal is its only guard);
+    3. ``run guard stops every divergence``: with ``allow_large_dt``, every pile blow-up the
+       independent classifier found diverging (energy beyond gravity's supply, overlap beyond
+       its bound, a non-finite number) was stopped by the engine itself; and ``run guard sees
+       bounded energy creation``: the same for a rise of mechanical energy that stays bounded
+       (a collision's energy gain is not judged here: the scene's refusal is its only guard);
     4. ``no refusal far inside the boundary``: no point WIDE_MARGIN x below the measured
        dt_crit is refused (reported with the ratio of measured dt_crit to the scene's bound).
     """
@@ -915,9 +922,20 @@ def guard_verdicts(table: pd.DataFrame, boundaries: pd.DataFrame) -> list[dict[s
         add("no non-finite output", engine, not nan, nan, len(group))
         if engine == "reference":
             pile = blow[blow["system"] == "pile"]
+            bounded = pile["diverged_quantity"] == "mechanical_energy"
             silent = [f"{r.series} dt={r.dt:.4g}: {r.diverged_quantity} "
-                      f"{r.diverged_value:.3g}" for r in pile.itertuples() if not r.stopped_by]
-            add("run guard stops divergence", engine, not silent, silent, len(pile))
+                      f"{r.diverged_value:.3g}" for r in pile[~bounded].itertuples()
+                      if not r.stopped_by]
+            add("run guard stops every divergence", engine, not silent, silent,
+                int((~bounded).sum()))
+            unseen = [f"{r.series} dt={r.dt:.4g} ({r.dt / r.scene_dt_bound:.2g} x the "
+                      "scene's bound)" for r in pile[bounded].itertuples() if not r.stopped_by]
+            add("run guard sees bounded energy creation", engine, not unseen, unseen,
+                len(pile), "" if not unseen else (
+                    f"{len(unseen)} pile probe(s) ran to the end having made energy that "
+                    "stayed bounded (a mode saturating as its contacts open), below the "
+                    "energy guard's threshold; all at dt the scene refuses; e.g. "
+                    + "; ".join(unseen[:3])))
         merged = group.merge(boundaries[["series", "dt_crit_measured"]]
                              .rename(columns={"dt_crit_measured": "boundary"}), on="series")
         wide = merged[merged["dt"] * WIDE_MARGIN <= merged["boundary"]]

@@ -284,3 +284,65 @@ def test_accuracy_report_is_offline_quiet_and_its_figures_visible(accuracy_page:
     # the first sortable table is the recommendation: its engine column sorts as text
     ascending = found["sorted"]["ascending"]
     assert ascending[:3] == ["9", "10 m", "100"] and ascending[-1] == "\u2014"
+
+
+@pytest.fixture(scope="module")
+def stability_page(tmp_path_factory) -> Path:
+    """The stability study's report at smoke size on the reference engine."""
+    browser()
+    from bagnold.report import render_report
+    from bagnold.studies import run_study
+
+    study = run_study("stability", preset="smoke", out_dir=tmp_path_factory.mktemp("stab"),
+                      engines=[], workers=2)
+    _, page = render_report(study)
+    return page
+
+
+def test_stability_report_is_offline_quiet_and_its_figures_visible(stability_page: Path,
+                                                                   tmp_path: Path) -> None:
+    assert external_urls(stability_page.read_text()) == []
+    found = probe(stability_page, tmp_path / "profile")
+    done = run_browser(stability_page, tmp_path / "profile2", "--dump-dom",
+                       f"--window-size={WIDTH},1000")
+    assert console_messages(done.stderr) == []
+    images = found["images"]
+    assert len(images) == 3  # the dt_crit map, the probes, the elastic box's energy
+    for image in images:
+        assert image["complete"] and image["natural"] > 0 and image["visible"], image
+        assert image["width"] >= 400 and image["height"] >= 250, image
+    # the first sortable table is the verdicts table: its engine column sorts as text, the
+    # probe's numbers first, "—" last
+    ascending = found["sorted"]["ascending"]
+    assert ascending[:3] == ["9", "10 m", "100"] and ascending[-1] == "\u2014"
+    assert ascending[3:-1] == sorted(ascending[3:-1])
+
+
+def test_stability_figures_label_their_axes_with_units(stability_page: Path) -> None:
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    from bagnold.report import stability as renderer
+
+    study_dir = stability_page.parent
+    captured: list = []
+    original = plt.Figure.savefig
+
+    def keep(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        captured.append(self)
+        return original(self, *args, **kwargs)
+
+    plt.Figure.savefig = keep
+    try:
+        renderer.map_figure(pd.read_csv(study_dir / "boundaries.csv"))
+        renderer.energy_figure(pd.read_csv(study_dir / "energy.csv"), [])
+    finally:
+        plt.Figure.savefig = original
+    map_axes = [ax for ax in captured[0].axes if ax.get_visible() and ax.get_xlabel()]
+    assert map_axes and all(ax.get_xlabel() == "k_n / (mg/d)" and "√(d/g)" in ax.get_ylabel()
+                            for ax in map_axes)
+    legend_texts = {t.get_text() for ax in captured[0].axes if ax.get_legend()
+                    for t in ax.get_legend().get_texts()}
+    assert {"theory: pair", "measured: reference"} <= legend_texts
+    energy_axis = captured[1].axes[0]
+    assert "√(d/g)" in energy_axis.get_xlabel() and "E_kin" in energy_axis.get_ylabel()
