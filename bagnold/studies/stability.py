@@ -60,6 +60,9 @@ from bagnold.studies.runner import Job, JobResult, RunPolicy, job_keys, run_jobs
 
 STUDY = "stability"
 OUTCOME_FILE = "outcome.json"
+# Bumped when classify_run_dir or its limits change: a cached outcome of an older classifier
+# is classified again (the run itself is not repeated).
+CLASSIFIER_VERSION = 2
 STABLE, BLOW_UP, REFUSED, FAILED = "stable", "blow-up", "refused", "failed"
 INTEGRATORS = ("velocity-verlet", "gear3")
 # Engines that can express each integrator (LAMMPS integrates with velocity Verlet only).
@@ -97,7 +100,7 @@ class StabilityPreset:
 
 
 PRESETS: dict[str, StabilityPreset] = {
-    "smoke": StabilityPreset((TABLE_I_KN,), (1.0,), (2.0,), 2, 600, 10.0, 2_000, 40,
+    "smoke": StabilityPreset((TABLE_I_KN,), (0.5, 2.0), (2.0,), 2, 600, 10.0, 2_000, 40,
                              ("reference",)),
     "quick": StabilityPreset((2e4, 6.3e4, 2e5, 6.3e5, 2e6), (0.3, 3.0), (2.0, 8.0), 5, 4_000,
                              20.0,
@@ -504,10 +507,8 @@ def _probe_outcome(job: Job, result: JobResult | None, key: str, series: Series,
                    settle_final: dict[str, Any] | None) -> dict[str, Any]:
     """The probe's row: its classified outcome (cached in ``outcome.json`` under its key)."""
     cache = Path(job.run_dir) / OUTCOME_FILE
-    if cache.exists():
-        stored = json.loads(cache.read_text())
-        if stored.get("key") == key:
-            return stored["row"]
+    if _cached(cache, key):
+        return json.loads(cache.read_text())["row"]
     scene = job.scene
     if result is not None and result.status == "unsupported":
         outcome = Outcome(REFUSED, detail=result.reason)
@@ -518,11 +519,14 @@ def _probe_outcome(job: Job, result: JobResult | None, key: str, series: Series,
                                    final_energy_limit=k0)
     else:
         assert settle_final is not None
-        limit = gravity_energy_limit(settle_final["k0"], settle_final["mobile_mass"], 1.0)
+        # K0 counts the stored elastic energy, which the pile may turn into motion (the
+        # engine's EnergyGuard counts it too)
+        start = settle_final["mechanical_energy"]
+        k0 = start["kinetic"] + start["rotational"] + start["elastic"]
+        limit = gravity_energy_limit(k0, settle_final["mobile_mass"], 1.0)
         # A damped pile's mechanical energy can only fall; a stable step misreports it by at
         # most the energy stored in its contacts ((ω dt)²/4 of it, <= 1 at the limit) plus
         # the kinetic energy it has: a rise beyond that was made by the integrator.
-        start = settle_final["mechanical_energy"]
         allowed = start["total"] + start["elastic"] + start["kinetic"] + start["rotational"]
         outcome = classify_run_dir(
             job.run_dir, max_overlap=scene.run.max_overlap, energy_limit=limit,
@@ -542,7 +546,8 @@ def _probe_outcome(job: Job, result: JobResult | None, key: str, series: Series,
         "run_dir": str(job.run_dir),
     }
     cache.parent.mkdir(parents=True, exist_ok=True)
-    cache.write_text(json.dumps({"key": key, "row": row}, indent=2, default=_json) + "\n")
+    cache.write_text(json.dumps({"key": key, "classifier": CLASSIFIER_VERSION, "row": row},
+                                indent=2, default=_json) + "\n")
     return row
 
 
@@ -831,10 +836,12 @@ def run_stability_study(preset: str = "smoke", out_dir: str | Path = "out",
 
 
 def _cached(path: Path, key: str) -> bool:
+    """Whether ``path`` holds the outcome of this job, classified by this classifier."""
     try:
-        return json.loads(path.read_text()).get("key") == key
+        stored = json.loads(path.read_text())
     except (FileNotFoundError, json.JSONDecodeError):
         return False
+    return stored.get("key") == key and stored.get("classifier") == CLASSIFIER_VERSION
 
 
 def boundary_table(all_series: Sequence[Series], table: pd.DataFrame,

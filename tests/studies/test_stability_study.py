@@ -203,6 +203,17 @@ def test_smoke_preset_end_to_end(tmp_path: Path) -> None:
     assert (~first["refused_by_scene"].astype(bool)).all()
     assert (first["outcome"] == study.STABLE).all()
     assert np.allclose(first["dt"], first["scene_dt_bound"], rtol=1e-12)
+    # A linear head-on collision is scale-free in the impact speed: the ODE and each
+    # integrator's map are linear and contact is the sign of the overlap, so every trajectory
+    # scales with v and each dt has the same outcome at both speeds of the preset.
+    linear = results[(results["system"] == "collision") & (results["law"] == "linear")]
+    for _, group in linear.groupby("integrator"):
+        by_speed = {v: g.set_index("dt")["outcome"].sort_index()
+                    for v, g in group.groupby("impact_speed")}
+        assert len(by_speed) == 2
+        slow, fast = by_speed.values()
+        assert np.allclose(slow.index, fast.index, rtol=1e-12)
+        assert slow.tolist() == fast.tolist()
     verdicts = json.loads((study_dir / "verdicts.json").read_text())
     by_claim = {(v["claim"], v.get("integrator")): v for v in verdicts}
     assert by_claim[("every dt the scene accepts is stable", None)]["verdict"] == "holds"
