@@ -821,10 +821,8 @@ def run_stability_study(preset: str = "smoke", out_dir: str | Path = "out",
                                              + "\n")
     (study_dir / "study.json").write_text(json.dumps({
         "study": STUDY, "preset": preset, "engines": sorted(chosen), "rounds": rounds,
-        "jobs": len(results) + len(rows) - len([r for r in results
-                                                if r.name not in settle_by_name
-                                                and not r.name.startswith("elastic")]),
-        "probes": len(rows), "wall_seconds": time.perf_counter() - t0,
+        "jobs": len(settle_jobs) + len(long_jobs) + len(rows), "probes": len(rows),
+        "wall_seconds": time.perf_counter() - t0,
         "job_seconds": float(sum(r.wall_seconds for r in results)),
         "jobs_skipped": sum(r.skipped for r in results), "workers": workers,
         "dask": dask_address, "command": " ".join(sys.argv),
