@@ -23,9 +23,6 @@ from bagnold.scene import contact_physics, laws, stability
 BOTTOM_KINDS = ("rough-rcp", "regular-array", "none")
 INTEGRATORS = ("velocity-verlet", "gear3")
 INERTIAS = ("sphere", "disk")
-# The old rule, kept as the name of velocity Verlet's undamped bound (stability.MARGIN):
-# at least this many steps per undamped contact time.
-MIN_STEPS_PER_CONTACT = 10
 # Integer keys the engine stores as C int (2^31 - 1), and the most threads a scene may ask
 # for (more than any one node has cores; OpenMP would try to start them all).
 INT32_MAX = 2**31 - 1

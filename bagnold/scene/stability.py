@@ -31,9 +31,16 @@ Each integrator is a linear map on (x, v, a[, b]) for x'' = -ω² x - c x', and 
 
 (:func:`spectral_radius` reproduces these maps; ``tests/scene/test_stability.py`` checks the
 limits and that the engine itself gains no energy at the bound.) A time step must be a
-factor :data:`MARGIN` inside both limits of its integrator. MARGIN = 20/π ≈ 6.4 is the
-factor that makes velocity Verlet's undamped bound ω dt <= 2/MARGIN = π/10 the rule used
-before: at least 10 steps per undamped contact time π/ω.
+factor :data:`MARGIN` inside both limits of its integrator. MARGIN = 4 is measured, not
+folklore: it puts velocity Verlet's undamped bound at ω dt = 0.5 (about 6 steps per contact
+time π/ω), where the linear law's head-on restitution, averaged over where in a step the
+contact begins, is still within 1 % of the closed form (``bagnold study accuracy``, quick
+preset: 2D linear, k_n = 2·10⁵, within 1 % up to dt = 8·10⁻⁴, ω dt = 0.51; one collision
+starting at one phase may be off by up to one step's damping impulse, 2 γ dt ≈ 2.6 %)
+and 1.6× below the first dt at which a velocity-Verlet collision creates energy
+(``bagnold study stability``, quick preset: ω dt ≈ 0.82). The rule used before, 10 steps
+per contact time (MARGIN = 20/π), refused many dt that both studies show to be stable and
+accurate.
 
 So, per integrator I with limits (Ω_I, C_I):
 
@@ -58,7 +65,7 @@ STABILITY_LIMITS: dict[str, tuple[float, float]] = {
     "velocity-verlet": (2.0, 1.0),
     "gear3": (math.sqrt(2.0), 0.545),
 }
-MARGIN = 20.0 / math.pi
+MARGIN = 4.0
 
 
 @dataclass(frozen=True)

@@ -952,7 +952,7 @@ def guard_verdicts(table: pd.DataFrame, boundaries: pd.DataFrame) -> list[dict[s
         if over:
             note = (f"{len(over)} of {len(wide)} points stable by {WIDE_MARGIN:g}x or more are "
                     f"refused: the scene's bound sits MARGIN = {stability.MARGIN:.3g} inside "
-                    "the integrator limit by design (at least 10 steps per contact time) and, "
+                    "the integrator limit (ω dt <= 0.5 for velocity Verlet) and, "
                     "for Hertz, at δ = max_overlap; measured dt_crit / scene bound ranges "
                     f"{ratio.min():.3g}-{ratio.max():.3g}; e.g. " + "; ".join(over[:2]))
         add(f"no refusal {WIDE_MARGIN:g}x inside the boundary", engine, not over, over,

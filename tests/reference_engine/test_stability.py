@@ -45,11 +45,13 @@ def test_both_limits_divided_by_the_margin_at_once_are_stable(integrator: str) -
     assert worst <= 1.0 + 1e-9
 
 
-def test_undamped_linear_bound_is_ten_steps_per_contact_time() -> None:
+def test_undamped_linear_bound_is_omega_dt_one_half() -> None:
     scene = particle_scene([{"x": 5.0, "y": 5.0, "z": 5.0}],
                            contact={"law": "linear", "tau_n": 0.0, "mu": 0.0})
     omega0 = math.sqrt(2e5 / 0.5)
-    assert scene.time_step_bound().dt_max == pytest.approx(math.pi / omega0 / 10, rel=1e-9)
+    assert scene.time_step_bound().dt_max == pytest.approx(
+        stability.STABILITY_LIMITS["velocity-verlet"][0] / stability.MARGIN / omega0, rel=1e-9)
+    assert omega0 * scene.time_step_bound().dt_max == pytest.approx(0.5, rel=1e-9)
 
 
 # ---- the bound in the engine: a collision at the bound gains no energy -----------------------
@@ -143,15 +145,15 @@ def _small_particles(d: float) -> list[dict[str, Any]]:
 
 
 def test_small_listed_particles_are_refused() -> None:
-    # d = 0.2 disks: m_eff = 0.02, omega0 = sqrt(2e5/0.02) = 3162, bound pi/(10 omega0).
-    with pytest.raises(SceneError, match=r"\[run\] dt.*d = 0.2"):
-        particle_scene(_small_particles(0.2), dimension=2, run={"dt": 1e-4})
+    # d = 0.1 disks: m_eff = 0.005, omega0 = sqrt(2e5/0.005) = 6325, bound 0.5/omega0 = 7.9e-5.
+    with pytest.raises(SceneError, match=r"\[run\] dt.*d = 0.1"):
+        particle_scene(_small_particles(0.1), dimension=2, run={"dt": 1e-4})
 
 
 def test_small_particles_from_a_state_file_are_refused(tmp_path: Path) -> None:
     path = tmp_path / "small.csv"
     rows = [",".join(FINAL_STATE_COLUMNS)]
-    for k, p in enumerate(_small_particles(0.2)):
+    for k, p in enumerate(_small_particles(0.1)):
         rows.append(f"{k},{p['x']},0.0,{p['z']},0,0,0,0,0,0,{p['diameter']},0")
     path.write_text("\n".join(rows) + "\n")
     scene = Scene.from_dict({"dimension": 2, "box": {"lx": 10.0},
@@ -159,7 +161,7 @@ def test_small_particles_from_a_state_file_are_refused(tmp_path: Path) -> None:
     with pytest.raises(SceneError) as info:
         build_initial_state(scene)
     message = str(info.value)
-    assert "[run] dt" in message and "state_file" in message and "d = 0.2" in message
+    assert "[run] dt" in message and "state_file" in message and "d = 0.1" in message
     # The same state at a dt within the bound is accepted.
     ok = Scene.from_dict({"dimension": 2, "box": {"lx": 10.0},
                           "init": {"state_file": str(path)}, "run": {"dt": 1e-5}})

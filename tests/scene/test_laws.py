@@ -16,7 +16,6 @@ from bagnold.adapters.lammps import LammpsAdapter
 from bagnold.adapters.liggghts import LiggghtsAdapter
 from bagnold.adapters.yade import YadeAdapter
 from bagnold.scene import Scene, SceneError, contact_physics, laws, stability
-from bagnold.scene.model import MIN_STEPS_PER_CONTACT
 from tests.scene import fixture_laws
 
 CORE = Path(__file__).parents[2] / "bagnold" / "reference_engine" / "core"
@@ -159,9 +158,9 @@ def test_third_law_closed_form_and_time_step_check(third_law: laws.ForceLaw) -> 
     # at m_eff = 1/2 it is the paper's linear law
     assert pair == pytest.approx(laws.LINEAR.restitution(kn, tau_n, 0.5, 0.5), abs=1e-15)
     # the time-step check uses the law's own force (bagnold.scene.stability): with Table I
-    # damping its spring kn limits, omega dt <= 2/MARGIN = pi/10 at m_eff = 1/2 ...
+    # damping its spring kn limits, omega dt <= 2/MARGIN at m_eff = 1/2 ...
     omega = math.sqrt(kn / 0.5)
-    limit = math.pi / MIN_STEPS_PER_CONTACT / omega
+    limit = stability.STABILITY_LIMITS["velocity-verlet"][0] / stability.MARGIN / omega
     scene_with({"law": third_law.name}, dt=0.99 * limit)
     with pytest.raises(SceneError, match=r"\[run\] dt.*normal stiffness"):
         scene_with({"law": third_law.name}, dt=1.01 * limit)
