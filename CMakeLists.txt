@@ -19,6 +19,16 @@ set_target_properties(bagnold_core PROPERTIES POSITION_INDEPENDENT_CODE ON)
 # -fno-math-errno only drops the errno write of sqrt of a negative number (results unchanged).
 target_compile_options(bagnold_core PUBLIC
   $<$<CXX_COMPILER_ID:GNU,Clang>:-O3 -fno-math-errno -Wall -Wextra>)
+# Opt-in instruction set (pip install ... -Ccmake.define.BAGNOLD_MARCH=x86-64-v3, or native):
+# the default build stays portable (CI and wheels run on any x86_64). -ffp-contract=off
+# keeps multiplies and adds separately rounded, so such a build gives the same bits as the
+# portable one (benchmarks/trajectory_fingerprint.py checks it); the gain is fewer
+# instructions (three-operand AVX encodings), measured in benchmarks/RESULTS.md.
+set(BAGNOLD_MARCH "" CACHE STRING "-march= value for the core (empty: the compiler's portable default)")
+if(BAGNOLD_MARCH)
+  target_compile_options(bagnold_core PUBLIC
+    $<$<CXX_COMPILER_ID:GNU,Clang>:-march=${BAGNOLD_MARCH} -ffp-contract=off>)
+endif()
 if(OpenMP_CXX_FOUND)
   target_link_libraries(bagnold_core PUBLIC OpenMP::OpenMP_CXX)
 endif()
