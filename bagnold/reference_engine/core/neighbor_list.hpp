@@ -18,6 +18,8 @@
 //   3. NeighborList::build lists each pair (i, j) with j > i once, under i, j sorted, when
 //      |r_ij| < (d_i + d_j)/2 + skin with the minimum image; fixed-fixed pairs are never
 //      listed (bases may overlap). Each entry keeps the periodic image shift of its pair.
+//      With T threads, thread t lists rows [N t/T, N (t+1)/T) and the blocks are joined in
+//      row order: the same list for every thread count.
 // Positions are wrapped only at builds and r12 = x_i - x_j + shift * L is formed from the
 // stored shift, so r12 is continuous between builds.
 // Rebuild trigger: max_i |x_i - x_i(build)|^2 > (skin/2)^2, with the displacement
@@ -196,8 +198,10 @@ public:
         moved_beyond_half_skin_ = false;
     }
 
+    // Rows [n t/T, n (t+1)/T) are listed by thread t of T into its own arrays and the
+    // blocks concatenated in row order, so the list is the same for every thread count.
     void build(const CellGrid<D>& grid, const Particles& p, const PeriodicBox& box,
-               double skin) {
+               double skin, int threads = 1) {
         const long n = p.count;
         const long ncells = grid.cells();
         // Cell binning (counting sort).
@@ -208,11 +212,54 @@ public:
             std::vector<long> fill(cell_start.begin(), cell_start.end() - 1);
             for (long i = 0; i < n; ++i) cell_items[fill[grid.particle_cell[i]]++] = i;
         }
-
         offsets.assign(n + 1, 0);
-        partner.clear();
-        shift_x.clear();
-        shift_y.clear();
+        threads = std::max(1, threads);
+        std::vector<RowBlock> blocks(threads);
+        (void)threads;
+#pragma omp parallel for num_threads(threads) if (threads > 1) schedule(static, 1)
+        for (int t = 0; t < threads; ++t)
+            list_rows(grid, p, box, skin, cell_start, cell_items, n * t / threads,
+                      n * (t + 1) / threads, blocks[t]);
+        for (long i = 0; i < n; ++i) offsets[i + 1] += offsets[i];  // row sizes -> offsets
+        const long total = offsets[n];
+        partner.resize(total);
+        shift_x.resize(total);
+        shift_y.resize(total);
+#pragma omp parallel for num_threads(threads) if (threads > 1) schedule(static, 1)
+        for (int t = 0; t < threads; ++t) {
+            const long at = offsets[n * t / threads];
+            const RowBlock& b = blocks[t];
+            std::copy(b.partner.begin(), b.partner.end(), partner.begin() + at);
+            std::copy(b.shift_x.begin(), b.shift_x.end(), shift_x.begin() + at);
+            std::copy(b.shift_y.begin(), b.shift_y.end(), shift_y.begin() + at);
+        }
+        build_position_ = p.position;
+        moved_beyond_half_skin_ = false;
+    }
+
+    // r12 = x_i - x_j with the image shift of entry k.
+    Vec<D> separation(const double* x, const Vec<D>& xi, long j, long k,
+                      const PeriodicBox& box) const {
+        Vec<D> r12 = xi - Vec<D>::load(x, j);
+        r12.x += shift_x[k] * box.lx;
+        if constexpr (D == 3) r12.y += shift_y[k] * box.ly;
+        return r12;
+    }
+
+private:
+    std::vector<double> build_position_;
+
+    // The entries of a block of consecutive rows.
+    struct RowBlock {
+        std::vector<std::int32_t> partner;
+        std::vector<std::int8_t> shift_x, shift_y;
+    };
+
+    // Lists rows [begin, end) into `out`; stores each row's size in offsets[i + 1].
+    void list_rows(const CellGrid<D>& grid, const Particles& p, const PeriodicBox& box,
+                   double skin, const std::vector<long>& cell_start,
+                   const std::vector<long>& cell_items, long begin, long end,
+                   RowBlock& out) {
         const double lx = box.lx, ly = box.ly;
         const double half_lx = 0.5 * lx, half_ly = 0.5 * ly;
         long stencil[27];
@@ -223,7 +270,7 @@ public:
             std::int8_t sx, sy;
         };
         std::vector<Entry> row;
-        for (long i = 0; i < n; ++i) {
+        for (long i = begin; i < end; ++i) {
             const long c = grid.particle_cell[i];
             if (c != stencil_cell) {
                 stencil_size = grid.neighbour_cells(c, stencil);
@@ -259,27 +306,13 @@ public:
             std::sort(row.begin(), row.end(),
                       [](const Entry& a, const Entry& b) { return a.j < b.j; });
             for (const Entry& e : row) {
-                partner.push_back(e.j);
-                shift_x.push_back(e.sx);
-                shift_y.push_back(e.sy);
+                out.partner.push_back(e.j);
+                out.shift_x.push_back(e.sx);
+                out.shift_y.push_back(e.sy);
             }
-            offsets[i + 1] = static_cast<long>(partner.size());
+            offsets[i + 1] = static_cast<long>(row.size());
         }
-        build_position_ = p.position;
-        moved_beyond_half_skin_ = false;
     }
-
-    // r12 = x_i - x_j with the image shift of entry k.
-    Vec<D> separation(const double* x, const Vec<D>& xi, long j, long k,
-                      const PeriodicBox& box) const {
-        Vec<D> r12 = xi - Vec<D>::load(x, j);
-        r12.x += shift_x[k] * box.lx;
-        if constexpr (D == 3) r12.y += shift_y[k] * box.ly;
-        return r12;
-    }
-
-private:
-    std::vector<double> build_position_;
     bool moved_beyond_half_skin_ = true;
 };
 

@@ -357,7 +357,7 @@ private:
             }
         }
         ++builds;
-        neighbors_.build(grid, particles, box(), settings.skin);
+        neighbors_.build(grid, particles, box(), settings.skin, threads());
         if constexpr (has_history) history_.carry_over(std::move(records), neighbors_);
         return {};
     }
