@@ -214,9 +214,23 @@ public:
         }
         offsets.assign(n + 1, 0);
         threads = std::max(1, threads);
+        if (threads == 1) {  // straight into the list's own arrays (no second copy)
+            RowBlock whole;
+            whole.partner.swap(partner);
+            whole.shift_x.swap(shift_x);
+            whole.shift_y.swap(shift_y);
+            whole.clear();
+            list_rows(grid, p, box, skin, cell_start, cell_items, 0, n, whole);
+            for (long i = 0; i < n; ++i) offsets[i + 1] += offsets[i];
+            partner.swap(whole.partner);
+            shift_x.swap(whole.shift_x);
+            shift_y.swap(whole.shift_y);
+            build_position_ = p.position;
+            moved_beyond_half_skin_ = false;
+            return;
+        }
         std::vector<RowBlock> blocks(threads);
-        (void)threads;
-#pragma omp parallel for num_threads(threads) if (threads > 1) schedule(static, 1)
+#pragma omp parallel for num_threads(threads) schedule(static, 1)
         for (int t = 0; t < threads; ++t)
             list_rows(grid, p, box, skin, cell_start, cell_items, n * t / threads,
                       n * (t + 1) / threads, blocks[t]);
@@ -225,7 +239,7 @@ public:
         partner.resize(total);
         shift_x.resize(total);
         shift_y.resize(total);
-#pragma omp parallel for num_threads(threads) if (threads > 1) schedule(static, 1)
+#pragma omp parallel for num_threads(threads) schedule(static, 1)
         for (int t = 0; t < threads; ++t) {
             const long at = offsets[n * t / threads];
             const RowBlock& b = blocks[t];
@@ -253,6 +267,11 @@ private:
     struct RowBlock {
         std::vector<std::int32_t> partner;
         std::vector<std::int8_t> shift_x, shift_y;
+        void clear() {
+            partner.clear();
+            shift_x.clear();
+            shift_y.clear();
+        }
     };
 
     // Lists rows [begin, end) into `out`; stores each row's size in offsets[i + 1].
