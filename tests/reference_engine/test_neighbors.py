@@ -76,3 +76,18 @@ def test_neighbor_list_holds_every_pair_within_cutoff_at_build() -> None:
             if b > a and not (fixed[a] and fixed[b]):
                 assert (a, int(b)) in listed
     assert not any(fixed[a] and fixed[b] for a, b in listed)  # fixed pairs never listed
+
+
+def test_neighbor_list_is_the_same_for_every_thread_count() -> None:
+    """Threads list blocks of rows that are joined in row order: the list (pairs and their
+    order, which fixes the summation order of the forces) must not depend on the count."""
+    lists = []
+    for threads in (1, 2, 3):
+        engine = settled_chute(3, "hertz", 24.0, threads=threads)
+        assert engine.threads == threads
+        engine._core.rebuild()
+        i, j = engine.neighbor_pairs()
+        lists.append((np.array(i), np.array(j)))
+    assert len(lists[0][0]) > 1000
+    for i, j in lists[1:]:
+        assert np.array_equal(i, lists[0][0]) and np.array_equal(j, lists[0][1])
