@@ -35,7 +35,8 @@ SETTLE_STEPS = 50000
 
 
 # ---- configurations ---------------------------------------------------------------------
-def dense_case(dimension: int, total: int, seed: int = 5) -> dict:
+def dense_case(dimension: int, total: int, seed: int = 5, settle_steps: int = SETTLE_STEPS,
+               threads: int = 1) -> dict:
     """A dense pile of about ``total`` particles: bottom + a dense random packing above it."""
     from bagnold.scene import Scene, laws
     from bagnold.scene.generate import ParticleState, build_initial_state, dense_random_packing
@@ -78,8 +79,8 @@ def dense_case(dimension: int, total: int, seed: int = 5) -> dict:
     # throughput depends on the contact count, and a freshly relaxed packing has none.
     from bagnold.reference_engine import ReferenceEngine
 
-    settle = ReferenceEngine(scene.with_tilt(0.0), state=state)
-    settle.step(SETTLE_STEPS)
+    settle = ReferenceEngine(scene.with_tilt(0.0), state=state, threads=threads)
+    settle.step(settle_steps)
     state = ParticleState(
         ids=np.array(settle.ids), positions=np.array(settle.positions),
         velocities=np.array(settle.velocities),
