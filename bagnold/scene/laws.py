@@ -142,9 +142,9 @@ def register(law: ForceLaw) -> ForceLaw:
 
 
 def unregister(name: str) -> None:
-    """Remove a law registered with :func:`register` (test fixtures; never the paper's)."""
-    if name in (LINEAR.name, HERTZ.name):
-        raise ValueError(f"contact law {name!r} is the paper's and cannot be unregistered")
+    """Remove a law registered with :func:`register` (test fixtures; never a built-in one)."""
+    if name in _BUILT_IN:
+        raise ValueError(f"contact law {name!r} is built in and cannot be unregistered")
     _REGISTRY.pop(name, None)
 
 
@@ -201,3 +201,42 @@ HERTZ = register(ForceLaw(
         kn, tau_n, m_eff, v, d_eff, clamp),
     speed_dependent_restitution=True,
 ))
+
+
+# ---- a third law: Hookean springs with LIGGGHTS-style damping -------------------------------
+def mass_damped_relaxation_time(tau_n: float, m_eff: float) -> float:
+    """The linear law's τ_n with the same damping force as ``hooke-mass-damped`` for a pair
+    of reduced mass ``m_eff``: τ_n √(2 m_eff) (equal to τ_n for two unit spheres)."""
+    return tau_n * math.sqrt(2.0 * m_eff)
+
+
+def _mass_damped_closed_form(kn: float, tau_n: float, m_eff: float, impact_speed: float,
+                             d_eff: float, clamp_attractive: bool
+                             ) -> contact_physics.HeadOnCollision:
+    # the linear law's damped oscillator at τ_n √(2 m_eff): e = exp(-π γ/ω_d) with
+    # γ/ω_0 = τ_n √(kn/2), the same for every pair of masses
+    return _linear_closed_form(kn, mass_damped_relaxation_time(tau_n, m_eff), m_eff,
+                               impact_speed, d_eff, clamp_attractive)
+
+
+# Not the paper's law: LIGGGHTS's `hooke` model sets γ_n = √(4 m_eff kn/(1 + (π/ln e)²)), a
+# damping that grows as √(m_eff kn), so a sphere bouncing on the fixed bottom (m_eff = m)
+# has the restitution of a pair of flowing spheres (m_eff = m/2), which the paper's law
+# (damping kn τ_n, mass free) does not. F_n = kn (δ + τ_n √(2 m_eff) δ'), τ_n the paper's
+# value at m_eff = 1/2. The worked example of docs/laws.md: its C++ policy reads the pair's
+# reduced mass (`HookeMassDampedLaw::damping_scale`).
+HOOKE_MASS_DAMPED = register(ForceLaw(
+    name="hooke-mass-damped",
+    cpp_policy="HookeMassDampedLaw",
+    summary="Hookean springs with LIGGGHTS-style damping ~ sqrt(m_eff kn): e independent of "
+            "the masses (not the paper's law)",
+    defaults=TABLE_I_LINEAR,
+    stiffness_factor=lambda x: 1.0,
+    normal_force=lambda delta, rate, kn, tau_n, m_eff, d_eff: kn * (
+        delta + mass_damped_relaxation_time(tau_n, m_eff) * rate),
+    time_scale=lambda kn, tau_n, m_eff, v, d_eff: contact_physics.linear_collision(
+        kn, mass_damped_relaxation_time(tau_n, m_eff), m_eff).contact_time,
+    closed_form=_mass_damped_closed_form,
+))
+
+_BUILT_IN = frozenset({LINEAR.name, HERTZ.name, HOOKE_MASS_DAMPED.name})

@@ -1,6 +1,7 @@
-"""The contact-law registry: Table I defaults, closed forms against the ODE oracle, and a
-third law registered as a fixture appearing everywhere a law is used (scene validation,
-closed forms, the time-step check, the engines' mapping refusal)."""
+"""The contact-law registry: Table I defaults, closed forms against the ODE oracle, the
+third built-in law (``hooke-mass-damped``, whose C++ policy reads the pair's masses)
+everywhere a law is used (scene validation, closed forms, the time-step check, the engines'
+mapping refusal, the reference engine), and registration of a law by a test fixture."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ from bagnold.adapters.lammps import LammpsAdapter
 from bagnold.adapters.liggghts import LiggghtsAdapter
 from bagnold.adapters.yade import YadeAdapter
 from bagnold.scene import Scene, SceneError, contact_physics, laws, stability
+from bagnold.scene.laws import mass_damped_relaxation_time as mass_damped_tau
 from tests.scene import fixture_laws
 
 CORE = Path(__file__).parents[2] / "bagnold" / "reference_engine" / "core"
@@ -30,8 +32,13 @@ def scene_with(contact: dict, **run: object) -> Scene:
 
 
 @pytest.fixture
-def third_law():
-    law = laws.register(fixture_laws.HOOKE_MASS_DAMPED)
+def third_law() -> laws.ForceLaw:
+    return laws.HOOKE_MASS_DAMPED
+
+
+@pytest.fixture
+def unbuilt_law():
+    law = laws.register(fixture_laws.UNBUILT)
     yield law
     laws.unregister(law.name)
 
@@ -99,7 +106,7 @@ def test_registry_refuses_unknown_and_duplicate_names() -> None:
         laws.unregister(laws.HERTZ.name)
     for bad in ("Hooke", "hooke mass", ""):
         with pytest.raises(ValueError, match="lower case, no spaces"):
-            laws.register(dataclasses.replace(fixture_laws.HOOKE_MASS_DAMPED, name=bad))
+            laws.register(dataclasses.replace(fixture_laws.UNBUILT, name=bad))
     assert fixture_laws.NAME not in laws.names()
 
 
@@ -108,12 +115,13 @@ def test_registry_and_cpp_list_the_same_laws() -> None:
     registry's paper laws are exactly that list."""
     from bagnold.reference_engine import _core
 
-    assert tuple(_core.force_laws) == (laws.LINEAR.name, laws.HERTZ.name)
-    assert set(_core.force_laws) <= set(laws.names())
+    assert tuple(_core.force_laws) == (laws.LINEAR.name, laws.HERTZ.name,
+                                       laws.HOOKE_MASS_DAMPED.name)
+    assert set(_core.force_laws) == set(laws.names())
 
 
-@pytest.mark.parametrize("law", [laws.LINEAR, laws.HERTZ])
-def test_each_paper_law_names_its_cpp_policy(law: laws.ForceLaw) -> None:
+@pytest.mark.parametrize("law", [laws.LINEAR, laws.HERTZ, laws.HOOKE_MASS_DAMPED])
+def test_each_built_in_law_names_its_cpp_policy(law: laws.ForceLaw) -> None:
     """The registry's policy name is a struct of the core whose ``name`` string is the
     registry's name, and the engine builds a scene with it."""
     headers = "\n".join(p.read_text() for p in sorted(CORE.glob("*.hpp")))
@@ -126,10 +134,10 @@ def test_each_paper_law_names_its_cpp_policy(law: laws.ForceLaw) -> None:
     assert engine.scene.contact.law == law.name
 
 
-# ---- a third law, registered as a fixture --------------------------------------------------
-def test_third_law_is_refused_before_registration() -> None:
-    with pytest.raises(SceneError, match=r"\[contact\] law.*hooke-mass-damped.*'linear', "
-                                         r"'hertz'"):
+# ---- the third law, and a law registered by a fixture ------------------------------------
+def test_a_law_is_refused_before_registration() -> None:
+    with pytest.raises(SceneError, match=r"\[contact\] law.*hooke-unbuilt.*'linear', "
+                                         r"'hertz', 'hooke-mass-damped'"):
         scene_with({"law": fixture_laws.NAME})
 
 
@@ -193,16 +201,57 @@ def test_third_law_is_refused_by_engines_without_a_table(third_law: laws.ForceLa
         adapter().check_scene(scene, None)
 
 
-def test_third_law_without_cpp_policy_is_refused_by_the_reference_engine(
-        third_law: laws.ForceLaw) -> None:
+def test_a_law_without_cpp_policy_is_refused_by_the_reference_engine(
+        unbuilt_law: laws.ForceLaw) -> None:
     from bagnold.reference_engine import ReferenceEngine
 
-    with pytest.raises(ValueError, match=third_law.name):
-        ReferenceEngine(scene_with({"law": third_law.name}))
+    with pytest.raises(ValueError, match=unbuilt_law.name):
+        ReferenceEngine(scene_with({"law": unbuilt_law.name}))
+
+
+def _bounce(law: str, tau_n: float, partner_fixed: bool, dt: float) -> float:
+    """Restitution of a unit sphere hitting a unit sphere head on at unit speed: a mobile
+    partner (m_eff = 1/2) or a fixed one (m_eff = 1), with no gravity."""
+    from bagnold.reference_engine import ReferenceEngine
+
+    speed = 1.0
+    partner = {"x": 6.0, "y": 5.0, "z": 5.0, "fixed": True} if partner_fixed else {
+        "x": 6.0, "y": 5.0, "z": 5.0, "vx": -speed / 2}
+    mover = {"x": 5.0, "y": 5.0, "z": 5.0, "vx": speed if partner_fixed else speed / 2}
+    scene = Scene.from_dict({
+        "dimension": 3, "box": {"lx": 20.0, "ly": 20.0}, "gravity": {"g": 0.0},
+        "bottom": {"kind": "none"}, "particles": [mover, partner],
+        "contact": {"law": law, "tau_n": tau_n, "mu": 0.0}, "run": {"dt": dt}})
+    engine = ReferenceEngine(scene)
+    rows = [list(engine.ids).index(k) for k in (0, 1)]
+    for _ in range(100_000):
+        engine.step(1)
+        if engine.positions[rows[1], 0] - engine.positions[rows[0], 0] > 1.0:
+            break
+    v = engine.velocities
+    return float(v[rows[1], 0] - v[rows[0], 0]) / speed
+
+
+def test_third_law_runs_with_the_same_restitution_for_every_pair_of_masses() -> None:
+    """The C++ policy reads the pair's reduced mass: a sphere on the fixed bottom bounces as
+    a pair of flowing spheres does, as the closed form says; the paper's linear law (damping
+    mass free) gives the heavier pair a higher restitution."""
+    kn, dt = 2e5, 1e-5
+    tau_n = 5e-4  # e = 0.61: the mass dependence of the linear law is far above the step error
+    for m_eff, fixed in ((0.5, False), (1.0, True)):
+        exact = laws.HOOKE_MASS_DAMPED.restitution(kn, tau_n, m_eff, 1.0)
+        # one step's damping impulse bounds the error of the restitution: 2 gamma dt
+        gamma = kn * mass_damped_tau(tau_n, m_eff) / (2 * m_eff)
+        got = _bounce(laws.HOOKE_MASS_DAMPED.name, tau_n, fixed, dt)
+        assert got == pytest.approx(exact, abs=2 * gamma * dt)
+    pair, wall = (laws.HOOKE_MASS_DAMPED.restitution(kn, tau_n, m, 1.0) for m in (0.5, 1.0))
+    assert wall == pytest.approx(pair, rel=1e-12)
+    linear_pair, linear_wall = (_bounce("linear", tau_n, fixed, dt) for fixed in (False, True))
+    assert linear_wall - linear_pair > 0.05
 
 
 def test_unregistering_removes_the_law_everywhere() -> None:
-    law = laws.register(fixture_laws.HOOKE_MASS_DAMPED)
+    law = laws.register(fixture_laws.UNBUILT)
     assert law.name in laws.names()
     laws.unregister(law.name)
     assert law.name not in laws.names()

@@ -27,6 +27,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <type_traits>
 
 #include "vec.hpp"
 
@@ -46,7 +47,10 @@ struct ContactParameters {
 //   factor(overlap, inv_deff)         f(delta/d_eff) of Eqs 5 and 6;
 //   normal_energy(kn, overlap, inv_deff)  the integral of kn f delta d(delta), for the
 //                                     energy checks.
-// and is listed in force_laws.hpp.
+// and is listed in force_laws.hpp. A law whose damping depends on the pair's masses adds
+//   damping_scale(reduced_mass)       the factor on tau_n for a pair of reduced mass m_eff;
+// only then does the pair loop compute m_eff = 1/(1/m1 + 1/m2) (a law without it pays
+// nothing: `uses_reduced_mass` below is false and the loop never forms it).
 
 // f(x) = 1: damped linear springs.
 struct LinearLaw {
@@ -67,6 +71,26 @@ struct HertzLaw {
         return 0.4 * kn * overlap * overlap * std::sqrt(overlap * inv_deff);
     }
 };
+
+// f(x) = 1 with LIGGGHTS-style damping (its `hooke` model sets gamma_n ~ sqrt(m_eff kn)):
+// F_n = kn (delta - tau_n sqrt(2 m_eff) v_n), tau_n being the paper's value for two unit
+// spheres (m_eff = 1/2), so every pair of masses has the same restitution. Not the paper's
+// law; the worked example of a law whose damping needs the pair's masses (docs/laws.md).
+struct HookeMassDampedLaw {
+    static constexpr const char* name = "hooke-mass-damped";
+    static double factor(double /*overlap*/, double /*inv_deff*/) { return 1.0; }
+    static double normal_energy(double kn, double overlap, double /*inv_deff*/) {
+        return 0.5 * kn * overlap * overlap;
+    }
+    static double damping_scale(double reduced_mass) { return std::sqrt(2.0 * reduced_mass); }
+};
+
+// Whether a law's damping depends on the pair's reduced mass (it has damping_scale).
+template <class Law, class = void>
+struct uses_reduced_mass : std::false_type {};
+template <class Law>
+struct uses_reduced_mass<Law, std::void_t<decltype(Law::damping_scale(1.0))>>
+    : std::true_type {};
 
 // Contact geometry, computed once per pair and handed to the force evaluation.
 template <int D>
@@ -96,17 +120,21 @@ inline Vec<D> tangential_velocity(const ContactGeometry<D>& g, const PairVelocit
 
 // Evaluate Eqs 2, 5 and, through the Tangential policy (tangential.hpp), Eqs 3, 4, 6 for
 // one touching pair. `now` holds the velocities at the force time (used for damping),
-// `step_avg` the step-averaged velocities (used for the Eq 4 increment). Returns the total
+// `step_avg` the step-averaged velocities (used for the Eq 4 increment); `reduced_mass` is
+// m_eff of the pair, read only by a law that `uses_reduced_mass`. Returns the total
 // force on particle 1; the policy updates the tangential displacement in place and stores
 // the tangential force (for the torques) in `tangential_force`.
 template <int D, class Law, class Tangential>
 inline Vec<D> contact_force(const ContactParameters& c, double dt, const ContactGeometry<D>& g,
                             const PairVelocities<D>& now, const PairVelocities<D>& step_avg,
-                            Vec<D>& tangential_displacement, Vec<D>& tangential_force) {
+                            Vec<D>& tangential_displacement, Vec<D>& tangential_force,
+                            double reduced_mass = 0.0) {
     const double f = Law::factor(g.overlap, g.inv_deff);
     const Vec<D> v12 = now.v1 - now.v2;
     const double normal_velocity = dot(v12, g.normal);                        // Eq 2
-    double normal_magnitude = c.kn * f * (g.overlap - c.tau_n * normal_velocity);  // Eq 5
+    double tau_n = c.tau_n;
+    if constexpr (uses_reduced_mass<Law>::value) tau_n *= Law::damping_scale(reduced_mass);
+    double normal_magnitude = c.kn * f * (g.overlap - tau_n * normal_velocity);  // Eq 5
     if (c.clamp_attractive) normal_magnitude = std::max(normal_magnitude, 0.0);
     Vec<D> total = g.normal * normal_magnitude;
     Tangential::add_force(c, dt, f, normal_magnitude, g, now, step_avg, tangential_displacement,

@@ -189,6 +189,7 @@ private:
         const double* x = p.position.data();
         const double* rad = p.radius.data();
         const double* inv_rad = p.inv_radius.data();
+        const double* inv_m = p.inv_mass.data();
         const long* offsets = list.offsets.data();
         const std::int32_t* partner = list.partner.data();
         const std::int8_t* shift_x = list.shift_x.data();
@@ -232,8 +233,11 @@ private:
                 Vec<D> no_history{};
                 Vec<D> tangential{};
                 Vec<D>& u = has_history ? history[k] : no_history;
-                const Vec<D> f12 =
-                    contact_force<D, Law, Tangential>(c, dt, geo, now, avg, u, tangential);
+                double reduced_mass = 0.0;  // formed only for a law that reads it
+                if constexpr (uses_reduced_mass<Law>::value)
+                    reduced_mass = 1.0 / (inv_m[i] + inv_m[j]);
+                const Vec<D> f12 = contact_force<D, Law, Tangential>(c, dt, geo, now, avg, u,
+                                                                     tangential, reduced_mass);
                 force_i += f12;
                 f12.sub_from(f_out, j);
                 if constexpr (has_history) {
