@@ -22,36 +22,23 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.bench_throughput import _CACHE, dense_case  # noqa: E402
+from benchmarks.bench_throughput import cached_case, dense_case  # noqa: E402
 
 
 def pile(particles: int, settle_steps: int) -> dict:
-    """The cached pile (both engines get identical input)."""
-    from bagnold.scene import Scene
-    from bagnold.scene.generate import ParticleState
+    """The cached pile (every engine gets identical input)."""
+    def build() -> dict:
+        t0 = time.perf_counter()
+        case = dense_case(3, particles, settle_steps=settle_steps,
+                          threads=os.cpu_count() or 1)
+        print(f"built and settled the pile in {time.perf_counter() - t0:.0f} s",
+              file=sys.stderr)
+        return case
 
-    _CACHE.mkdir(parents=True, exist_ok=True)
-    path = _CACHE / f"3d-hertz-{particles}-settled{settle_steps}.npz"
-    if path.exists():
-        with np.load(path) as d:
-            state = ParticleState(ids=d["ids"], positions=d["positions"],
-                                  velocities=d["velocities"],
-                                  angular_velocities=d["angular_velocities"],
-                                  diameters=d["diameters"], fixed=d["fixed"])
-            return {"scene": Scene.from_dict(json.loads(str(d["scene"]))), "state": state}
-    t0 = time.perf_counter()
-    case = dense_case(3, particles, settle_steps=settle_steps, threads=os.cpu_count() or 1)
-    print(f"built and settled the pile in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-    s = case["state"]
-    np.savez(path, ids=s.ids, positions=s.positions, velocities=s.velocities,
-             angular_velocities=s.angular_velocities, diameters=s.diameters, fixed=s.fixed,
-             scene=json.dumps(case["scene"].to_dict()))
-    return case
+    return cached_case(f"3d-hertz-{particles}-settled{settle_steps}", build)
 
 
 def run_once(engine: str, case: dict, steps: int, parallel: int) -> dict:

@@ -25,6 +25,7 @@ import tempfile
 import textwrap
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -254,12 +255,18 @@ _CACHE = ROOT / "build" / "bench-cache"
 
 def build_case(name: str, quick: bool = False) -> dict:
     """Builds (and caches as .npz, so both engines get identical input) a case."""
-    from bagnold.scene.generate import ParticleState
-
     spec = CASES[name]
     if spec is None:
         return lammps_bench_case()
     dimension, total = spec
+    return cached_case(name, lambda: dense_case(dimension, total))
+
+
+def cached_case(name: str, build: Any) -> dict:
+    """``build()`` once, then the cached .npz (so every engine gets identical input)."""
+    from bagnold.scene import Scene
+    from bagnold.scene.generate import ParticleState
+
     _CACHE.mkdir(parents=True, exist_ok=True)
     path = _CACHE / f"{name}.npz"
     if path.exists():
@@ -268,11 +275,8 @@ def build_case(name: str, quick: bool = False) -> dict:
                                   velocities=d["velocities"],
                                   angular_velocities=d["angular_velocities"],
                                   diameters=d["diameters"], fixed=d["fixed"])
-            from bagnold.scene import Scene
-
-            scene = Scene.from_dict(json.loads(str(d["scene"])))
-        return {"scene": scene, "state": state}
-    case = dense_case(dimension, total)
+            return {"scene": Scene.from_dict(json.loads(str(d["scene"]))), "state": state}
+    case = build()
     s = case["state"]
     np.savez(path, ids=s.ids, positions=s.positions, velocities=s.velocities,
              angular_velocities=s.angular_velocities, diameters=s.diameters, fixed=s.fixed,

@@ -27,6 +27,7 @@ from bagnold.report.common import (  # noqa: E402
     ENGINE_COLOURS,
     SORTABLE_TABLE_SCRIPT,
     fmt,
+    markdown_table,
     png_bytes,
     sortable_table,
 )
@@ -279,8 +280,7 @@ def render_accuracy_report(study_dir: str | Path) -> tuple[Path, Path]:
     header = ["system", "engine", "budget", "verdict", "cheapest setting inside it",
               "paper's setting"]
     vrows = _verdicts(recommendation)
-    md += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    md += ["| " + " | ".join(r) + " |" for r in vrows] + [""]
+    md += markdown_table(header, vrows) + [""]
     vhtml = sortable_table(header, vrows)
     for verdict, colour in VERDICT_STYLE.items():
         vhtml = vhtml.replace(f"<td>{verdict}</td>",
@@ -304,8 +304,8 @@ def render_accuracy_report(study_dir: str | Path) -> tuple[Path, Path]:
               "reference", "error", "spread", "within spread", "observed order", "status",
               "wall s", "M p-steps/s", "reason"]
     rows = _results_rows(table)
-    md += ["## Results", "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    md += ["| " + " | ".join(c.replace("|", "/") for c in r) + " |" for r in rows] + [""]
+    md += ["## Results", ""]
+    md += markdown_table(header, [[c.replace("|", "/") for c in r] for r in rows]) + [""]
     parts += ["<h2>Results</h2>", sortable_table(header, rows)]
     md_path = study_dir / "report.md"
     md_path.write_text("\n".join(md) + "\n")

@@ -73,3 +73,14 @@ def png_bytes(fig: Any, dpi: int = 110) -> bytes:
     fig.savefig(buffer, format="png", dpi=dpi)
     plt.close(fig)
     return buffer.getvalue()
+
+
+def markdown_table(header: list[str], rows: list[list[Any]]) -> list[str]:
+    """The lines of a Markdown table."""
+    return (["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+            + ["| " + " | ".join(str(c) for c in r) + " |" for r in rows])
+
+
+def table_pair(header: list[str], rows: list[list[Any]]) -> tuple[list[str], str]:
+    """The same table for report.md (its lines) and report.html (sortable)."""
+    return markdown_table(header, rows), sortable_table(header, rows)

@@ -19,7 +19,7 @@ from bagnold.report.common import (
     SORTABLE_TABLE_SCRIPT,
     fmt,
     png_bytes,
-    sortable_table,
+    table_pair,
 )
 
 VERDICT_STYLE = {"holds": "#2a7d2a", "violated": "#b22222", "measured": "#555555",
@@ -167,12 +167,6 @@ def energy_figure(energies: pd.DataFrame, long_runs: list[dict[str, Any]]) -> by
     return png_bytes(fig)
 
 
-def _table(header: list[str], rows: list[list[str]]) -> tuple[list[str], str]:
-    md = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    md += ["| " + " | ".join(r) + " |" for r in rows]
-    return md, sortable_table(header, rows)
-
-
 def render_stability_report(study_dir: str | Path) -> tuple[Path, Path]:
     """Writes ``report.md`` (figures as PNG files beside it) and ``report.html``."""
     study_dir = Path(study_dir)
@@ -203,7 +197,7 @@ def render_stability_report(study_dir: str | Path) -> tuple[Path, Path]:
     header = ["claim", "engine", "verdict", "reason"]
     rows = [[v["claim"] + (f" ({v['integrator']})" if v.get("integrator") else ""),
              v["engine"], v["verdict"], v["reason"]] for v in verdicts]
-    vmd, vhtml = _table(header, rows)
+    vmd, vhtml = table_pair(header, rows)
     for verdict, colour in VERDICT_STYLE.items():
         vhtml = vhtml.replace(f"<td>{verdict}</td>",
                               f"<td style='color:{colour};font-weight:bold'>{verdict}</td>")
@@ -235,7 +229,7 @@ def render_stability_report(study_dir: str | Path) -> tuple[Path, Path]:
                      fmt(r.dt_crit_measured, None, 4), fmt(r.dt_crit_predicted, None, 4),
                      fmt(r.dt_crit_network, None, 4), fmt(r.measured_over_predicted, None, 3),
                      fmt(r.overlap_reached, None, 3), str(r.probes)])
-    tmd, thtml = _table(header, rows)
+    tmd, thtml = table_pair(header, rows)
     md += tmd + [""]
     parts.append(thtml)
     long_runs = meta.get("long_runs") or []
@@ -247,7 +241,7 @@ def render_stability_report(study_dir: str | Path) -> tuple[Path, Path]:
         rows = [[r["engine"], r["integrator"], str(r["steps"]), f"{r['dt']:g}",
                  fmt(r.get("max_excursion"), None, 3), fmt(r.get("drift"), None, 3),
                  fmt(r["bound"], None, 3)] for r in long_runs]
-        tmd, thtml = _table(header, rows)
+        tmd, thtml = table_pair(header, rows)
         md += tmd + [""]
         parts.append(thtml)
     md_path = study_dir / "report.md"

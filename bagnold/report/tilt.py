@@ -27,7 +27,7 @@ from bagnold.report.common import (  # noqa: E402
     SORTABLE_TABLE_SCRIPT,
     fmt,  # noqa: E402
     png_bytes,
-    sortable_table,
+    table_pair,
 )
 
 REGIME_MARKERS = {"steady": "o", "transient": "^", "accelerating": ">", "stopped": "s"}
@@ -146,12 +146,6 @@ def _fig_hysteresis(table: pd.DataFrame, system: str) -> bytes | None:
     return png_bytes(fig)
 
 
-def _table(header: list[str], rows: list[list[str]]) -> tuple[list[str], str]:
-    md = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    md += ["| " + " | ".join(r) + " |" for r in rows]
-    return md, sortable_table(header, rows)
-
-
 def render_tilt_report(study_dir: str | Path) -> tuple[Path, Path]:
     """Writes ``report.md`` (figures as PNG files beside it) and ``report.html``."""
     study_dir = Path(study_dir)
@@ -175,7 +169,7 @@ def render_tilt_report(study_dir: str | Path) -> tuple[Path, Path]:
              "<h2>Verdicts</h2>"]
     header = ["claim", "engine", "system", "verdict", "reason"]
     rows = [[v["claim"], v["engine"], v["system"], v["verdict"], v["reason"]] for v in verdicts]
-    vmd, vhtml = _table(header, rows)
+    vmd, vhtml = table_pair(header, rows)
     for verdict, colour in VERDICT_STYLE.items():
         vhtml = vhtml.replace(f"<td>{verdict}</td>",
                               f"<td style='color:{colour};font-weight:bold'>{verdict}</td>")
@@ -224,7 +218,7 @@ def render_tilt_report(study_dir: str | Path) -> tuple[Path, Path]:
                     _fmt(pss / 1e6 if isinstance(pss, float) and math.isfinite(pss) else None,
                          None, 3),
                 ])
-            tmd, thtml = _table(header, rows)
+            tmd, thtml = table_pair(header, rows)
             md += tmd + [""]
             parts.append(thtml)
             summary = _fit_summary(fit)
