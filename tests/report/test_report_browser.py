@@ -212,6 +212,21 @@ def test_figure_labels_have_units() -> None:
     assert {"reference", "bulk region", "Eq 10"} <= texts
 
 
+def offline_quiet_figures(page: Path, tmp_path: Path, min_width: int,
+                          min_height: int = 250) -> dict:
+    """Checks a study page as a person would see it: no external URL, no console message,
+    every figure loaded, visible and at least ``min_width`` x ``min_height``; returns what
+    the probe found (images, sorted columns, page height)."""
+    assert external_urls(page.read_text()) == []
+    found = probe(page, tmp_path / "profile")
+    done = run_browser(page, tmp_path / "profile2", "--dump-dom", f"--window-size={WIDTH},1000")
+    assert console_messages(done.stderr) == []
+    for image in found["images"]:
+        assert image["complete"] and image["natural"] > 0 and image["visible"], image
+        assert image["width"] >= min_width and image["height"] >= min_height, image
+    return found
+
+
 @pytest.fixture(scope="module")
 def tilt_page(tmp_path_factory) -> Path:
     """The main job's report (the tilt study), at smoke size on the reference engine."""
@@ -227,16 +242,9 @@ def tilt_page(tmp_path_factory) -> Path:
 
 def test_tilt_report_is_offline_quiet_and_its_figures_visible(tilt_page: Path,
                                                               tmp_path: Path) -> None:
-    assert external_urls(tilt_page.read_text()) == []
-    found = probe(tilt_page, tmp_path / "profile")
-    done = run_browser(tilt_page, tmp_path / "profile2", "--dump-dom",
-                       f"--window-size={WIDTH},1000")
-    assert console_messages(done.stderr) == []
+    found = offline_quiet_figures(tilt_page, tmp_path, min_width=400)
     images = found["images"]
     assert len(images) >= 3  # Fig 2 of each system and the 2D hysteresis
-    for image in images:
-        assert image["complete"] and image["natural"] > 0 and image["visible"], image
-        assert image["width"] >= 400 and image["height"] >= 250, image
     # the first sortable table is the verdicts table: its engine column sorts as text, the
     # probe's numbers first, "—" last
     ascending = found["sorted"]["ascending"]
@@ -261,16 +269,9 @@ def test_accuracy_report_is_offline_quiet_and_its_figures_visible(accuracy_page:
                                                                   tmp_path: Path) -> None:
     import matplotlib.image
 
-    assert external_urls(accuracy_page.read_text()) == []
-    found = probe(accuracy_page, tmp_path / "profile")
-    done = run_browser(accuracy_page, tmp_path / "profile2", "--dump-dom",
-                       f"--window-size={WIDTH},1000")
-    assert console_messages(done.stderr) == []
+    found = offline_quiet_figures(accuracy_page, tmp_path, min_width=600)
     images = found["images"]
     assert len(images) == 4  # the Pareto and the convergence figure of each system
-    for image in images:
-        assert image["complete"] and image["natural"] > 0 and image["visible"], image
-        assert image["width"] >= 600 and image["height"] >= 250, image
     shot = tmp_path / "page.png"
     done = run_browser(accuracy_page, tmp_path / "profile3", f"--screenshot={shot}",
                        f"--window-size={WIDTH},{int(found['height']) + 10}")
@@ -301,16 +302,9 @@ def stability_page(tmp_path_factory) -> Path:
 
 def test_stability_report_is_offline_quiet_and_its_figures_visible(stability_page: Path,
                                                                    tmp_path: Path) -> None:
-    assert external_urls(stability_page.read_text()) == []
-    found = probe(stability_page, tmp_path / "profile")
-    done = run_browser(stability_page, tmp_path / "profile2", "--dump-dom",
-                       f"--window-size={WIDTH},1000")
-    assert console_messages(done.stderr) == []
+    found = offline_quiet_figures(stability_page, tmp_path, min_width=400)
     images = found["images"]
     assert len(images) == 3  # the dt_crit map, the probes, the elastic box's energy
-    for image in images:
-        assert image["complete"] and image["natural"] > 0 and image["visible"], image
-        assert image["width"] >= 400 and image["height"] >= 250, image
     # the first sortable table is the verdicts table: its engine column sorts as text, the
     # probe's numbers first, "—" last
     ascending = found["sorted"]["ascending"]
