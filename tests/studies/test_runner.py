@@ -120,16 +120,20 @@ def test_killed_study_resumes_without_recomputing_and_bit_for_bit(tmp_path: Path
             assert np.array_equal(got[column], want[column]), (name, column)
 
 
-def test_a_job_killed_inside_its_first_chunk_resumes_from_its_checkpoint(tmp_path: Path) -> None:
-    """The state ``kill -9`` leaves mid-chunk, made deterministically: a checkpoint but no
-    summary yet, a job.json saying running, and a snapshot's temporary file half written."""
+@pytest.mark.parametrize("killed_at", [2000, 4000])  # inside the first chunk; at its end
+def test_a_job_killed_inside_its_first_chunk_resumes_from_its_checkpoint(
+        tmp_path: Path, killed_at: int) -> None:
+    """The state ``kill -9`` leaves, made deterministically: a checkpoint but no summary
+    yet, a job.json saying running, and a snapshot's temporary file half written. At a
+    chunk's end the resumed job takes the decision the uninterrupted one took there."""
     killed, whole = tmp_path / "killed", tmp_path / "whole"
     jobs = chain(killed, steps=8000, chunk=4000)
     run_jobs(jobs[:1], workers=1)
     a = jobs[1]
-    run_scene(a.scene, a.run_dir, steps=2000,
+    run_scene(a.scene, a.run_dir, steps=killed_at,
               state=read_state_file(killed / "start" / "final_state.csv"))
     (a.run_dir / "summary.json").unlink()
+    (a.run_dir / "final_state.csv").unlink()
     (a.run_dir / "snapshots" / "snapshot_0000004000.tmp.npz").write_bytes(b"PK\x03 cut")
     key = job_keys(jobs)["a"]
     (a.run_dir / "job.json").write_text(json.dumps({"key": key, "status": "running"}))
@@ -137,7 +141,7 @@ def test_a_job_killed_inside_its_first_chunk_resumes_from_its_checkpoint(tmp_pat
     resumed = {r.name: r for r in run_jobs(jobs, workers=1)}
     assert resumed["a"].status == "done", resumed["a"].reason
     starts = [inv["start"] for inv in read_summary(a.run_dir)["invocations"]]
-    assert starts[0] == "checkpoint"  # continued from step 2000, not restarted
+    assert starts[0] == "checkpoint"  # continued from the checkpoint, not restarted
     assert not list((a.run_dir / "snapshots").glob("*.tmp*"))
     run_jobs(chain(whole, steps=8000, chunk=4000), workers=1)
     for name in ("a", "b"):
