@@ -3,11 +3,15 @@ zero-copy views, snapshots, checkpoints and the run loop that writes a run direc
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import signal
 import sys
+import threading
 import time
 import zipfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -354,6 +358,29 @@ class _Progress:
               f"ETA {eta:7.1f} s", file=sys.stderr, flush=True)
 
 
+@contextlib.contextmanager
+def _whole_writes() -> Iterator[None]:
+    """Ctrl-C waits until the run's outputs of this step are written whole: a SIGINT that
+    arrives inside a snapshot, series row or checkpoint write is delivered after it (a
+    KeyboardInterrupt raised inside numpy's zip writer would leave a half-closed archive,
+    and Python's complaint about it, behind the run's one-line message)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # only the main thread receives signals
+        return
+    previous = signal.getsignal(signal.SIGINT)
+    if not callable(previous):  # ignored or the OS default: nothing to defer
+        yield
+        return
+    received: list[Any] = []
+    signal.signal(signal.SIGINT, lambda signum, frame: received.append((signum, frame)))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if received:
+            previous(*received[0])  # the default handler raises KeyboardInterrupt here
+
+
 def checkpoint_step(out_dir: Path) -> int | None:
     """The step of ``out_dir/checkpoint.npz``, or None when there is none or it is unreadable
     (a resume would then have nothing to continue from)."""
@@ -444,13 +471,14 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
                 stepping += time.perf_counter() - t0
                 step = engine.step_count
             guard.check(engine)
-            if sample:
-                write_snapshot(out, engine.snapshot())
-            if target % run.series_interval == 0 or target == total:
-                series.write(engine.series_row())
-            if target % run.checkpoint_interval == 0 or target == total:
-                engine.save_checkpoint(checkpoint)
-                checkpoint_step = step
+            with _whole_writes():
+                if sample:
+                    write_snapshot(out, engine.snapshot())
+                if target % run.series_interval == 0 or target == total:
+                    series.write(engine.series_row())
+                if target % run.checkpoint_interval == 0 or target == total:
+                    engine.save_checkpoint(checkpoint)
+                    checkpoint_step = step
             bar.update(step, engine.kinetic_energy())
     except BlowUpError as exc:
         failure = str(exc)

@@ -386,3 +386,26 @@ def test_tiny_negative_coordinate_wraps_into_the_box(tmp_path: Path,
     code, err = run_cli("run", str(path), "--out", str(tmp_path / "o"), "--quiet",
                         capsys=capsys)
     assert code == 0, err
+
+
+def test_ctrl_c_inside_a_write_is_delivered_after_it() -> None:
+    """A SIGINT that lands while a snapshot or checkpoint is being written waits for the
+    write to finish, then stops the run as any Ctrl-C does."""
+    import os
+
+    from bagnold.reference_engine.engine import _whole_writes
+
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        finished = False
+        with pytest.raises(KeyboardInterrupt):
+            with _whole_writes():
+                os.kill(os.getpid(), signal.SIGINT)
+                time.sleep(0.05)  # the handler has run by now; no KeyboardInterrupt here
+                finished = True
+        assert finished
+        with _whole_writes():  # no signal: nothing raised, the handler is restored
+            pass
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, previous)
