@@ -25,11 +25,11 @@ import pandas as pd  # noqa: E402
 
 from bagnold.report.common import (  # noqa: E402
     ENGINE_COLOURS,
-    SORTABLE_TABLE_SCRIPT,
     fmt,
     markdown_table,
     png_bytes,
     sortable_table,
+    write_report,
 )
 
 INTEGRATOR_MARKERS = {"velocity-verlet": "o", "gear3": "s"}
@@ -307,14 +307,5 @@ def render_accuracy_report(study_dir: str | Path) -> tuple[Path, Path]:
     md += ["## Results", ""]
     md += markdown_table(header, [[c.replace("|", "/") for c in r] for r in rows]) + [""]
     parts += ["<h2>Results</h2>", sortable_table(header, rows)]
-    md_path = study_dir / "report.md"
-    md_path.write_text("\n".join(md) + "\n")
-    style = ("<style>body{font-family:sans-serif;max-width:1400px;margin:2em auto;color:#222}"
-             "table{border-collapse:collapse;font-size:11px;margin:0.5em 0}td,th{border:1px "
-             "solid #ccc;padding:3px 6px}th{background:#f4f4f4}"
-             "img{max-width:100%;vertical-align:top;display:block;margin:0.5em 0}</style>")
-    page = study_dir / "report.html"
-    page.write_text("<!doctype html><html><head><meta charset='utf-8'><title>"
-                    f"{html.escape(title)}</title>{style}</head><body>" + "\n".join(parts)
-                    + SORTABLE_TABLE_SCRIPT + "</body></html>\n")
-    return md_path, page
+    return write_report(study_dir, title, md, parts, width=1400, table_font=11,
+                        image_css="max-width:100%;display:block;margin:0.5em 0")

@@ -6,6 +6,7 @@ from __future__ import annotations
 import html
 import io
 import math
+from pathlib import Path
 from typing import Any
 
 ENGINE_COLOURS = {"reference": "#222222", "lammps": "#1f77b4", "liggghts": "#2ca02c",
@@ -84,3 +85,21 @@ def markdown_table(header: list[str], rows: list[list[Any]]) -> list[str]:
 def table_pair(header: list[str], rows: list[list[Any]]) -> tuple[list[str], str]:
     """The same table for report.md (its lines) and report.html (sortable)."""
     return markdown_table(header, rows), sortable_table(header, rows)
+
+
+def write_report(study_dir: Path, title: str, md: list[str], parts: list[str], *,
+                 width: int = 1150, table_font: int = 12, image_css: str = "max-width:100%",
+                 extra_css: str = "") -> tuple[Path, Path]:
+    """``report.md`` from the Markdown lines and a self-contained ``report.html`` from the
+    HTML parts (one style for every study's page; its sortable tables' script)."""
+    md_path = Path(study_dir) / "report.md"
+    md_path.write_text("\n".join(md) + "\n")
+    style = (f"<style>body{{font-family:sans-serif;max-width:{width}px;margin:2em auto;"
+             f"color:#222}}table{{border-collapse:collapse;font-size:{table_font}px;"
+             "margin:0.5em 0}td,th{border:1px solid #ccc;padding:3px 6px}"
+             f"th{{background:#f4f4f4}}img{{{image_css};vertical-align:top}}{extra_css}</style>")
+    page = Path(study_dir) / "report.html"
+    page.write_text("<!doctype html><html><head><meta charset='utf-8'><title>"
+                    f"{html.escape(title)}</title>{style}</head><body>" + "\n".join(parts)
+                    + SORTABLE_TABLE_SCRIPT + "</body></html>\n")
+    return md_path, page

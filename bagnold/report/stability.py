@@ -16,10 +16,10 @@ import pandas as pd
 
 from bagnold.report.common import (
     ENGINE_COLOURS,
-    SORTABLE_TABLE_SCRIPT,
     fmt,
     png_bytes,
     table_pair,
+    write_report,
 )
 
 VERDICT_STYLE = {"holds": "#2a7d2a", "violated": "#b22222", "measured": "#555555",
@@ -244,14 +244,4 @@ def render_stability_report(study_dir: str | Path) -> tuple[Path, Path]:
         tmd, thtml = table_pair(header, rows)
         md += tmd + [""]
         parts.append(thtml)
-    md_path = study_dir / "report.md"
-    md_path.write_text("\n".join(md) + "\n")
-    style = ("<style>body{font-family:sans-serif;max-width:1150px;margin:2em auto;color:#222}"
-             "table{border-collapse:collapse;font-size:12px;margin:0.5em 0}td,th{border:1px "
-             "solid #ccc;padding:3px 6px}th{background:#f4f4f4}"
-             "img{max-width:100%;vertical-align:top}</style>")
-    page = study_dir / "report.html"
-    page.write_text("<!doctype html><html><head><meta charset='utf-8'><title>"
-                    f"{html.escape(title)}</title>{style}</head><body>" + "\n".join(parts)
-                    + SORTABLE_TABLE_SCRIPT + "</body></html>\n")
-    return md_path, page
+    return write_report(study_dir, title, md, parts)

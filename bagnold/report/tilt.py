@@ -24,10 +24,10 @@ import pandas as pd  # noqa: E402
 
 from bagnold.report.common import (  # noqa: E402
     ENGINE_COLOURS,
-    SORTABLE_TABLE_SCRIPT,
     fmt,  # noqa: E402
     png_bytes,
     table_pair,
+    write_report,
 )
 
 REGIME_MARKERS = {"steady": "o", "transient": "^", "accelerating": ">", "stopped": "s"}
@@ -231,17 +231,8 @@ def render_tilt_report(study_dir: str | Path) -> tuple[Path, Path]:
                 parts.append(f"<p class='note'>{html.escape(note)}</p>")
             if len(not_run):
                 md.append("")
-    md_path = study_dir / "report.md"
-    md_path.write_text("\n".join(md) + "\n")
-    style = ("<style>body{font-family:sans-serif;max-width:1150px;margin:2em auto;color:#222}"
-             "table{border-collapse:collapse;font-size:12px;margin:0.5em 0}td,th{border:1px "
-             "solid #ccc;padding:3px 6px}th{background:#f4f4f4}"
-             "img{max-width:49%;vertical-align:top}.note{color:#666;font-size:12px}</style>")
-    page = study_dir / "report.html"
-    page.write_text("<!doctype html><html><head><meta charset='utf-8'><title>"
-                    f"{html.escape(title)}</title>{style}</head><body>" + "\n".join(parts)
-                    + SORTABLE_TABLE_SCRIPT + "</body></html>\n")
-    return md_path, page
+    return write_report(study_dir, title, md, parts, image_css="max-width:49%",
+                        extra_css=".note{color:#666;font-size:12px}")
 
 
 def _fit_summary(fit: dict[str, Any]) -> str:

@@ -21,6 +21,7 @@ import re
 import shutil
 import subprocess
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -107,16 +108,21 @@ def probe(page: Path, profile: Path) -> dict:
                       .replace("&gt;", ">"))
 
 
-@pytest.fixture(scope="module")
-def report_page(tmp_path_factory) -> Path:
+def smoke_report(name: str, tmp_path_factory: Any, **options: Any) -> Path:
+    """The report page of study ``name`` at smoke size on the reference engine."""
     browser()
     from bagnold.report import render_report
     from bagnold.studies import run_study
 
-    study = run_study("chute", preset="smoke", out_dir=tmp_path_factory.mktemp("study"),
-                      engines=[])
+    study = run_study(name, preset="smoke", out_dir=tmp_path_factory.mktemp(name),
+                      engines=[], **options)
     _, page = render_report(study)
     return page
+
+
+@pytest.fixture(scope="module")
+def report_page(tmp_path_factory) -> Path:
+    return smoke_report("chute", tmp_path_factory)
 
 
 def test_page_is_offline_and_quiet(report_page: Path, tmp_path: Path) -> None:
@@ -230,14 +236,7 @@ def offline_quiet_figures(page: Path, tmp_path: Path, min_width: int,
 @pytest.fixture(scope="module")
 def tilt_page(tmp_path_factory) -> Path:
     """The main job's report (the tilt study), at smoke size on the reference engine."""
-    browser()
-    from bagnold.report import render_report
-    from bagnold.studies import run_study
-
-    study = run_study("tilt", preset="smoke", out_dir=tmp_path_factory.mktemp("tilt"),
-                      engines=[], workers=2)
-    _, page = render_report(study)
-    return page
+    return smoke_report("tilt", tmp_path_factory, workers=2)
 
 
 def test_tilt_report_is_offline_quiet_and_its_figures_visible(tilt_page: Path,
@@ -255,14 +254,7 @@ def test_tilt_report_is_offline_quiet_and_its_figures_visible(tilt_page: Path,
 @pytest.fixture(scope="module")
 def accuracy_page(tmp_path_factory) -> Path:
     """The accuracy study's report, at smoke size on the reference engine."""
-    browser()
-    from bagnold.report import render_report
-    from bagnold.studies import run_study
-
-    study = run_study("accuracy", preset="smoke", out_dir=tmp_path_factory.mktemp("accuracy"),
-                      engines=[], workers=2)
-    _, page = render_report(study)
-    return page
+    return smoke_report("accuracy", tmp_path_factory, workers=2)
 
 
 def test_accuracy_report_is_offline_quiet_and_its_figures_visible(accuracy_page: Path,
@@ -290,14 +282,7 @@ def test_accuracy_report_is_offline_quiet_and_its_figures_visible(accuracy_page:
 @pytest.fixture(scope="module")
 def stability_page(tmp_path_factory) -> Path:
     """The stability study's report at smoke size on the reference engine."""
-    browser()
-    from bagnold.report import render_report
-    from bagnold.studies import run_study
-
-    study = run_study("stability", preset="smoke", out_dir=tmp_path_factory.mktemp("stab"),
-                      engines=[], workers=2)
-    _, page = render_report(study)
-    return page
+    return smoke_report("stability", tmp_path_factory, workers=2)
 
 
 def test_stability_report_is_offline_quiet_and_its_figures_visible(stability_page: Path,
