@@ -14,6 +14,7 @@ nav:
   - Studies: studies.md
   - Adapters: adapters.md
   - Reference engine: reference_engine.md
+  - Security model: security.md
   - API:
       - Scene: api/scene.md
       - Run directory: api/rundir.md

@@ -53,8 +53,11 @@ def _check_out_dir(out: Path, scene_file: Path | None, overwrite: bool) -> None:
                              "overwrite it; choose another --out")
     try:
         out.mkdir(parents=True, exist_ok=True)
+        from bagnold.rundir import open_new_file
+
         probe = out / ".bagnold-write-test"
-        probe.write_text("")
+        with open_new_file(probe):  # created afresh: a link planted under its name is removed
+            pass
         probe.unlink()
     except OSError as exc:
         raise SceneError(f"--out {out}: cannot write there ({exc.strerror or exc})") from None
@@ -76,7 +79,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if args.overwrite:
             raise SceneError("--overwrite with --resume: a resume continues the run; it "
                              "replaces nothing")
-        scene = load_scene(run_dir / "scene.toml")
+        from bagnold.rundir import member_path
+
+        scene = load_scene(member_path(run_dir, "scene.toml"))
         if args.out and Path(args.out).resolve() != run_dir.resolve():
             raise SceneError(f"--out {args.out} with --resume {run_dir}: a resumed run "
                              "continues in its own directory; leave --out out")
@@ -159,16 +164,20 @@ def _cmd_engines(_args: argparse.Namespace) -> int:
 def _cmd_study(args: argparse.Namespace) -> int:
     from bagnold.report import render_report
     from bagnold.studies import run_study
+    from bagnold.studies.runner import check_workers
 
-    if args.workers is not None and args.workers < 1:
-        raise SceneError(f"--workers {args.workers}: must be >= 1")
+    # 1 to a few processes per core: a huge count would fork that many processes
+    check_workers(args.workers, args.dask, name="--workers")
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise SceneError(f"--out {out}: is a file, not a directory")
     try:
+        options = {} if args.phi_margin is None else {"phi_margin": args.phi_margin}
+        if options and args.name != "tilt":
+            raise SceneError("--phi-margin: only the tilt study has engine verdicts on phi")
         study_dir = run_study(args.name, preset=args.preset, out_dir=out,
                               engines=args.engines, workers=args.workers,
-                              dask_address=args.dask)
+                              dask_address=args.dask, **options)
     except KeyboardInterrupt:
         print(f"bagnold: study {args.name} interrupted; what finished is kept in {out}: run "
               "the same command again to resume (finished jobs are skipped, interrupted ones "
@@ -217,7 +226,11 @@ def build_parser() -> argparse.ArgumentParser:
                        help="engines besides the reference (default: the preset's, if "
                        "installed)")
     study.add_argument("--workers", type=int, default=None,
-                       help="parallel jobs (default: the number of cores)")
+                       help="parallel jobs (default: the number of cores; at most "
+                       "4 per core)")
+    study.add_argument("--phi-margin", type=float, default=None, metavar="DELTA",
+                       help="tilt: the equivalence margin of bulk phi between engines "
+                       "(default 0.005, bagnold.analysis.statistics.DEFAULTS)")
     study.add_argument("--dask", metavar="ADDRESS", default=None,
                        help="run the jobs on a Dask cluster (scheduler address, or 'local' "
                        "for a LocalCluster of --workers processes)")

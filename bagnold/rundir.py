@@ -35,6 +35,7 @@ import csv
 import hashlib
 import json
 import math
+import os
 import re
 import zipfile
 from dataclasses import asdict, dataclass, field, fields
@@ -43,6 +44,17 @@ from typing import Any
 
 import numpy as np
 
+from bagnold.manifest import write_manifest
+from bagnold.safefs import (  # noqa: F401 (re-exported: the run directory's safety rules)
+    UnsafePathError,
+    check_regular_file,
+    member_path,
+    open_new_file,
+    relative_member,
+    remove_member,
+    replace_atomically,
+    write_member_text,
+)
 from bagnold.scene.state_file import FINAL_STATE_COLUMNS, read_state_csv  # noqa: F401 (re-export)
 
 SERIES_COLUMNS = (
@@ -56,6 +68,7 @@ SERIES_COLUMNS = (
     "contacts",
 )
 SNAPSHOT_DIR = "snapshots"
+SERIES_LINE_END = "\r\n"  # csv's default: every run directory written so far uses it
 
 
 @dataclass(frozen=True)
@@ -95,7 +108,8 @@ class Snapshot:
     def contact_count(self) -> int:
         return int(self.contact_i.shape[0])
 
-    def save(self, path: Path) -> None:
+    def save(self, path: Any) -> None:
+        """Write the arrays to ``path`` (a file name or an open binary file)."""
         np.savez_compressed(
             path,
             step=np.int64(self.step),
@@ -121,6 +135,12 @@ class Snapshot:
     def load(cls, path: Path) -> Snapshot:
         """Read a snapshot; a truncated or foreign file is a ValueError naming it."""
         try:
+            check_regular_file(Path(path), "snapshot")
+        except UnsafePathError:
+            raise
+        except OSError as exc:
+            raise ValueError(f"snapshot {path} cannot be read: {exc}") from None
+        try:
             return cls._load(path)
         except (OSError, EOFError, KeyError, ValueError, IndexError, zipfile.BadZipFile) as exc:
             raise ValueError(f"snapshot {path} cannot be read (truncated or not a bagnold "
@@ -128,7 +148,7 @@ class Snapshot:
 
     @classmethod
     def _load(cls, path: Path) -> Snapshot:
-        with np.load(path) as data:
+        with np.load(path, allow_pickle=False) as data:
             return cls(
                 step=int(data["step"]),
                 time=float(data["time"]),
@@ -150,17 +170,23 @@ class Snapshot:
             )
 
 
+def snapshot_name(step: int) -> str:
+    return f"{SNAPSHOT_DIR}/snapshot_{step:010d}.npz"
+
+
 def snapshot_path(run_dir: Path, step: int) -> Path:
-    return Path(run_dir) / SNAPSHOT_DIR / f"snapshot_{step:010d}.npz"
+    return Path(run_dir) / snapshot_name(step)
 
 
 def write_snapshot(run_dir: Path, snapshot: Snapshot) -> Path:
     """Write a snapshot atomically: a crash or a full disk leaves no half-written file."""
-    path = snapshot_path(run_dir, snapshot.step)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    member_path(run_dir, SNAPSHOT_DIR, directory=True)
+    (Path(run_dir) / SNAPSHOT_DIR).mkdir(parents=True, exist_ok=True)
+    path = member_path(run_dir, snapshot_name(snapshot.step))
     tmp = path.with_name(path.stem + ".tmp.npz")
     try:
-        snapshot.save(tmp)
+        with open_new_file(tmp, binary=True) as handle:
+            snapshot.save(handle)
         tmp.replace(path)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -173,19 +199,33 @@ _SNAPSHOT_NAME = re.compile(r"snapshot_(\d+)\.npz")
 
 def list_snapshots(run_dir: Path) -> list[Path]:
     """The run's snapshot files in step order; a temporary file that a killed writer left
-    (``snapshot_N.tmp.npz``) is not a snapshot."""
-    return sorted(p for p in (Path(run_dir) / SNAPSHOT_DIR).glob("snapshot_*.npz")
-                  if _SNAPSHOT_NAME.fullmatch(p.name))
+    (``snapshot_N.tmp.npz``) is not a snapshot. A ``snapshots`` link, or a snapshot that is
+    not a regular file, is an UnsafePathError."""
+    folder = member_path(run_dir, SNAPSHOT_DIR, directory=True)
+    if not folder.is_dir():
+        return []
+    found = sorted(p for p in folder.glob("snapshot_*.npz") if _SNAPSHOT_NAME.fullmatch(p.name))
+    for path in found:
+        member_path(run_dir, f"{SNAPSHOT_DIR}/{path.name}")
+    return found
 
 
 def remove_temporaries(run_dir: Path) -> None:
     """Delete the temporary files of an atomic write that a ``kill -9`` interrupted (they
     are never read, but they must not pile up beside the data)."""
     run_dir = Path(run_dir)
+    member_path(run_dir, SNAPSHOT_DIR, directory=True)
     for folder in (run_dir, run_dir / SNAPSHOT_DIR):
         if folder.is_dir():
             for leftover in list(folder.glob("*.tmp.npz")) + list(folder.glob("*.tmp")):
-                leftover.unlink(missing_ok=True)
+                leftover.unlink(missing_ok=True)  # a link is removed itself, never followed
+
+
+def remove_snapshots(run_dir: Path, after_step: int = -1) -> None:
+    """Delete the run's snapshots of steps after ``after_step`` (all by default)."""
+    for snap in list_snapshots(run_dir):
+        if int(snap.stem.split("_")[-1]) > after_step:
+            snap.unlink()
 
 
 def read_snapshots(run_dir: Path, first_step: int = 0) -> list[Snapshot]:
@@ -194,26 +234,14 @@ def read_snapshots(run_dir: Path, first_step: int = 0) -> list[Snapshot]:
     return [s for s in snaps if s.step >= first_step]
 
 
-def _replace_atomically(path: Path, write: Any) -> None:
-    """``write(tmp)`` then rename onto ``path``: a crash or a full disk leaves the old file (or
-    none), never half of the new one, and no temporary file."""
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        write(tmp)
-        tmp.replace(path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
 def write_summary(run_dir: Path, summary: dict[str, Any]) -> None:
     text = json.dumps(summary, indent=2, sort_keys=True, default=_json_default) + "\n"
-    _replace_atomically(Path(run_dir) / "summary.json", lambda tmp: tmp.write_text(text))
+    write_member_text(Path(run_dir), "summary.json", text)
 
 
 def read_summary(run_dir: Path) -> dict[str, Any]:
     """``summary.json``; FileNotFoundError when absent, ValueError naming it when damaged."""
-    path = Path(run_dir) / "summary.json"
+    path = member_path(Path(run_dir), "summary.json")
     try:
         data = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
@@ -233,8 +261,9 @@ def _json_default(value: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
-def write_final_state(run_dir: Path, snapshot: Snapshot) -> None:
-    """``final_state.csv`` sorted by particle id; also a valid ``[init] state_file``."""
+def write_final_state(run_dir: Path, snapshot: Snapshot, name: str = "final_state.csv") -> None:
+    """``final_state.csv`` (or ``name``) sorted by particle id; also a valid ``[init]
+    state_file``."""
     order = np.argsort(snapshot.ids, kind="stable")
     table = np.column_stack(
         [
@@ -247,7 +276,7 @@ def write_final_state(run_dir: Path, snapshot: Snapshot) -> None:
         ]
     )
     def write(tmp: Path) -> None:
-        with tmp.open("w", newline="") as handle:
+        with open_new_file(tmp) as handle:
             writer = csv.writer(handle)
             writer.writerow(FINAL_STATE_COLUMNS)
             for row in table:
@@ -255,17 +284,24 @@ def write_final_state(run_dir: Path, snapshot: Snapshot) -> None:
                     [int(row[0])] + [repr(float(v)) for v in row[1:11]] + [int(row[11])]
                 )
 
-    _replace_atomically(Path(run_dir) / "final_state.csv", write)
+    replace_atomically(member_path(Path(run_dir), name), write)
 
 
 class SeriesWriter:
     """Append-only ``series.csv`` (step-resolved scalars for steady-state detection)."""
 
     def __init__(self, run_dir: Path, append: bool = False) -> None:
-        self.path = Path(run_dir) / "series.csv"
+        self.path = member_path(Path(run_dir), "series.csv")
         exists = self.path.exists() and append
-        self._handle = self.path.open("a" if exists else "w", newline="")
-        self._writer = csv.writer(self._handle)
+        if exists:  # O_NOFOLLOW: a link planted after the check is not written through
+            descriptor = os.open(self.path, os.O_WRONLY | os.O_APPEND
+                                 | getattr(os, "O_NOFOLLOW", 0))
+            self._handle = os.fdopen(descriptor, "a", newline="")
+        else:
+            self.path.unlink(missing_ok=True)
+            self._handle = open_new_file(self.path)
+        # one line ending for the whole file: csv's default, CRLF, as every earlier run wrote
+        self._writer = csv.writer(self._handle, lineterminator=SERIES_LINE_END)
         if not exists:
             self._writer.writerow(SERIES_COLUMNS)
 
@@ -279,21 +315,28 @@ class SeriesWriter:
 
 def truncate_after(run_dir: Path, step: int) -> None:
     """Drop the snapshots and series rows a run wrote after ``step`` (where it resumes), so
-    that an interrupted invocation leaves nothing that the resumed one would write twice."""
+    that an interrupted invocation leaves nothing that the resumed one would write twice.
+    The rows kept are kept byte for byte, with the file's one line ending, so that a resumed
+    run's ``series.csv`` is the same bytes as an uninterrupted one's."""
     remove_temporaries(run_dir)
-    for snap in list_snapshots(run_dir):
-        if int(snap.stem.split("_")[-1]) > step:
-            snap.unlink()
-    series = Path(run_dir) / "series.csv"
+    remove_snapshots(run_dir, after_step=step)
+    series = member_path(Path(run_dir), "series.csv")
     if series.exists():
-        lines = series.read_text().splitlines()
+        lines = series.read_bytes().splitlines()
         width = len(SERIES_COLUMNS)
-        kept = [lines[0]] if lines else [",".join(SERIES_COLUMNS)]
+        end = SERIES_LINE_END.encode()
+        kept = [lines[0]] if lines else [",".join(SERIES_COLUMNS).encode()]
         for line in lines[1:]:  # a line cut short by a crash is dropped, not parsed
-            cells = line.split(",")
+            cells = line.decode("ascii", "replace").split(",")
             if len(cells) == width and _finite(cells[0]) and float(cells[0]) <= step:
                 kept.append(line)
-        series.write_text("\n".join(kept) + "\n")
+        data = b"".join(line + end for line in kept)
+
+        def write(tmp: Path) -> None:
+            with open_new_file(tmp, binary=True) as handle:
+                handle.write(data)
+
+        replace_atomically(series, write)
 
 
 def _finite(text: str) -> bool:
@@ -306,7 +349,7 @@ def _finite(text: str) -> bool:
 def read_series(run_dir: Path) -> dict[str, np.ndarray]:
     """``series.csv`` as columns; a truncated or foreign file is a ValueError naming the file
     and the row (lines of the file, header line 1)."""
-    path = Path(run_dir) / "series.csv"
+    path = check_regular_file(member_path(Path(run_dir), "series.csv"), "series file")
     try:
         lines = path.read_text().splitlines()
     except UnicodeDecodeError:
@@ -450,3 +493,86 @@ class RunSummary:
     @classmethod
     def read(cls, run_dir: Path) -> RunSummary:
         return cls.from_dict(read_summary(run_dir))
+
+
+# ---- the lifecycle: one writer for every engine and the importer ---------------------------
+FAILURE_FILE = "failure.json"
+CHECKPOINT_FILE = "checkpoint.npz"
+SCENE_FILE = "scene.toml"
+INITIAL_STATE_FILE = "initial_state.csv"  # a scene's [init] state_file, as the run read it
+# Files that later stages write beside a run (the analysis; the study runner's job record):
+# never part of a run's own record, so a fresh run or a resume removes the analysis' ones.
+ANALYSIS_FILES = ("profiles.csv", "bulk.json")
+# Every file a run writes; a fresh start removes all of them first, so nothing of an earlier
+# run in the same directory stays beside the new data.
+RUN_FILES = ("series.csv", "final_state.csv", INITIAL_STATE_FILE, "summary.json", FAILURE_FILE,
+             CHECKPOINT_FILE, "manifest.json", *ANALYSIS_FILES)
+
+
+class RunDirectory:
+    """A run directory's lifecycle, for every writer (the reference engine, each adapter,
+    the importer): fresh start, resume, failure, and the manifest at the end.
+
+    Every file is read, written and deleted through :func:`member_path`: regular files inside
+    the directory only, so a link or a FIFO planted in a received run directory is refused,
+    never followed. Writes are atomic.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+
+    def member(self, name: str) -> Path:
+        return member_path(self.path, name)
+
+    def create(self) -> RunDirectory:
+        self.path.mkdir(parents=True, exist_ok=True)
+        return self
+
+    def write_text(self, name: str, text: str) -> Path:
+        return write_member_text(self.path, name, text)
+
+    def remove(self, *names: str) -> None:
+        for name in names:
+            remove_member(self.path, name)
+
+    def start_fresh(self, scene: Any, extra_files: tuple[str, ...] = ()) -> None:
+        """Remove every file an earlier run left here (its snapshots, temporaries, checkpoint,
+        manifest and analysis) and write the scene that this run runs (a
+        :class:`bagnold.scene.Scene`). A scene's state file is stored beside it as
+        ``initial_state.csv`` (byte for byte), and ``scene.toml`` names it so: the run
+        directory holds all it needs to be rerun, wherever it is copied."""
+        state_bytes = None
+        if scene.state_file is not None:  # read before the clean-up: it may be our own copy
+            source = check_regular_file(scene.resolve_path(scene.state_file), "state file")
+            state_bytes = source.read_bytes()
+        self.clear(extra_files)
+        if state_bytes is not None:
+            def write(tmp: Path) -> None:
+                with open_new_file(tmp, binary=True) as handle:
+                    handle.write(state_bytes)
+
+            replace_atomically(self.member(INITIAL_STATE_FILE), write)
+            self.write_text(SCENE_FILE, scene.to_toml(state_file_as=INITIAL_STATE_FILE))
+        else:
+            self.write_text(SCENE_FILE, scene.to_toml())
+
+    def clear(self, extra_files: tuple[str, ...] = ()) -> None:
+        """Create the directory, or remove every file an earlier run left in it."""
+        self.create()
+        remove_temporaries(self.path)
+        remove_snapshots(self.path)
+        self.remove(*RUN_FILES, *extra_files)
+
+    def prepare_resume(self, step: int) -> None:
+        """Drop what an interrupted invocation wrote after ``step``, and the failure and
+        analysis files that no longer describe the run."""
+        truncate_after(self.path, step)
+        self.remove(FAILURE_FILE, *ANALYSIS_FILES)
+
+    def write_failure(self, message: str, step: int, **details: Any) -> None:
+        record = {"message": message, "step": int(step), **details}
+        self.write_text(FAILURE_FILE, json.dumps(record, indent=2, default=_json_default))
+
+    def finish(self) -> Path:
+        """Write ``manifest.json`` last: the sha256 of every file the run wrote."""
+        return write_manifest(self.path)

@@ -15,13 +15,15 @@ import bagnold
 PACKAGE = Path(bagnold.__file__).parent
 
 # Which parts each part may import (its own modules always). Formats and provenance first:
-# ``manifest`` imports nothing of bagnold, ``rundir`` only the scene's state-file format,
-# so that writers (engines) and readers (analysis) share them without knowing each other.
+# ``safefs`` (regular files inside a folder, nothing followed) imports nothing of bagnold,
+# ``manifest`` only ``safefs``, ``rundir`` those and the scene's state-file format, so that
+# writers (engines) and readers (analysis) share them without knowing each other.
 ALLOWED: dict[str, set[str]] = {
     "provenance": {"__init__"},
-    "manifest": set(),
+    "safefs": set(),
+    "manifest": {"safefs"},
     "scene": {"__init__"},
-    "rundir": {"scene"},
+    "rundir": {"scene", "safefs", "manifest"},
     "reference_engine": {"__init__", "scene", "rundir", "manifest", "provenance"},
     "adapters": {"__init__", "scene", "rundir", "manifest", "provenance", "reference_engine"},
     # beside the adapters; the exporter also writes the analysis' profiles

@@ -91,14 +91,15 @@ class ReferenceAdapter:
                   mpi_ranks: int | None = None, timeout: float | None = None, *,
                   state: ParticleState | None = None, resume: bool = False) -> RunSummary:
         """As :meth:`Adapter.run_scene`; a resume continues bit for bit from the run's
-        checkpoint (contact history included). ``timeout`` is not needed in-process."""
+        checkpoint (contact history included). ``timeout`` (seconds; None: no limit) stops
+        the run between steps with its last checkpoint kept (:class:`RunTimeout`)."""
         if mpi_ranks not in (None, 1):
             raise ValueError(f"mpi_ranks = {mpi_ranks}: the reference engine runs on one "
                              "process (use threads)")
         from bagnold.reference_engine import run_scene
 
         return run_scene(scene, out_dir, steps=steps, threads=threads, progress=progress,
-                         state=state, resume=resume)
+                         state=state, resume=resume, timeout=timeout)
 
 
 _ADAPTERS: dict[str, type] = {

@@ -10,7 +10,8 @@ positions, the same way for every engine), ``snapshots/``, ``final_state.csv``,
 
 from __future__ import annotations
 
-import json
+import contextlib
+import ctypes
 import os
 import re
 import shutil
@@ -28,17 +29,17 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from bagnold.manifest import write_manifest
 from bagnold.provenance import provenance
 from bagnold.rundir import (
+    FAILURE_FILE,
+    RunDirectory,
     RunSummary,
     SeriesWriter,
     Snapshot,
-    list_snapshots,
+    member_path,
+    open_new_file,
     read_summary,
-    remove_temporaries,
     state_hash,
-    truncate_after,
     write_final_state,
     write_snapshot,
 )
@@ -49,7 +50,7 @@ from bagnold.scene.model import SceneError
 
 ENGINE_LOG = "engine.log"
 ENGINE_OUTPUT = "engine_output"  # the engine's raw dumps, inside the run directory
-FAILURE = "failure.json"
+FAILURE = FAILURE_FILE
 
 
 class EngineUnavailableError(RuntimeError):
@@ -134,13 +135,13 @@ def run_engine_process(
     try:
         proc = subprocess.Popen(command, cwd=cwd, stdout=subprocess.PIPE,
                                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True,
-                                errors="replace", env=env, start_new_session=True)
+                                errors="replace", env=env, preexec_fn=_engine_preexec)
     except OSError as exc:
         raise EngineUnavailableError(f"cannot start {command[0]!r}: {exc}") from exc
 
     def pump() -> None:
         assert proc.stdout is not None
-        with log_path.open("w") as log:
+        with open_new_file(log_path) as log:  # a link planted under its name is not followed
             log.write("# command: " + " ".join(command) + "\n")
             for line in proc.stdout:
                 log.write(line)
@@ -168,17 +169,51 @@ def run_engine_process(
                           log_path)
 
 
-def _terminate_group(proc: subprocess.Popen[str]) -> None:
-    for sig, grace in ((signal.SIGTERM, 5.0), (signal.SIGKILL, 5.0)):
+def _terminate_group(proc: subprocess.Popen[str], grace: float = 5.0) -> None:
+    """SIGTERM to the engine's whole process group (mpirun forwards it to its ranks), then,
+    after ``grace`` seconds, SIGKILL to whatever of the group is left: no orphan survives,
+    even a child that ignores SIGTERM after its parent exited."""
+    try:
+        os.killpg(proc.pid, signal.SIGTERM)
+    except ProcessLookupError:
+        return
+    try:
+        proc.wait(timeout=grace)
+    except subprocess.TimeoutExpired:
+        pass
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(proc.pid, signal.SIGKILL)
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        proc.wait(timeout=grace)
+
+
+_PR_SET_PDEATHSIG = 1
+
+
+def _engine_preexec() -> None:
+    """In the engine's child process, before exec: a session (process group) of its own, and
+    on Linux SIGTERM when bagnold dies, so that an engine never outlives a killed bagnold."""
+    os.setsid()
+    if sys.platform.startswith("linux"):
         try:
-            os.killpg(proc.pid, sig)
-        except ProcessLookupError:
-            return
-        try:
-            proc.wait(timeout=grace)
-            return
-        except subprocess.TimeoutExpired:
-            continue
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        except (OSError, AttributeError):  # pragma: no cover - not glibc
+            pass
+        if os.getppid() == 1:  # bagnold already died between fork and prctl
+            os._exit(1)
+
+
+# The slowest engine measured here is YADE's Hertz-Mindlin at 0.85 M particle-steps/s on one
+# core (docs/adapters.md); a run slower than a tenth of that is hung, not slow.
+SLOWEST_THROUGHPUT = 0.85e5  # particle-steps per second
+TIMEOUT_FLOOR = 120.0  # seconds: start-up (YADE ~1.5 s), input, output, a busy machine
+
+
+def default_timeout(particles: int, steps: int) -> float:
+    """Seconds an engine invocation of ``steps`` steps on ``particles`` particles may take
+    before it counts as hung: the floor plus the run at a tenth of the slowest engine."""
+    return TIMEOUT_FLOOR + max(int(particles), 1) * max(int(steps), 0) / SLOWEST_THROUGHPUT
 
 
 def mpi_prefix(ranks: int | None) -> list[str]:
@@ -367,6 +402,8 @@ class Adapter(ABC):
     name: str = ""
     executable: str = ""
     install_hint: str = ""
+    # seconds each engine invocation may take; None: :func:`default_timeout` of its size
+    invocation_timeout: float | None = None
 
     # -- discovery ------------------------------------------------------------------------
     def executable_path(self) -> str | None:
@@ -454,7 +491,7 @@ class Adapter(ABC):
             raise ValueError(f"steps = {total}: must be >= 0")
         threads = threads or scene.run.threads
         out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
+        run_directory = RunDirectory(out).create()
         wall0 = time.perf_counter()
         offset = 0
         invocations: list[dict[str, Any]] = []
@@ -463,30 +500,26 @@ class Adapter(ABC):
             offset = int(previous["steps"])
             invocations = list(previous.get("invocations") or [])
             initial_hash = previous.get("initial_state_hash")
-            state = read_state_file(out / "final_state.csv")
-            truncate_after(out, offset)  # what an interrupted invocation left beyond it
-            for name in (FAILURE, "profiles.csv", "bulk.json"):
-                (out / name).unlink(missing_ok=True)
+            state = read_state_file(run_directory.member("final_state.csv"))
+            run_directory.prepare_resume(offset)  # what an interrupted invocation left beyond it
         else:
-            remove_temporaries(out)
-            for old in list_snapshots(out):
-                old.unlink()
-            for name in ("series.csv", "final_state.csv", FAILURE, "summary.json",
-                         "profiles.csv", "bulk.json"):
-                (out / name).unlink(missing_ok=True)
             state = state if state is not None else build_initial_state(scene)
             initial_hash = state_hash(state.ids, state.positions, state.velocities,
                                       state.angular_velocities, state.diameters, state.fixed)
-            (out / "scene.toml").write_text(scene.to_toml())
-        raw = out / ENGINE_OUTPUT
+            run_directory.start_fresh(scene, extra_files=(ENGINE_LOG,))
+        raw = member_path(out, ENGINE_OUTPUT, directory=True)
         if raw.exists():
-            shutil.rmtree(raw)
+            shutil.rmtree(raw)  # a real folder (checked): rmtree removes links, follows none
         raw.mkdir()
         table = ParticleTable(scene, state)
         remaining = total - offset
+        if timeout is None:  # every invocation is bounded: an engine that hangs is stopped
+            timeout = (self.invocation_timeout if self.invocation_timeout is not None
+                       else default_timeout(table.count, remaining))
         job = self.prepare(scene, state, out, remaining, threads, mpi_ranks)
         reporter = ProgressReporter(self.name, remaining, table.count, progress)
-        outcome = run_engine_process(job.command, out, out / ENGINE_LOG, timeout=timeout,
+        outcome = run_engine_process(job.command, out, member_path(out, ENGINE_LOG),
+                                     timeout=timeout,
                                      step_of_line=job.step_of_line,
                                      is_error_line=job.is_error_line, progress=reporter,
                                      env=job.env)
@@ -502,7 +535,8 @@ class Adapter(ABC):
         stepping = self.engine_timing(out) or outcome.wall_seconds
         done = last_step - offset
         invocations.append({"first_step": offset, "last_step": int(last_step),
-                            "start": "final-state" if resume else "fresh"})
+                            "start": "final-state" if resume else "fresh",
+                            "target": int(total)})
         summary = RunSummary(
             engine=self.name, engine_version=self.version(), engine_variant=job.variant,
             scene=scene.name, dimension=scene.dimension, particles=table.count,
@@ -526,11 +560,9 @@ class Adapter(ABC):
         if failure is None and final is not None:
             write_final_state(out, final)
         else:
-            (out / FAILURE).write_text(json.dumps(
-                {"message": failure, "step": int(last_step), "log": str(outcome.log_path)},
-                indent=2))
+            run_directory.write_failure(failure, last_step, log=str(outcome.log_path))
         summary.write(out)
-        write_manifest(out)
+        run_directory.finish()
         if failure is not None:
             raise EngineRunError(failure)
         return summary
@@ -637,12 +669,17 @@ def run_version_command(command: list[str], pattern: str, timeout: float = 30.0)
         return None
     with tempfile.TemporaryDirectory(prefix="bagnold-version-") as scratch:
         try:
-            result = subprocess.run(command, cwd=scratch, capture_output=True, text=True,
-                                    errors="replace", timeout=timeout,
-                                    stdin=subprocess.DEVNULL)
-        except (OSError, subprocess.SubprocessError):
+            proc = subprocess.Popen(command, cwd=scratch, stdout=subprocess.PIPE,
+                                    stderr=subprocess.STDOUT, text=True, errors="replace",
+                                    stdin=subprocess.DEVNULL, preexec_fn=_engine_preexec)
+        except OSError:
             return None
-    match = re.search(pattern, result.stdout + result.stderr)
+        try:
+            output, _ = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:  # a hung binary: its whole group goes
+            _terminate_group(proc, grace=1.0)  # type: ignore[arg-type]
+            return None
+    match = re.search(pattern, output or "")
     return match.group(1).strip() if match else None
 
 

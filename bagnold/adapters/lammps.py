@@ -43,6 +43,17 @@ from bagnold.adapters.base import (
     mpi_prefix,
     require_integrator_note,
 )
+from bagnold.adapters.input_text import (
+    LAMMPS_COMMANDS,
+    lammps_comment,
+    lammps_data_text,
+    lammps_integer,
+    lammps_number,
+    lammps_numbers,
+    lammps_script,
+    lammps_word,
+    write_input_file,
+)
 from bagnold.scene import ParticleState, Scene, laws
 
 ATOM_COLUMNS = "id x y z vx vy vz omegax omegay omegaz"
@@ -99,26 +110,36 @@ def write_data_file(path: Path, scene: Scene, state: ParticleState, engine_masse
                       yhi=float(y.max()) + box_margin * d_max, zlo=-0.5, zhi=0.5)
     density = engine_masses / (math.pi / 6.0 * state.diameters**3)
     types = np.where(state.fixed, FIXED_TYPE, MOBILE_TYPE)
+    box = {key: lammps_number(value, f"data file box bound {key}")
+           for key, value in bounds.items()}
     lines = [
-        f"bagnold scene {scene.name}: {state.count} particles (type 1 mobile, 2 fixed)",
+        f"bagnold scene {lammps_comment(scene.name, 'name')}: {state.count} particles (type 1 "
+        "mobile, 2 fixed)",  # the title line: read_data skips it, but not past a newline
         "",
-        f"{state.count} atoms",
+        f"{lammps_integer(state.count, 'particle count')} atoms",
         "2 atom types",
         "",
-        f"{_fmt(bounds['xlo'])} {_fmt(bounds['xhi'])} xlo xhi",
-        f"{_fmt(bounds['ylo'])} {_fmt(bounds['yhi'])} ylo yhi",
-        f"{_fmt(bounds['zlo'])} {_fmt(bounds['zhi'])} zlo zhi",
+        f"{box['xlo']} {box['xhi']} xlo xhi",
+        f"{box['ylo']} {box['yhi']} ylo yhi",
+        f"{box['zlo']} {box['zhi']} zlo zhi",
         "",
         atoms_header,
         "",
     ]
+    # numbers of every particle, checked finite at once (a state file's values)
+    atoms = np.column_stack([state.diameters, density, pos])  # after id and type
+    atom_words = lammps_numbers(atoms, "particle diameter, density or position")
+    motion = np.column_stack([vel, spin])  # after id
+    motion_words = lammps_numbers(motion, "particle velocity or spin")
+    width, motion_width = atoms.shape[1], motion.shape[1]
     for k in range(state.count):
-        numbers = " ".join(_fmt(x) for x in (state.diameters[k], density[k], *pos[k]))
-        lines.append(f"{k + 1} {types[k]} {numbers}")
+        lines.append(f"{k + 1} {types[k]} "
+                     + " ".join(atom_words[width * k:width * (k + 1)]))
     lines += ["", "Velocities", ""]
     for k in range(state.count):
-        lines.append(f"{k + 1} " + " ".join(_fmt(x) for x in (*vel[k], *spin[k])))
-    path.write_text("\n".join(lines) + "\n")
+        lines.append(f"{k + 1} "
+                     + " ".join(motion_words[motion_width * k:motion_width * (k + 1)]))
+    write_input_file(path, lammps_data_text(lines))
     return bounds
 
 
@@ -207,21 +228,17 @@ def is_lammps_error(line: str) -> bool:
         "MPI_ABORT") or "MPI_ABORT was invoked" in line
 
 
-def _fmt(value: float) -> str:
-    return repr(float(value))
-
-
 class LammpsFamilyAdapter(Adapter):
     """What LAMMPS and LIGGGHTS share: data file, dumps, log parsing, MPI launching."""
 
     atoms_header = "Atoms # sphere"
 
     @staticmethod
-    def _dump_and_run_lines(series: int, sample: int, total: int, contact_columns: str,
+    def _dump_and_run_lines(series: str, sample: str, total: str, contact_columns: str,
                             atom_format: str, contact_format: str) -> list[str]:
         """Per-atom dumps every ``series`` and ``sample`` steps, the contact dump every
         ``sample`` steps, the run, and a final per-atom frame (both engines' syntax; only the
-        ``dump_modify`` format options differ)."""
+        ``dump_modify`` format options differ). The numbers come from :meth:`_cadence`."""
         return [
             f"dump series all custom {series} {SERIES_DUMP} {ATOM_COLUMNS}",
             f"dump_modify series sort id {atom_format}",
@@ -286,18 +303,34 @@ class LammpsFamilyAdapter(Adapter):
         return log_loop_seconds(out / ENGINE_LOG)
 
     @staticmethod
-    def _intervals(scene: Scene, total: int) -> tuple[int, int, int]:
-        series = max(1, scene.run.series_interval)
-        sample = max(1, scene.run.sample_every)
+    def _cadence(scene: Scene, total: int) -> tuple[str, str, str, str]:
+        """The series, sample and thermo intervals and the step count, written as LAMMPS
+        reads them (C ints)."""
         thermo = max(1, total // 100) if total else 1
-        return series, sample, thermo
+        return (lammps_integer(max(1, scene.run.series_interval), "[run] series_every"),
+                lammps_integer(max(1, scene.run.sample_every), "[run] sample_every"),
+                lammps_integer(thermo, "thermo interval ([run] steps / 100)"),
+                lammps_integer(total, "[run] steps"))
 
     @staticmethod
-    def _gravity_vector(scene: Scene) -> tuple[float, np.ndarray]:
+    def _gravity_words(scene: Scene) -> str:
+        """``G vector X Y Z`` of ``fix gravity``: Eq 7's magnitude and engine-axes direction."""
         g = scene.gravity.g
         vec = np.array([scene.gravity.vector]) if g > 0 else np.array([[0.0, 0.0, -1.0]])
         engine_vec = to_engine_axes(vec, scene.dimension)[0]
-        return g, engine_vec / np.linalg.norm(engine_vec)
+        direction = lammps_numbers(engine_vec / np.linalg.norm(engine_vec),
+                                   "[gravity] tilt_deg (the gravity direction)")
+        return f"{lammps_number(g, '[gravity] g')} vector {' '.join(direction)}"
+
+    @staticmethod
+    def _mass_dump_lines(dump_format: str) -> list[str]:
+        """The masses the engine assigned from the data file, dumped once to be checked."""
+        return [
+            f"dump masses all custom 1 {MASS_DUMP} id mass",
+            f"dump_modify masses sort id {dump_format}",
+            "run 0",
+            "undump masses",
+        ]
 
 
 class LammpsAdapter(LammpsFamilyAdapter):
@@ -385,10 +418,10 @@ class LammpsAdapter(LammpsFamilyAdapter):
                 threads: int, mpi_ranks: int | None) -> EngineJob:
         params = self.mapping(scene)
         engine_masses = self._engine_masses(scene, state)
+        script = self._input_script(scene, params, total_steps)  # refused before any write
         write_data_file(out / DATA_FILE, scene, state, engine_masses, self.atoms_header)
-        script = self._input_script(scene, params, total_steps)
         input_file = out / "in.lammps"
-        input_file.write_text(script)
+        write_input_file(input_file, script)
         command = mpi_prefix(mpi_ranks) + [self.executable_path() or self.executable,
                                            "-in", input_file.name, "-log", "none", "-nocite"]
         variant = f"{scene.dimension}d/{scene.contact.law}/{params['pair_style']}"
@@ -398,35 +431,41 @@ class LammpsAdapter(LammpsFamilyAdapter):
                                 "engine_masses": engine_masses})
 
     def _input_script(self, scene: Scene, p: dict[str, Any], total: int) -> str:
+        """``in.lammps``: every scene-derived value through :mod:`bagnold.adapters.input_text`,
+        the whole script checked line by line by :func:`lammps_script`."""
         dim = scene.dimension
-        series, sample, thermo = self._intervals(scene, total)
-        g, gvec = self._gravity_vector(scene)
-        pair = (f"pair_style {p['pair_style']} {_fmt(p['kn'])} {_fmt(p['kt'])} "
-                f"{_fmt(p['gamma_n'])} {_fmt(p['gamma_t'])} {_fmt(p['xmu'])} {p['dampflag']}"
+        series, sample, thermo, steps = self._cadence(scene, total)
+        style = lammps_word(p["pair_style"], "[contact] law (LAMMPS pair_style)")
+        coefficients = " ".join(lammps_number(p[key], f"LAMMPS pair_style {key} (mapped from "
+                                                      "[contact])")
+                                for key in ("kn", "kt", "gamma_n", "gamma_t", "xmu"))
+        dampflag = lammps_integer(p["dampflag"], "LAMMPS dampflag ([contact] "
+                                                 "tau_t_over_tau_n)", 0, 1)
+        pair = (f"pair_style {style} {coefficients} {dampflag}"
                 + (" limit_damping" if p["limit_damping"] else ""))
         disc = " disc" if (dim == 2 and scene.inertia == "disk") else ""
         fmt = "format float %.17g"
         contact_columns = " ".join(f"c_contact_force[{k}]" for k in range(1, 7))
+        name = lammps_comment(scene.name, "name")
         lines = [
-            f"# bagnold scene '{scene.name}' on LAMMPS; the paper's constants mapped as in",
+            f"# bagnold scene {name} on LAMMPS; the paper's constants mapped as in",
             "# summary.json engine_parameters (bagnold.adapters.mapping.lammps_parameters)",
             "units lj",
             "atom_style sphere",
-            f"dimension {dim}",
+            f"dimension {lammps_integer(dim, 'dimension', 2, 3)}",
             "boundary p p m" if dim == 3 else "boundary p m p",
             "atom_modify map array",
             "comm_modify vel yes",
             f"read_data {DATA_FILE}",
             f"group mobile type {MOBILE_TYPE}",
             f"group fixed type {FIXED_TYPE}",
-            f"neighbor {_fmt(scene.run.skin)} bin",
+            f"neighbor {lammps_number(scene.run.skin, '[run] skin')} bin",
             f"neigh_modify delay 0 every 1 check yes exclude type {FIXED_TYPE} {FIXED_TYPE}",
             pair,
             "pair_coeff * *",
-            f"timestep {_fmt(scene.run.dt)}",
+            f"timestep {lammps_number(scene.run.dt, '[run] dt')}",
             f"fix integrate mobile nve/sphere{disc}",
-            f"fix gravity mobile gravity {_fmt(g)} vector {_fmt(gvec[0])} {_fmt(gvec[1])} "
-            f"{_fmt(gvec[2])}",
+            f"fix gravity mobile gravity {self._gravity_words(scene)}",
         ]
         if dim == 2:
             lines.append("fix planar mobile enforce2d")
@@ -436,15 +475,12 @@ class LammpsAdapter(LammpsFamilyAdapter):
             "thermo_style custom step atoms ke",
             f"thermo {thermo}",
             "thermo_modify lost error norm no flush yes",
-            f"dump masses all custom 1 {MASS_DUMP} id mass",
-            f"dump_modify masses sort id {fmt}",
-            "run 0",
-            "undump masses",
         ]
+        lines += self._mass_dump_lines(fmt)
         lines += self._dump_and_run_lines(
-            series, sample, total,
+            series, sample, steps,
             f"c_contact_ids[1] c_contact_ids[2] {contact_columns}", fmt, fmt)
-        return "\n".join(lines) + "\n"
+        return lammps_script(lines, LAMMPS_COMMANDS, self.name)
 
     def _contact_force_columns(self, data: np.ndarray) -> np.ndarray:
         # compute pair/local: fx fy fz = normal force on i (fpair * (r_i - r_j)); p1-p3 the

@@ -33,14 +33,21 @@ from bagnold.adapters.base import (
     require_integrator_note,
     unsupported,
 )
+from bagnold.adapters.input_text import (
+    LIGGGHTS_COMMANDS,
+    lammps_comment,
+    lammps_number,
+    lammps_numbers,
+    lammps_script,
+    lammps_word,
+    write_input_file,
+)
 from bagnold.adapters.lammps import (
     DATA_FILE,
     FIXED_TYPE,
-    MASS_DUMP,
     MOBILE_TYPE,
     LammpsFamilyAdapter,
     ThermoProgress,
-    _fmt,
     is_lammps_error,
     write_data_file,
 )
@@ -152,10 +159,11 @@ class LiggghtsAdapter(LammpsFamilyAdapter):
                                        state.velocities, state.angular_velocities,
                                        state.diameters, state.fixed)
             slab_state.positions[:, 1] = 0.5 * engine_scene.box.ly
+        script = self._input_script(engine_scene, scene, params, total_steps)
         write_data_file(out / DATA_FILE, engine_scene, slab_state, engine_masses,
                         self.atoms_header)
         input_file = out / "in.liggghts"
-        input_file.write_text(self._input_script(engine_scene, scene, params, total_steps))
+        write_input_file(input_file, script)
         command = mpi_prefix(mpi_ranks) + [self.executable_path() or self.executable,
                                            "-in", input_file.name, "-log", "none", "-nocite"]
         variant = f"{scene.dimension}d/{scene.contact.law}/gran model {params['model']}"
@@ -181,11 +189,14 @@ class LiggghtsAdapter(LammpsFamilyAdapter):
 
     def _input_script(self, engine_scene: Scene, scene: Scene, p: dict[str, Any],
                       total: int) -> str:
-        series, sample, thermo = self._intervals(scene, total)
-        g, gvec = self._gravity_vector(engine_scene)
+        """``in.liggghts``: every scene-derived value through
+        :mod:`bagnold.adapters.input_text`, the whole script checked by :func:`lammps_script`
+        (LIGGGHTS parses its input as LAMMPS does)."""
+        series, sample, thermo, steps = self._cadence(scene, total)
 
         def table(name: str, values: list[float]) -> str:
-            numbers = " ".join(_fmt(v) for v in values)
+            numbers = " ".join(lammps_numbers(values, f"LIGGGHTS {name} (mapped from "
+                                                      "[contact])"))
             return f"fix coeff_{name} all property/global {name} peratomtypepair 2 {numbers}"
 
         damping_names = (("gamman_abs", "gammat_abs") if p["absolute_damping"]
@@ -195,8 +206,10 @@ class LiggghtsAdapter(LammpsFamilyAdapter):
                          f"limitForce {on_off[p['limitForce']]}"]
         if p["model"] == "hooke/stiffness":
             model_options.insert(0, "absolute_damping on")
+        model = lammps_word(p["model"], "[contact] law (LIGGGHTS gran model)")
+        name = lammps_comment(scene.name, "name")
         lines = [
-            f"# bagnold scene '{scene.name}' on LIGGGHTS; the paper's constants mapped as in",
+            f"# bagnold scene {name} on LIGGGHTS; the paper's constants mapped as in",
             "# summary.json engine_parameters (bagnold.adapters.mapping.liggghts_parameters)",
             "units lj",
             "atom_style granular",
@@ -207,33 +220,29 @@ class LiggghtsAdapter(LammpsFamilyAdapter):
             f"read_data {DATA_FILE}",
             f"group mobile type {MOBILE_TYPE}",
             f"group fixed type {FIXED_TYPE}",
-            f"neighbor {_fmt(scene.run.skin)} bin",
+            f"neighbor {lammps_number(scene.run.skin, '[run] skin')} bin",
             f"neigh_modify delay 0 every 1 check yes exclude type {FIXED_TYPE} {FIXED_TYPE}",
             table("kn", p["kn"]),
             table("kt", p["kt"]),
             table(damping_names[0], p[damping_names[0]]),
             table(damping_names[1], p[damping_names[1]]),
             table("coefficientFriction", p["coefficientFriction"]),
-            f"pair_style gran model {p['model']} tangential history " + " ".join(model_options),
+            f"pair_style gran model {model} tangential history " + " ".join(model_options),
             "pair_coeff * *",
-            f"timestep {_fmt(scene.run.dt)}",
+            f"timestep {lammps_number(scene.run.dt, '[run] dt')}",
             "fix integrate mobile nve/sphere",
-            f"fix gravity mobile gravity {_fmt(g)} vector {_fmt(gvec[0])} {_fmt(gvec[1])} "
-            f"{_fmt(gvec[2])}",
+            f"fix gravity mobile gravity {self._gravity_words(engine_scene)}",
             "compute contacts all pair/gran/local id force",
             "thermo_style custom step atoms ke",
             f"thermo {thermo}",
             "thermo_modify lost error norm no",
-            f"dump masses all custom 1 {MASS_DUMP} id mass",
-            'dump_modify masses sort id format "%d %.17g"',
-            "run 0",
-            "undump masses",
         ]
+        lines += self._mass_dump_lines('format "%d %.17g"')
         lines += self._dump_and_run_lines(
-            series, sample, total,
+            series, sample, steps,
             "c_contacts[1] c_contacts[2] c_contacts[4] c_contacts[5] c_contacts[6]",
             f"format {ATOM_LINE_FORMAT}", f"format {CONTACT_LINE_FORMAT}")
-        return "\n".join(lines) + "\n"
+        return lammps_script(lines, LIGGGHTS_COMMANDS, self.name)
 
     def _contact_force_columns(self, data: np.ndarray) -> np.ndarray:
         # compute pair/gran/local: id1 id2 [periodic flag skipped] then the force on id1

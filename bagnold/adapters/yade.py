@@ -15,7 +15,6 @@ and imports nothing from bagnold); reads its frames (``engine_output/*.npz``) ba
 
 from __future__ import annotations
 
-import json
 import re
 from collections.abc import Iterator
 from pathlib import Path
@@ -36,6 +35,7 @@ from bagnold.adapters.base import (
     require_integrator_note,
     unsupported,
 )
+from bagnold.adapters.input_text import write_input_file, yade_integer, yade_spec_text
 from bagnold.scene import ParticleState, Scene, laws
 
 DRIVER = Path(__file__).with_name("yade_driver.py")
@@ -150,7 +150,9 @@ class YadeAdapter(Adapter):
         positions = np.array(state.positions, dtype=float)
         positions[:, 1] += y_offset
         positions[:, 2] += z_offset
-        series, sample = max(1, scene.run.series_interval), max(1, scene.run.sample_every)
+        series = yade_integer(max(1, scene.run.series_interval), "[run] series_every")
+        sample = yade_integer(max(1, scene.run.sample_every), "[run] sample_every")
+        total_steps = yade_integer(total_steps, "[run] steps")
         progress = max(1, total_steps // 100) if total_steps else 1
         runner = int(np.gcd.reduce([series, sample, progress]))
         contact = {k: v for k, v in params.items() if k not in ("derivation", "law")}
@@ -185,10 +187,12 @@ class YadeAdapter(Adapter):
                 "fixed": [bool(f) for f in state.fixed],
             },
         }
+        # the scene reaches YADE's Python as data only: strict JSON the driver json.loads,
+        # next to a copy of the package's own driver (never one a run directory brought)
         spec_file = out / SPEC_FILE
-        spec_file.write_text(json.dumps(spec, indent=1))
+        write_input_file(spec_file, yade_spec_text(spec))
         driver = out / DRIVER.name
-        driver.write_text(DRIVER.read_text())
+        write_input_file(driver, DRIVER.read_text())
         command = [self.executable_path() or self.executable, "-n", f"-j{max(1, threads)}",
                    "-x", driver.name, spec_file.name]
         variant = f"{scene.dimension}d/{scene.contact.law}/{params['law']}"

@@ -261,8 +261,22 @@ def start_on_step(newton, recorder, spec):
     return O.iter  # the iteration that is step 0
 
 
+def refuse_constant(name):
+    fail(f"the specification holds {name}: every number must be finite")
+
+
+def read_spec(path):
+    """The run specification: data only (strict JSON, no NaN or Infinity); nothing in it is
+    ever executed or formatted into Python source."""
+    with open(path, encoding="ascii") as handle:
+        spec = json.load(handle, parse_constant=refuse_constant)
+    if not isinstance(spec, dict):
+        fail("the specification is not a JSON object")
+    return spec
+
+
 def main():
-    spec = json.load(open(sys.argv[1]))
+    spec = read_spec(sys.argv[1])
     import yade
 
     version = getattr(getattr(yade, "config", None), "version", "?")

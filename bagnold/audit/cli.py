@@ -12,7 +12,8 @@ from typing import Any
 def _cmd_audit(args: argparse.Namespace) -> int:
     from bagnold.audit.rerun import audit_run
 
-    report = audit_run(Path(args.run_dir), verify_only=args.verify_only, timeout=args.timeout)
+    report = audit_run(Path(args.run_dir), verify_only=args.verify_only,
+                       timeout=args.timeout, max_steps=args.max_steps)
     print("\n".join(report.lines()))
     if args.json:
         Path(args.json).write_text(json.dumps(report.to_dict(), indent=2, default=str) + "\n")
@@ -26,8 +27,9 @@ def register(subparsers: Any) -> None:
         description="Verifies RUN_DIR/manifest.json (edited, truncated, missing files named), "
                     "then reruns the recorded scene in a temporary directory and compares: "
                     "bitwise for the reference engine, statistically for other engines. "
-                    "Exit 0 reproduced, 1 not reproduced, 2 manifest does not verify, 3 "
-                    "could not rerun.")
+                    "Exit 0 reproduced, 1 not reproduced, 2 the record does not verify "
+                    "(manifest, or a recorded setting that cannot be valid), 3 could not "
+                    "rerun. The run directory is untrusted input: see docs/security.md.")
     audit.add_argument("run_dir")
     mode = audit.add_mutually_exclusive_group()
     mode.add_argument("--rerun", action="store_true", default=True,
@@ -35,6 +37,11 @@ def register(subparsers: Any) -> None:
     mode.add_argument("--verify-only", action="store_true",
                       help="verify the manifest only, do not rerun")
     audit.add_argument("--timeout", type=float, default=None,
-                       help="seconds the rerun may take (engines other than the reference)")
+                       help="seconds each rerun invocation may take, on every engine (default: "
+                            "derived from its particles and steps); on expiry the engine's "
+                            "whole process group is stopped")
+    audit.add_argument("--max-steps", type=int, default=None,
+                       help="the longest rerun allowed, in steps (default 10^7): a record "
+                            "asking for more is not rerun without it")
     audit.add_argument("--json", metavar="FILE", help="write the audit report as JSON")
     audit.set_defaults(func=_cmd_audit)

@@ -14,9 +14,22 @@ engine with the recorded threads and MPI ranks in a temporary directory. It then
   analyze_run_dir`) must agree within the 99 % interval of their combined error (Welch). An
   engine rerun that happens to be bitwise identical is reported as such.
 
+The rerun follows the record's invocations: a run made in chunks (the study runner) or
+resumed is rerun in the same chunks, each continuing as the record did (from the checkpoint on
+the reference engine, from the final state on the others), so that an honest chunked run is
+bitwise identical to its rerun.
+
+The audited directory is untrusted input (docs/security.md). Nothing is written into it; its
+scene's initial state is read only from inside it (``initial_state.csv``, or a file found there
+by the recorded name and sha256); a recorded setting that cannot be valid (threads or MPI
+ranks below 1, a negative or non-integer step count, invocations that do not chain) fails the
+audit; a rerun of more than ``max_steps`` steps (default :data:`DEFAULT_MAX_STEPS`) is refused
+unless allowed; and every invocation has a timeout (``timeout``, default
+:func:`bagnold.adapters.base.default_timeout` of its size), after which the engine's whole
+process group is stopped.
+
 The report names the comparison made and why, and every difference in the environment
-(engine or bagnold version and commit, CPU, threads). Nothing is written into the audited
-run directory.
+(engine or bagnold version and commit, CPU, threads).
 """
 
 from __future__ import annotations
@@ -31,12 +44,23 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
+from bagnold.adapters.base import default_timeout
 from bagnold.manifest import MANIFEST, Verification, environment, read_manifest, sha256_of
 from bagnold.manifest import verify_manifest as _verify
-from bagnold.rundir import Snapshot, list_snapshots, read_series, read_summary
+from bagnold.rundir import (
+    Snapshot,
+    UnsafePathError,
+    list_snapshots,
+    member_path,
+    read_series,
+    read_summary,
+)
 
 CONFIDENCE = 0.99
 BITWISE_FILES = ("final_state.csv", "series.csv")
+# A rerun longer than this needs --max-steps: a received summary.json may record any number
+# (10^7 steps of a 1000-grain pile is about 30 min of one core on the reference engine).
+DEFAULT_MAX_STEPS = 10_000_000
 
 
 class AuditError(RuntimeError):
@@ -71,18 +95,20 @@ class AuditReport:
     observables: list[Comparison] = field(default_factory=list)
     environment_differences: list[str] = field(default_factory=list)
     problems: list[str] = field(default_factory=list)
+    invalid: list[str] = field(default_factory=list)  # recorded settings that cannot be valid
 
     @property
     def ok(self) -> bool:
-        if not self.verification.ok or self.problems:
+        if not self.verification.ok or self.invalid or self.problems:
             return False
         return self.reproduced is not False
 
     @property
     def exit_code(self) -> int:
-        """0 intact and reproduced (or intact, verify only); 1 not reproduced; 2 the manifest
-        does not verify; 3 the rerun could not be made."""
-        if not self.verification.ok:
+        """0 intact and reproduced (or intact, verify only); 1 not reproduced; 2 the record
+        does not verify (manifest, or a recorded setting that cannot be valid); 3 the rerun
+        could not be made."""
+        if not self.verification.ok or self.invalid:
             return 2
         if self.problems:
             return 3
@@ -96,6 +122,9 @@ class AuditReport:
         else:
             out.append("  manifest: FAILED")
         out += [f"    {m}" for m in v.messages()]
+        if self.invalid:
+            out.append("  recorded settings: INVALID")
+            out += [f"    {m}" for m in self.invalid]
         if self.engine is not None:
             out.append(f"  engine: {self.engine}")
         if self.environment_differences:
@@ -121,7 +150,9 @@ class AuditReport:
                                + ("" if c.agree else "  DIFFERS"))
         out += [f"  problem: {p}" for p in self.problems]
         verdict = {0: "REPRODUCED" if self.comparison != "none" else "INTACT (not rerun)",
-                   1: "NOT REPRODUCED", 2: "MANIFEST DOES NOT VERIFY",
+                   1: "NOT REPRODUCED",
+                   2: "MANIFEST DOES NOT VERIFY" if not self.verification.ok else
+                   "RECORDED SETTINGS INVALID",
                    3: "COULD NOT RERUN"}[self.exit_code]
         out.append(f"  verdict: {verdict}")
         return out
@@ -133,7 +164,8 @@ class AuditReport:
                 "first_difference": self.first_difference,
                 "observables": [c.to_dict() for c in self.observables],
                 "environment_differences": self.environment_differences,
-                "problems": self.problems, "exit_code": self.exit_code}
+                "problems": self.problems, "invalid": self.invalid,
+                "exit_code": self.exit_code}
 
 
 # ---- the comparisons ------------------------------------------------------------------------
@@ -243,11 +275,12 @@ def environment_differences(manifest: dict[str, Any], engine_version_now: str | 
 
 # ---- the rerun -------------------------------------------------------------------------------
 def _scene_for_rerun(run_dir: Path, manifest: dict[str, Any]) -> Any:
-    """The recorded scene; a state file is taken from its recorded path or, for a run
-    directory copied elsewhere, from the run directory itself, if its sha256 matches."""
+    """The recorded scene; its state file is read only from inside the run directory: by
+    the relative name scene.toml gives, or (a run written before run directories stored
+    their state) by the recorded file name, and only when its sha256 matches the record."""
     from bagnold.scene import load_scene
 
-    scene_file = run_dir / "scene.toml"
+    scene_file = member_path(run_dir, "scene.toml")
     if not scene_file.exists():
         raise AuditError(f"{scene_file} is missing: nothing to rerun")
     scene = load_scene(scene_file)
@@ -255,31 +288,122 @@ def _scene_for_rerun(run_dir: Path, manifest: dict[str, Any]) -> Any:
         return scene
     recorded = manifest.get("initial_state", {})
     wanted = recorded.get("sha256")
-    candidates = [scene.resolve_path(scene.state_file),
-                  run_dir / Path(scene.state_file).name]
-    for path in candidates:
+    names = [Path(scene.state_file).name]
+    if not Path(scene.state_file).is_absolute():
+        names.insert(0, scene.state_file)
+    for name in names:
+        try:
+            path = member_path(run_dir, name)
+        except UnsafePathError:
+            continue
         if path.is_file() and (wanted is None or sha256_of(path) == wanted):
             return dataclasses.replace(scene, state_file=str(path.resolve()), source_dir=None)
     raise AuditError(
-        f"the initial state file {scene.state_file!r} (sha256 {wanted}) is not at its recorded "
-        f"path nor in {run_dir} with that hash: copy it beside the run to rerun it")
+        f"the initial state file {scene.state_file!r} (sha256 {wanted}) is not inside {run_dir} "
+        "with that hash; an audit reads nothing outside the run directory: copy the state "
+        "file into it to rerun it")
 
 
-def audit_run(run_dir: str | Path, verify_only: bool = False, timeout: float | None = None
-              ) -> AuditReport:
-    """Verify the manifest of ``run_dir`` and (unless ``verify_only``) rerun and compare."""
+def _positive_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 1
+
+
+def recorded_settings(summary: dict[str, Any], manifest: dict[str, Any]
+                      ) -> tuple[int, int | None, int, list[tuple[int, str]], list[str]]:
+    """(threads, MPI ranks, steps, chunks, problems) of the record, each checked: a setting
+    that cannot be valid is a problem, never rerun. ``chunks`` are the (last step, start) of
+    each invocation to rerun, in order."""
+    problems: list[str] = []
+    prov = manifest.get("provenance", {})
+    threads = prov.get("threads", summary.get("threads", 1))
+    if not _positive_int(threads):
+        problems.append(f"recorded threads = {threads!r}: must be an integer >= 1")
+        threads = 1
+    mpi = summary.get("mpi_ranks", 1)
+    if mpi is not None and not _positive_int(mpi):
+        problems.append(f"recorded mpi_ranks = {mpi!r}: must be an integer >= 1")
+        mpi = 1
+    steps = summary.get("steps")
+    if not isinstance(steps, int) or isinstance(steps, bool) or steps < 0:
+        problems.append(f"recorded steps = {steps!r}: must be an integer >= 0")
+        steps = 0
+    run_steps = manifest.get("run", {}).get("steps", steps)
+    if run_steps != steps:
+        problems.append(f"summary.json records {steps!r} steps, manifest.json {run_steps!r}")
+    invocations = summary.get("invocations") or [{"first_step": 0, "last_step": steps,
+                                                  "start": "fresh"}]
+    if not isinstance(invocations, list) or not all(isinstance(i, dict) for i in invocations):
+        problems.append(f"recorded invocations = {invocations!r}: must be a list of objects")
+        return int(threads), mpi, int(steps), [(int(steps), "fresh")], problems
+    firsts = [inv.get("first_step") for inv in invocations]
+    lasts = [inv.get("last_step", steps) for inv in invocations]
+    starts = [inv.get("start") for inv in invocations]
+    for number, (first, last, start) in enumerate(zip(firsts, lasts, starts)):
+        if (not isinstance(first, int) or not isinstance(last, int) or not 0 <= first <= last
+                or start not in ("fresh", "checkpoint", "final-state", "import")):
+            problems.append(f"recorded invocation {number} = {invocations[number]!r}: needs "
+                            "integers 0 <= first_step <= last_step and a start of fresh, "
+                            "checkpoint, final-state or import")
+            return int(threads), mpi, int(steps), [(int(steps), "fresh")], problems
+    if starts[0] != "import" and (firsts[0] != 0 or starts[0] != "fresh"):
+        problems.append(f"recorded invocation 0 starts at step {firsts[0]} ({starts[0]}); a "
+                        "run starts fresh at step 0")
+    for number in range(1, len(invocations)):
+        # a continuation resumes at or before where the one before it stopped
+        if not firsts[number - 1] <= firsts[number] <= lasts[number - 1]:
+            problems.append(f"recorded invocation {number} starts at step {firsts[number]}, "
+                            f"outside the steps {firsts[number - 1]}-{lasts[number - 1]} of "
+                            "the one before it")
+    if lasts[-1] != steps:
+        problems.append(f"recorded steps = {steps} but the last invocation ends at {lasts[-1]}")
+    # Each invocation is rerun to where the next one resumed, the last one to the end.
+    ends = [*firsts[1:], steps]
+    chunks = [(int(end), str(start)) for end, start in zip(ends, starts)]
+    return int(threads), mpi, int(steps), chunks, problems
+
+
+def audit_run(run_dir: str | Path, verify_only: bool = False, timeout: float | None = None,
+              max_steps: int | None = None) -> AuditReport:
+    """Verify the manifest of ``run_dir`` and (unless ``verify_only``) rerun and compare.
+
+    ``timeout``: seconds each rerun invocation may take (default: derived from its size);
+    ``max_steps``: the longest rerun allowed (default :data:`DEFAULT_MAX_STEPS`)."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise FileNotFoundError(f"run directory {run_dir} does not exist")
+    if timeout is not None and not timeout > 0:
+        raise ValueError(f"--timeout {timeout}: must be > 0 seconds")
+    limit = DEFAULT_MAX_STEPS if max_steps is None else int(max_steps)
+    if limit < 0:
+        raise ValueError(f"--max-steps {max_steps}: must be >= 0")
     report = AuditReport(run_dir, _verify(run_dir))
-    if not report.verification.manifest_found or verify_only:
+    if not report.verification.ok and report.verification.problem is not None:
+        return report  # a malformed manifest: nothing more can be read from it
+    if not report.verification.manifest_found:
         return report
     manifest = read_manifest(run_dir)
-    summary = read_summary(run_dir) if (run_dir / "summary.json").exists() else {}
+    try:
+        summary = read_summary(run_dir)
+    except (FileNotFoundError, ValueError) as exc:
+        summary = {}
+        report.problems.append(f"summary.json cannot be read: {exc}")
     engine = manifest.get("run", {}).get("engine") or summary.get("engine")
-    report.engine = engine
-    if not report.verification.ok:
+    report.engine = engine if isinstance(engine, str) else repr(engine)
+    threads, mpi, steps, chunks, report.invalid = recorded_settings(summary, manifest)
+    if verify_only:
+        return report
+    if not report.verification.ok or report.invalid:
         report.problems.append("not rerun: the record itself does not verify")
+        return report
+    if report.problems:
+        return report
+    if any(start == "import" for _, start in chunks):
+        report.problems.append("cannot rerun: an imported run records the frames of a run "
+                               "made elsewhere, not its source model (verified only)")
+        return report
+    if steps > limit:
+        report.problems.append(f"not rerun: the record has {steps} steps, beyond the audit's "
+                               f"bound of {limit} steps; pass --max-steps {steps} to rerun it")
         return report
     from bagnold.adapters import EngineUnavailableError, get_adapter
 
@@ -289,25 +413,27 @@ def audit_run(run_dir: str | Path, verify_only: bool = False, timeout: float | N
     except (AuditError, EngineUnavailableError, ValueError) as exc:
         report.problems.append(str(exc))
         return report
-    prov = manifest.get("provenance", {})
-    threads = int(prov.get("threads") or summary.get("threads") or 1)
-    mpi = summary.get("mpi_ranks")
-    steps = int(summary.get("steps", scene.run.steps))
     report.environment_differences = environment_differences(manifest, adapter.version(),
                                                              threads)
-    invocations = summary.get("invocations") or []
-    restarted = [i for i in invocations if i.get("start") == "final-state"]
+    restarted = [start for _, start in chunks if start == "final-state"]
     if restarted:
         report.environment_differences.append(
             f"the record was continued {len(restarted)} time(s) from a final state (contact "
-            "history reset); the rerun runs all steps in one go")
+            "history reset); the rerun continues at the same steps")
+    particles = summary.get("particles") if _positive_int(summary.get("particles")) else 1
     with tempfile.TemporaryDirectory(prefix="bagnold-audit-") as scratch:
         out = Path(scratch) / "rerun"
-        kwargs: dict[str, Any] = {"steps": steps, "threads": threads}
-        if engine != "reference":
-            kwargs.update(mpi_ranks=mpi if mpi and mpi > 1 else None, timeout=timeout)
+        done = 0
         try:
-            adapter.run_scene(scene, out, **kwargs)
+            for last, start in chunks:
+                kwargs: dict[str, Any] = {"steps": last, "threads": threads,
+                                          "resume": start in ("checkpoint", "final-state"),
+                                          "timeout": (timeout if timeout is not None else
+                                                      default_timeout(particles, last - done))}
+                if engine != "reference":
+                    kwargs["mpi_ranks"] = mpi if mpi and mpi > 1 else None
+                adapter.run_scene(scene, out, **kwargs)
+                done = last
         except (RuntimeError, ValueError) as exc:
             report.problems.append(f"the rerun failed: {exc}")
             return report

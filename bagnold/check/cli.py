@@ -19,6 +19,12 @@ def _cmd_check(args: argparse.Namespace) -> int:
     except (UnknownEngineError, EngineUnavailableError, ValueError) as exc:
         print(f"bagnold check: error: {exc}", file=sys.stderr)
         return 2
+    if args.timeout is not None:
+        if not args.timeout > 0:
+            print(f"bagnold check: error: --timeout {args.timeout}: must be > 0 seconds",
+                  file=sys.stderr)
+            return 2
+        engine.invocation_timeout = args.timeout
 
     def progress(line: str) -> None:
         if not args.quiet:
@@ -56,5 +62,9 @@ def register(subparsers: Any) -> None:
     check.add_argument("--keep", metavar="DIR", default=None,
                        help="keep the cases' run directories in DIR (default: a temporary "
                             "directory, removed)")
+    check.add_argument("--timeout", type=float, default=None, metavar="SECONDS",
+                       help="seconds each engine invocation may take (default: derived from "
+                            "its particles and steps, bagnold.adapters.base.default_timeout); "
+                            "on expiry the engine's whole process group is stopped")
     check.add_argument("--quiet", action="store_true", help="no progress lines")
     check.set_defaults(func=_cmd_check)

@@ -37,7 +37,6 @@ only; the summary says so and ``bagnold analyze`` repeats it in bulk.json.
 
 from __future__ import annotations
 
-import shutil
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -55,12 +54,11 @@ from bagnold.adapters.base import (
     series_row,
 )
 from bagnold.adapters.lammps import from_engine_axes, read_dump_blocks
-from bagnold.manifest import write_manifest
 from bagnold.provenance import provenance
 from bagnold.rundir import (
+    RunDirectory,
     RunSummary,
     SeriesWriter,
-    list_snapshots,
     state_hash,
     write_final_state,
     write_snapshot,
@@ -68,6 +66,7 @@ from bagnold.rundir import (
 )
 from bagnold.scene import ParticleState, Scene, SceneError, load_scene
 from bagnold.scene.contact_physics import moment_of_inertia, sphere_mass
+from bagnold.scene.model import check_name
 
 CONTACT_ROLES = ("i", "j", "fx", "fy", "fz", "ftx", "fty", "ftz", "-")
 DEFAULT_CONTACT_COLUMNS = {
@@ -378,7 +377,10 @@ def _fixed_flags(frame: _Frame, fixed_types: tuple[int, ...], hint: str) -> np.n
 
 
 def _import_scene(settings: ImportSettings, dimension: int, box: tuple[float, float],
-                  first_step: int, last_step: int, sample_every: int, hint: str) -> Scene:
+                  first_step: int, last_step: int, sample_every: int, hint: str,
+                  out: Path) -> Scene:
+    """The imported run's scene; its ``[init] state_file`` is the initial state written into
+    ``out`` (resolved there, not in the current directory)."""
     base: dict[str, Any] = {}
     if settings.scene_file is not None:
         base = load_scene(settings.scene_file).to_dict()
@@ -427,7 +429,7 @@ def _import_scene(settings: ImportSettings, dimension: int, box: tuple[float, fl
     if "inertia" in base:
         data["inertia"] = base["inertia"]
     try:
-        return Scene.from_dict(data)
+        return Scene.from_dict(data, source_dir=out)
     except SceneError as error:
         raise DumpImportError(f"import settings: {error}") from None
 
@@ -526,6 +528,10 @@ def import_dumps(dumps: Sequence[str | Path], out_dir: str | Path, settings: Imp
     if not 0 < settings.diameter_tolerance < 1:
         raise DumpImportError(f"diameter_tolerance = {settings.diameter_tolerance!r}; must be "
                               "in (0, 1)")
+    try:  # the scene contract's rule, before any dump is read (the name reaches engines)
+        check_name("name (--name)", settings.name)
+    except SceneError as error:
+        raise DumpImportError(f"import settings: {error}") from None
     if not dumps:
         raise DumpImportError("no dump files given")
     wall0 = time.perf_counter()
@@ -551,7 +557,7 @@ def import_dumps(dumps: Sequence[str | Path], out_dir: str | Path, settings: Imp
     intervals = np.diff(snapshot_steps)
     sample_every = int(np.min(intervals)) if intervals.size else max(1, steps[-1])
     scene = _import_scene(settings, dimension, lateral_box, steps[0], steps[-1], sample_every,
-                          hint)
+                          hint, Path(out_dir))
     inertia = scene.inertia
     units = _check_reduced_units(first, fixed, dimension, inertia, settings.diameter_tolerance,
                                  hint)
@@ -569,11 +575,8 @@ def import_dumps(dumps: Sequence[str | Path], out_dir: str | Path, settings: Imp
             report.notes.append("no omega or angmom columns: angular velocities are 0")
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    for old in list_snapshots(out):
-        old.unlink()
-    for name in ("series.csv", "final_state.csv", "summary.json", "profiles.csv", "bulk.json"):
-        (out / name).unlink(missing_ok=True)
+    run_directory = RunDirectory(out)
+    run_directory.clear()
 
     state = ParticleState(ids=first.ids.copy(), positions=np.zeros((first.ids.size, 3)),
                           velocities=np.zeros((first.ids.size, 3)),
@@ -615,7 +618,8 @@ def import_dumps(dumps: Sequence[str | Path], out_dir: str | Path, settings: Imp
         series.close()
     assert final is not None
     write_final_state(out, build_snapshot(final, None, table))
-    (out / "scene.toml").write_text(scene.to_toml())
+    # the state file named relative to the run directory: it resolves wherever the run goes
+    run_directory.write_text("scene.toml", scene.to_toml(state_file_as=INITIAL_STATE))
     contact_data = ("local dump: contact stress included" if contact_dumps else
                     "absent: no per-contact data, the stress of the analysis is kinetic only")
     initial = read_state_columns(out / INITIAL_STATE)
@@ -659,7 +663,7 @@ def import_dumps(dumps: Sequence[str | Path], out_dir: str | Path, settings: Imp
         "notes": report.notes,
     }
     write_summary(out, summary)
-    write_manifest(out)  # an imported run can be audited (--verify-only) like any other
+    run_directory.finish()  # an imported run can be audited (--verify-only) like any other
     return summary
 
 
@@ -690,11 +694,7 @@ def _in_frame_order(values: np.ndarray | None, first_ids: np.ndarray,
 
 def _write_state(out: Path, snapshot: Any, name: str) -> None:
     """A state file in final_state.csv's format (one writer: :func:`write_final_state`)."""
-    scratch = out / ".state"
-    scratch.mkdir(exist_ok=True)
-    write_final_state(scratch, snapshot)
-    shutil.move(str(scratch / "final_state.csv"), str(out / name))
-    scratch.rmdir()
+    write_final_state(out, snapshot, name)
 
 
 def parse_fixed_types(text: str) -> tuple[int, ...]:

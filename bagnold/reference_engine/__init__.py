@@ -10,10 +10,11 @@ from bagnold.reference_engine.engine import (
     BlowUpError,
     ReferenceEngine,
     RunInterrupted,
+    RunTimeout,
     RunWriteError,
     checkpoint_step,
     run_scene,
 )
 
-__all__ = ["BlowUpError", "ReferenceEngine", "RunInterrupted", "RunWriteError", "checkpoint_step",
-           "run_scene"]
+__all__ = ["BlowUpError", "ReferenceEngine", "RunInterrupted", "RunTimeout", "RunWriteError",
+           "checkpoint_step", "run_scene"]

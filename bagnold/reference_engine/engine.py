@@ -4,7 +4,6 @@ zero-copy views, snapshots, checkpoints and the run loop that writes a run direc
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import signal
 import sys
@@ -17,19 +16,20 @@ from typing import Any
 
 import numpy as np
 
-from bagnold.manifest import write_manifest
 from bagnold.provenance import provenance
 from bagnold.reference_engine import _core
 from bagnold.rundir import (
+    RunDirectory,
     RunSummary,
     SeriesWriter,
     Snapshot,
-    list_snapshots,
+    UnsafePathError,
+    check_regular_file,
+    member_path,
+    open_new_file,
     read_summary,
-    remove_temporaries,
     series_row,
     state_hash,
-    truncate_after,
     write_final_state,
     write_snapshot,
 )
@@ -195,21 +195,26 @@ class ReferenceEngine:
         integ = self._core.integrator_state()
         tmp = Path(path).with_suffix(".tmp.npz")
         try:
-            np.savez(
-                tmp, scene_hash=self.scene.hash(), step=self.step_count, time=self.time,
-                builds_since_sort=self._core.builds_since_sort, ids=self.ids,
-                build_reference=self._core.build_reference(),
-                positions=self.positions, velocities=self.velocities,
-                angular_velocities=self.angular_velocities, diameters=self.diameters,
-                fixed=self.fixed, forces=self.forces, torques=self.torques,
-                accel=integ["accel"], jerk=integ["jerk"], angular_accel=integ["angular_accel"],
-                angular_jerk=integ["angular_jerk"], history_i=hist_i, history_j=hist_j,
-                history_u=hist_u,
-            )
+            with open_new_file(tmp, binary=True) as handle:
+                self._write_checkpoint(handle, hist_i, hist_j, hist_u, integ)
             tmp.replace(path)  # atomic: a crash mid-write leaves the previous checkpoint
         except BaseException:  # disk full, Ctrl-C: no half-written file left behind
             tmp.unlink(missing_ok=True)
             raise
+
+    def _write_checkpoint(self, handle: Any, hist_i: np.ndarray, hist_j: np.ndarray,
+                          hist_u: np.ndarray, integ: dict[str, np.ndarray]) -> None:
+        np.savez(
+            handle, scene_hash=self.scene.hash(), step=self.step_count, time=self.time,
+            builds_since_sort=self._core.builds_since_sort, ids=self.ids,
+            build_reference=self._core.build_reference(),
+            positions=self.positions, velocities=self.velocities,
+            angular_velocities=self.angular_velocities, diameters=self.diameters,
+            fixed=self.fixed, forces=self.forces, torques=self.torques,
+            accel=integ["accel"], jerk=integ["jerk"], angular_accel=integ["angular_accel"],
+            angular_jerk=integ["angular_jerk"], history_i=hist_i, history_j=hist_j,
+            history_u=hist_u,
+        )
 
     @classmethod
     def from_checkpoint(cls, scene: Scene, path: Path, threads: int | None = None
@@ -218,9 +223,9 @@ class ReferenceEngine:
 
         A truncated, foreign or mismatched file is a ValueError naming it (never a traceback
         from the zip or array layer)."""
-        path = Path(path)
+        path = check_regular_file(Path(path), "checkpoint")
         try:
-            with np.load(path) as npz:
+            with np.load(path, allow_pickle=False) as npz:
                 data = {name: npz[name] for name in _CHECKPOINT_ARRAYS}
         except (OSError, EOFError, KeyError, ValueError, zipfile.BadZipFile) as exc:
             raise ValueError(f"checkpoint {path} cannot be read as a reference-engine "
@@ -384,11 +389,12 @@ def _whole_writes() -> Iterator[None]:
 def checkpoint_step(out_dir: Path) -> int | None:
     """The step of ``out_dir/checkpoint.npz``, or None when there is none or it is unreadable
     (a resume would then have nothing to continue from)."""
-    path = Path(out_dir) / CHECKPOINT
-    if not path.exists():
+    try:
+        path = check_regular_file(member_path(Path(out_dir), CHECKPOINT), "checkpoint")
+    except (FileNotFoundError, UnsafePathError):
         return None
     try:
-        with np.load(path) as npz:
+        with np.load(path, allow_pickle=False) as npz:
             return int(npz["step"])
     except (OSError, EOFError, KeyError, ValueError, zipfile.BadZipFile):
         return None
@@ -396,21 +402,27 @@ def checkpoint_step(out_dir: Path) -> int | None:
 
 def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
               threads: int | None = None, resume: bool = False, progress: bool = False,
-              state: ParticleState | None = None) -> RunSummary:
+              state: ParticleState | None = None, timeout: float | None = None
+              ) -> RunSummary:
     """Run a scene on the reference engine and write a run directory (bagnold.rundir).
 
     ``steps`` overrides ``[run] steps`` (the total step count of the run). ``state`` is the
     initial configuration (default: the scene's own, :func:`build_initial_state`). With
     ``resume``, continue bit for bit from ``out_dir/checkpoint.npz`` to that total.
-    Returns the summary.
+    ``timeout`` (seconds of wall time) stops the run between steps, as a failure with its
+    last checkpoint kept (:class:`RunTimeout`, resumable). Returns the summary.
     """
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    run_directory = RunDirectory(out).create()
     total = scene.run.steps if steps is None else int(steps)
     if total < 0:
         raise ValueError(f"steps = {total}: must be >= 0")
+    if timeout is not None and not timeout > 0:
+        raise ValueError(f"timeout = {timeout}: must be > 0 seconds (or None: no limit)")
     threads = threads or scene.run.threads
-    checkpoint = out / CHECKPOINT
+    if not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"threads = {threads!r}: must be an integer >= 1")
+    checkpoint = run_directory.member(CHECKPOINT)
     wall0 = time.perf_counter()
     invocations: list[dict[str, Any]] = []
     initial_hash: str | None = None
@@ -422,13 +434,11 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
         if total < start:
             raise ValueError(f"--steps {total}: the checkpoint {checkpoint} is at step {start}; "
                              f"a resumed run continues to a total of at least {start} steps")
-        truncate_after(out, start)
+        run_directory.prepare_resume(start)
         previous = _previous_summary(out)
         if previous is not None:
             invocations = list(previous.get("invocations") or [])
             initial_hash = previous.get("initial_state_hash")
-        for name in ("failure.json", "profiles.csv", "bulk.json"):
-            (out / name).unlink(missing_ok=True)
         how = "checkpoint"
     else:
         state = state if state is not None else build_initial_state(scene)
@@ -436,21 +446,14 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
                                   state.angular_velocities, state.diameters, state.fixed)
         engine = ReferenceEngine(scene, state=state, threads=threads)
         start = 0
-        remove_temporaries(out)
-        for old in list_snapshots(out):
-            old.unlink()
-        # Nothing of an earlier run in this directory may stay beside the new data.
-        for name in ("failure.json", "profiles.csv", "bulk.json", "summary.json",
-                     "final_state.csv", CHECKPOINT):
-            (out / name).unlink(missing_ok=True)
-        (out / "scene.toml").write_text(scene.to_toml())
+        run_directory.start_fresh(scene)
         how = "fresh"
     run = scene.run
     bar = _Progress(total, start, engine.count, progress)
     guard = EnergyGuard(engine)
     stepping = 0.0
     failure: str | None = None
-    interrupted = write_error = False
+    interrupted = write_error = timed_out = False
     step = start
     checkpoint_step = start if resume else None
     series: SeriesWriter | None = None
@@ -480,6 +483,11 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
                     engine.save_checkpoint(checkpoint)
                     checkpoint_step = step
             bar.update(step, engine.kinetic_energy())
+            if timeout is not None and time.perf_counter() - wall0 > timeout and step < total:
+                timed_out = True
+                failure = (f"ran past its timeout of {timeout:g} s at step {step} of {total} "
+                           "and was stopped")
+                break
     except BlowUpError as exc:
         failure = str(exc)
     except KeyboardInterrupt:
@@ -497,7 +505,8 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
             failure = failure or f"cannot write the run directory {out}: {exc.strerror or exc}"
     bar.update(step, engine.kinetic_energy(), force=True)
     done = step - start
-    invocations.append({"first_step": int(start), "last_step": int(step), "start": how})
+    invocations.append({"first_step": int(start), "last_step": int(step), "start": how,
+                        "target": int(total)})
     last = engine.series_row()
     summary = RunSummary(
         engine=ENGINE_NAME, engine_version=_engine_version(),
@@ -520,11 +529,10 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
         if failure is None:
             write_final_state(out, engine.snapshot())
         else:
-            (out / "failure.json").write_text(json.dumps(
-                {"message": failure, "step": int(step), "checkpoint": str(checkpoint),
-                 "checkpoint_step": checkpoint_step, "resume": resume_hint}, indent=2))
+            run_directory.write_failure(failure, step, checkpoint=str(checkpoint),
+                                        checkpoint_step=checkpoint_step, resume=resume_hint)
         summary.write(out)
-        write_manifest(out)
+        run_directory.finish()
     except OSError as exc:
         failure = failure or f"cannot write the run directory {out}: {exc.strerror or exc}"
         raise RunWriteError(f"{failure}; and the summary could not be written either "
@@ -536,7 +544,8 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
     if failure is not None:
         where = (f"the last good checkpoint is {checkpoint} (step {checkpoint_step})"
                  if checkpoint_step is not None else "no checkpoint was written")
-        raise (RunWriteError if write_error else BlowUpError)(f"{failure}; {where}")
+        kind = RunWriteError if write_error else RunTimeout if timed_out else BlowUpError
+        raise kind(f"{failure}; {where}")
     return summary
 
 
@@ -546,6 +555,10 @@ class RunInterrupted(RuntimeError):
 
 class RunWriteError(RuntimeError):
     """The run directory could not be written (disk full, read-only)."""
+
+
+class RunTimeout(RuntimeError):
+    """The run took longer than its ``timeout``; it stopped between steps, resumable."""
 
 
 def _previous_summary(out: Path) -> dict[str, Any] | None:

@@ -10,9 +10,12 @@ Nothing is silently clamped.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
+import re
+import stat
 import tomllib
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -29,6 +32,15 @@ INT32_MAX = 2**31 - 1
 # Heights beyond 2^50 d: a double resolves only 1/4 d there (the engine's escape bound too).
 MAX_HEIGHT = float(2**50)
 MAX_THREADS = 4096
+# A scene's name reaches engine inputs (comments, data file titles), run summaries and
+# reports, and may come from someone else's scene.toml: letters, digits and . _ + - only, so
+# that no engine parser, shell or file system reads anything into it.
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,127}")
+NAME_ALLOWED = ("must be 1 to 128 characters from A-Z a-z 0-9 . _ + -, starting with a letter "
+                "or digit")
+# Characters no path needs that break the lines of what a path is written into: control
+# characters (NUL, newline, CR, tab, VT, FF, NEL ...) and the Unicode line separators.
+_PATH_FORBIDDEN = re.compile(r"[\x00-\x1f\x7f-\x9f\u2028\u2029]")
 
 
 class SceneError(ValueError):
@@ -37,6 +49,24 @@ class SceneError(ValueError):
 
 def _fail(key: str, value: Any, allowed: str) -> None:
     raise SceneError(f"scene key {key} = {value!r}: {allowed}")
+
+
+def check_name(key: str, value: Any) -> str:
+    """A scene name (``key`` names where it came from, e.g. ``name`` or ``--name``) from
+    :data:`NAME_PATTERN`, else :class:`SceneError`."""
+    if not isinstance(value, str) or not NAME_PATTERN.fullmatch(value):
+        _fail(key, value, NAME_ALLOWED)
+    return value
+
+
+def check_path_text(key: str, value: Any) -> str:
+    """A non-empty path string without control characters or line separators."""
+    if not isinstance(value, str) or not value:
+        _fail(key, value, "must be a path string")
+    if _PATH_FORBIDDEN.search(value):
+        _fail(key, value, "must not contain control characters (newline, NUL, tab ...) or "
+                          "Unicode line separators")
+    return value
 
 
 def _number(table: dict[str, Any], section: str, name: str, default: Any = ...) -> float:
@@ -229,9 +259,7 @@ class Scene:
             {"name", "dimension", "seed", "inertia", "box", "gravity", "contact", "bottom",
              "fill", "init", "particles", "run"},
         )
-        name = data.get("name", "scene")
-        if not isinstance(name, str) or not name:
-            _fail("name", name, "must be a non-empty string")
+        name = check_name("name", data.get("name", "scene"))
         dimension = _integer(data, "", "dimension")
         if dimension not in (2, 3):
             _fail("dimension", dimension, "must be 2 or 3")
@@ -326,8 +354,8 @@ class Scene:
         init_t = _table(data, "init")
         _check_unknown(init_t, "init", {"state_file"})
         state_file = init_t.get("state_file")
-        if state_file is not None and (not isinstance(state_file, str) or not state_file):
-            _fail("[init] state_file", state_file, "must be a path string")
+        if state_file is not None:
+            check_path_text("[init] state_file", state_file)
         if state_file is not None and source_dir is None and not Path(state_file).is_absolute():
             source_dir = Path.cwd()  # relative to where the scene was made, not used later
 
@@ -464,8 +492,12 @@ class Scene:
         )
 
     # ---- I/O --------------------------------------------------------------------------
-    def to_dict(self) -> dict[str, Any]:
-        """The scene as TOML-ready keys (round-trips through :meth:`from_dict`)."""
+    def to_dict(self, state_file_as: str | None = None) -> dict[str, Any]:
+        """The scene as TOML-ready keys (round-trips through :meth:`from_dict`).
+
+        ``state_file_as`` writes ``[init] state_file`` as that relative name instead of the
+        state file's absolute path: a run directory stores its initial state beside its
+        scene, so that a copied run directory is self-contained."""
         out: dict[str, Any] = {
             "name": self.name, "dimension": self.dimension, "seed": self.seed,
             "inertia": self.inertia,
@@ -476,18 +508,25 @@ class Scene:
             "fill": {k: v for k, v in asdict(self.fill).items() if v is not None},
             "run": {k: v for k, v in asdict(self.run).items() if v is not None},
         }
-        if self.state_file is not None:  # absolute: resolves the same from any directory
+        if self.state_file is not None and state_file_as is not None:
+            out["init"] = {"state_file": state_file_as}
+        elif self.state_file is not None:  # absolute: resolves the same from any directory
             out["init"] = {"state_file": str(self.resolve_path(self.state_file).absolute())}
         if self.particles:
             out["particles"] = [asdict(p) for p in self.particles]
         return out
 
-    def to_toml(self) -> str:
-        return dumps_toml(self.to_dict())
+    def to_toml(self, state_file_as: str | None = None) -> str:
+        return dumps_toml(self.to_dict(state_file_as))
 
     def hash(self) -> str:
-        """SHA-256 of the physics (everything but run length, output cadence and threads)."""
+        """SHA-256 of the physics (everything but run length, output cadence and threads).
+
+        A state file enters by its content (sha256), not its path: the same state read from a
+        copy elsewhere is the same scene, and a state file whose content changed is not."""
         data = self.to_dict()
+        if self.state_file is not None:
+            data["init"] = {"state_file_sha256": _file_sha256(self.resolve_path(self.state_file))}
         for key in ("steps", "sample_every", "series_every", "checkpoint_every", "threads"):
             data["run"].pop(key, None)
         data.pop("name", None)
@@ -505,6 +544,27 @@ class Scene:
 
     def with_tilt(self, tilt_deg: float) -> Scene:
         return replace(self, gravity=replace(self.gravity, tilt_deg=tilt_deg))
+
+
+def _file_sha256(path: Path) -> str:
+    """sha256 of a regular file's content ("missing" / "not-a-regular-file" otherwise: a
+    FIFO or device is never opened, since reading it may never end)."""
+    try:
+        info = path.stat()
+    except OSError:
+        return "missing"
+    if not stat.S_ISREG(info.st_mode):
+        return "not-a-regular-file"
+    return _cached_sha256(str(path.absolute()), info.st_mtime_ns, info.st_size)
+
+
+@functools.lru_cache(maxsize=64)
+def _cached_sha256(path: str, mtime_ns: int, size: int) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        while block := handle.read(1 << 20):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def _table(data: dict[str, Any], name: str) -> dict[str, Any]:

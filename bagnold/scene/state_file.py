@@ -36,6 +36,8 @@ def read_state_csv(path: Path) -> dict[str, np.ndarray]:
     path = Path(path)
     if path.is_dir():
         raise ValueError(f"state file {path} is a directory, not a CSV file")
+    if path.exists() and not path.is_file():  # a FIFO or a device: reading it may never end
+        raise ValueError(f"state file {path} is not a regular file (a FIFO, socket or device)")
     try:
         text = path.read_text()
     except UnicodeDecodeError:

@@ -16,18 +16,20 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from bagnold.studies.accuracy import run_accuracy_study
 from bagnold.studies.chute import PRESETS, chute_scenes
 from bagnold.studies.chute import run_study as run_chute_study
+from bagnold.studies.runner import check_workers, study_lock
 from bagnold.studies.stability import run_stability_study
 from bagnold.studies.tilt import run_tilt_study
 
 STUDIES: dict[str, Callable[..., Path]] = {
     "chute": lambda preset, out_dir, engines, workers, dask_address: run_chute_study(
         "chute", preset, out_dir, engines, workers, dask_address),
-    "tilt": lambda preset, out_dir, engines, workers, dask_address: run_tilt_study(
-        preset, out_dir, engines, workers, dask_address),
+    "tilt": lambda preset, out_dir, engines, workers, dask_address, **options: run_tilt_study(
+        preset, out_dir, engines, workers, dask_address, **options),
     "accuracy": lambda preset, out_dir, engines, workers, dask_address: run_accuracy_study(
         preset, out_dir, engines, workers, dask_address),
     "stability": lambda preset, out_dir, engines, workers, dask_address: run_stability_study(
@@ -37,11 +39,16 @@ STUDIES: dict[str, Callable[..., Path]] = {
 
 def run_study(name: str = "chute", preset: str = "smoke", out_dir: str | Path = "out",
               engines: list[str] | None = None, workers: int | None = None,
-              dask_address: str | None = None) -> Path:
-    """Run (or resume) study ``name``; returns its directory."""
+              dask_address: str | None = None, **options: Any) -> Path:
+    """Run (or resume) study ``name``; returns its directory. ``options`` go to the study
+    (the tilt study's ``phi_margin``). The study directory,
+    ``OUT/<name>-<preset>``, is locked for the whole study, all its rounds and tables
+    (:func:`bagnold.studies.runner.study_lock`): a second run into it refuses at once."""
     if name not in STUDIES:
         raise ValueError(f"study {name!r} is not one of {sorted(STUDIES)}")
-    return STUDIES[name](preset, out_dir, engines, workers, dask_address)
+    check_workers(workers, dask_address)
+    with study_lock(Path(out_dir) / f"{name}-{preset}"):
+        return STUDIES[name](preset, out_dir, engines, workers, dask_address, **options)
 
 
 __all__ = ["PRESETS", "STUDIES", "chute_scenes", "run_accuracy_study", "run_chute_study",

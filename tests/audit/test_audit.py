@@ -116,7 +116,7 @@ def test_welch_agree_can_fail():
     assert not welch_agree((1.0, 0.01, 20), (1.06, 0.01, 20))[0]
 
 
-def test_state_file_run_copied_elsewhere_finds_its_state(tmp_path):
+def test_state_file_run_is_self_contained_and_audits_anywhere(tmp_path):
     first = tmp_path / "first"
     run_scene(small_chute(steps=200), first)
     state = tmp_path / "pile_state.csv"
@@ -128,19 +128,40 @@ def test_state_file_run_copied_elsewhere_finds_its_state(tmp_path):
         "run": {"dt": 1e-4, "steps": 200, "sample_every": 100}})
     second = tmp_path / "second"
     run_scene(scene, second)
+    # the state is stored beside the scene, byte for byte, and scene.toml names it so
+    assert (second / "initial_state.csv").read_bytes() == state.read_bytes()
+    assert 'state_file = "initial_state.csv"' in (second / "scene.toml").read_text()
     manifest = json.loads((second / "manifest.json").read_text())
     assert manifest["initial_state"]["source"] == "state_file"
     assert manifest["initial_state"]["sha256"]
     moved = tmp_path / "moved"
     shutil.copytree(second, moved)
-    kept = state.read_bytes()
-    state.unlink()
-    report = audit_run(moved)
-    assert report.exit_code == 3 and "pile_state.csv" in report.problems[0]
-    (moved / "pile_state.csv").write_bytes(kept)  # copied beside the run: found by name + hash
+    state.unlink()  # the original is gone: the copy needs nothing outside itself
     report = audit_run(moved)
     assert report.exit_code == 0 and report.bitwise_identical, report.lines()
-    assert "pile_state.csv" in report.verification.added
+    # an edited stored state is an edit of the record
+    (moved / "initial_state.csv").write_text((moved / "initial_state.csv").read_text()
+                                             .replace("id,", "id,", 1) + "\n")
+    assert audit_run(moved, verify_only=True).exit_code == 2
+
+
+def test_scene_hash_follows_the_state_files_content_not_its_path(tmp_path):
+    first = tmp_path / "first"
+    run_scene(small_chute(steps=100), first)
+
+    def scene_at(path: Path) -> Scene:
+        return Scene.from_dict({
+            "name": "from-state", "dimension": 3, "box": {"lx": 4.3, "ly": 3.7},
+            "contact": {"law": laws.LINEAR.name}, "init": {"state_file": str(path)},
+            "run": {"dt": 1e-4, "steps": 100}})
+
+    a, b = tmp_path / "a.csv", tmp_path / "elsewhere" / "b.csv"
+    b.parent.mkdir()
+    shutil.copy(first / "final_state.csv", a)
+    shutil.copy(first / "final_state.csv", b)
+    assert scene_at(a).hash() == scene_at(b).hash()
+    b.write_text(b.read_text().replace("\n1,", "\n1,", 1).rstrip("\n") + "\n\n")
+    assert scene_at(a).hash() != scene_at(b).hash()
 
 
 @pytest.mark.engines

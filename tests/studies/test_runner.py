@@ -72,8 +72,9 @@ def test_a_rerun_skips_finished_jobs(tmp_path: Path) -> None:
     assert stamps == {r.name: (Path(r.run_dir) / "final_state.csv").stat().st_mtime_ns
                       for r in again}
     # the continuation really started from its dependency's end state
-    b_scene = (tmp_path / "b" / "scene.toml").read_text()
-    assert str(tmp_path / "a" / "final_state.csv") in b_scene
+    assert ((tmp_path / "b" / "initial_state.csv").read_bytes()
+            == (tmp_path / "a" / "final_state.csv").read_bytes())
+    assert 'state_file = "initial_state.csv"' in (tmp_path / "b" / "scene.toml").read_text()
 
 
 _DRIVER = """
@@ -162,7 +163,8 @@ def test_jobs_below_a_stopped_angle_are_not_run_but_pass_the_state_on(tmp_path: 
     assert np.array_equal(read_state_csv(tmp_path / "a" / "final_state.csv")["x"],
                           read_state_csv(tmp_path / "start" / "final_state.csv")["x"])
     assert results[2].status == "done"  # b runs, from start's state (a passed it on)
-    assert str(tmp_path / "a" / "final_state.csv") in (tmp_path / "b" / "scene.toml").read_text()
+    assert ((tmp_path / "b" / "initial_state.csv").read_bytes()
+            == (tmp_path / "a" / "final_state.csv").read_bytes())
 
 
 def test_unknown_dependency_and_bad_policy_are_refused(tmp_path: Path) -> None:
