@@ -159,6 +159,11 @@ def impact_scene(law: str, impacts: tuple[Impact, ...] = IMPACTS, dt: float = DT
         "run": {"dt": dt, "steps": steps, "sample_every": steps, "series_every": steps}})
 
 
+def impact_case_names(law: str, impacts: tuple[Impact, ...] = IMPACTS) -> list[str]:
+    """The names :func:`impact_cases` gives its results, known before anything runs."""
+    return [f"{law} {imp.label}" for imp in impacts]
+
+
 def impact_cases(engine: Any, workdir: Path, law: str, impacts: tuple[Impact, ...] = IMPACTS
                  ) -> list[CaseResult]:
     scene = impact_scene(law, impacts)
@@ -177,7 +182,7 @@ def impact_cases(engine: Any, workdir: Path, law: str, impacts: tuple[Impact, ..
         dt = scene.run.dt
         t_c = oracle.contact_duration(c, imp.normal_speed, m_eff)
         e_paper = oracle.head_on_restitution(c, oracle.PAPER, imp.normal_speed, m_eff)
-        name = f"{law} {imp.label}"
+        name = impact_case_names(law, (imp,))[0]
         switch_text = ", ".join(switches.active()) or "none"
         details = {"switches": switches.active(), "integrator_deviations": integrator,
                    "contact_time": t_c}
@@ -262,7 +267,7 @@ def momentum_case(engine: Any, out: Path, scene: Scene) -> CaseResult:
     steps = scene.run.steps
     tol = 4.0 * EPS * n * steps * max(float(speeds), 1.0)
     return CaseResult(
-        "momentum of a free frictionless cloud", "|P(end) - P(0)| (units m sqrt(gd))",
+        MOMENTUM_CASE, "|P(end) - P(0)| (units m sqrt(gd))",
         0.0, float(np.abs(p1 - p0).max()), tol,
         f"rounding: 4 eps per particle and step, N = {n}, {steps} steps (pair forces are "
         "equal and opposite, Eqs 5-6 and Newton's third law)",
@@ -316,7 +321,7 @@ def energy_case(engine: Any, out: Path, scene: Scene) -> CaseResult:
     largest = 0.5 * m_eff * (2.0 * max(speeds)) ** 2
     tol = per_collision * max(collisions, 1.0) * largest + 64 * EPS * e0
     return CaseResult(
-        "energy of an undamped elastic cloud", "|E(end) - E(0)| (units mgd)", 0.0,
+        ENERGY_CASE, "|E(end) - E(0)| (units mgd)", 0.0,
         abs(e1 - e0), tol,
         f"velocity Verlet, second order: {per_collision:.2e} of the collision energy per "
         f"collision at dt = {scene.run.dt:g} x {collisions:.0f} collisions x largest "
@@ -371,6 +376,13 @@ def determinism_case(name: str, first: Path, second: Path) -> CaseResult:
         details={"first_difference": difference})
 
 
+MOMENTUM_CASE = "momentum of a free frictionless cloud"
+ENERGY_CASE = "energy of an undamped elastic cloud"
+CLOUD_MISSED_CASE = "no missed contacts (free cloud)"
+DETERMINISM_CASE = "determinism of a rerun (free cloud)"
+CLOUD_CASE_NAMES = (MOMENTUM_CASE, ENERGY_CASE, CLOUD_MISSED_CASE, DETERMINISM_CASE)
+
+
 def cloud_cases(engine: Any, workdir: Path, law: str = laws.LINEAR.name) -> list[CaseResult]:
     damped = cloud_scene(f"check-cloud-{law}", law, undamped=False)
     a = run(engine, damped, workdir / "cloud-a")
@@ -381,9 +393,8 @@ def cloud_cases(engine: Any, workdir: Path, law: str = laws.LINEAR.name) -> list
     return [
         momentum_case(engine, a, damped),
         energy_case(engine, e, elastic),
-        missed_contact_case("no missed contacts (free cloud)", read_snapshots(a),
-                            damped.box.lx, damped.box.ly),
-        determinism_case("determinism of a rerun (free cloud)", a, b),
+        missed_contact_case(CLOUD_MISSED_CASE, read_snapshots(a), damped.box.lx, damped.box.ly),
+        determinism_case(DETERMINISM_CASE, a, b),
     ]
 
 
@@ -459,7 +470,7 @@ def coulomb_case(snapshots: list[Any], mu: float, dt: float, unprojected_history
     if unprojected_history:
         basis += " + mu pi Omega dt |F_t| (unprojected shear history, see the case)"
     return CaseResult(
-        "Coulomb bound on every contact (dense flowing pile)",
+        COULOMB_CASE,
         "max(|F_t| - mu |F_n|) over contacts, beyond the allowance", 0.0, max(worst, 0.0), 0.0,
         basis, details={"contacts": count, "sliding_contacts": at_cap})
 
@@ -479,7 +490,7 @@ def balance_cases(snapshots: list[Any]) -> list[CaseResult]:
         allowed = max((k for k in range(n + 1) if stats.binom.sf(k - 1, n, rate) >= rate),
                       default=0)
         out.append(CaseResult(
-            f"{check.equation} in a settled static pile",
+            BALANCE_CASE.format(equation=check.equation),
             "slices outside the 95 % interval", check.expected_outside,
             float(check.n_outside), allowed - check.expected_outside,
             f"binomial counting: at most {allowed} of {n} slices outside keeps "
@@ -487,6 +498,13 @@ def balance_cases(snapshots: list[Any]) -> list[CaseResult]:
             details={"holds": check.holds, "n_slices": n, "reason": check.reason,
                      "max_relative_residual": check.max_relative_residual}))
     return out
+
+
+COULOMB_CASE = "Coulomb bound on every contact (dense flowing pile)"
+PILE_MISSED_CASE = "no missed contacts (dense flowing pile)"
+BALANCE_CASE = "{equation} in a settled static pile"
+PILE_CASE_NAMES = (COULOMB_CASE, PILE_MISSED_CASE, BALANCE_CASE.format(equation="Eq 10"),
+                   BALANCE_CASE.format(equation="Eq 11"))
 
 
 def pile_cases(engine: Any, workdir: Path, law: str = laws.HERTZ.name) -> list[CaseResult]:
@@ -504,7 +522,6 @@ def pile_cases(engine: Any, workdir: Path, law: str = laws.HERTZ.name) -> list[C
     return [
         coulomb_case(flow_snaps, flowing.contact.mu, flowing.run.dt,
                      "history-incremental-rotation" in deviation_ids(engine, flowing)),
-        missed_contact_case("no missed contacts (dense flowing pile)", flow_snaps,
-                            flowing.box.lx, flowing.box.ly),
+        missed_contact_case(PILE_MISSED_CASE, flow_snaps, flowing.box.lx, flowing.box.ly),
         *balance_cases(read_snapshots(s, first_step=12000)),
     ]

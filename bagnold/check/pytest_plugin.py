@@ -2,18 +2,25 @@
 [--bagnold-executable PATH]`` runs bagnold's check suite as one test per case.
 
 Registered through the ``pytest11`` entry point, so a project that installs bagnold gets the
-options; without ``--bagnold-engine`` nothing is collected. Each case is a test item whose
-failure message gives expected, measured and tolerance.
+options; without ``--bagnold-engine`` nothing is collected. Collection only lists the cases
+(their names are known before anything runs: :func:`bagnold.check.suite.planned_groups`), so
+``--collect-only`` and ``-k`` selection cost nothing; a group's engine runs happen in the test
+phase, once, the first time one of its cases runs, and are timed there. Items are named
+``bagnold_check/ENGINE::GROUP::CASE``, so JUnit XML reports classname
+``bagnold_check.ENGINE.GROUP`` and the case name. A failure message gives expected, measured
+and tolerance.
 """
 
 from __future__ import annotations
 
+import tempfile
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-_CACHE: dict[tuple[str, str, str | None], Any] = {}
+_ENGINES: dict[tuple[str, str | None], Any] = {}
+_GROUP_RESULTS: dict[tuple[str, str | None, str], dict[str, Any]] = {}
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -26,30 +33,45 @@ def pytest_addoption(parser: pytest.Parser) -> None:
                     help="the engine's executable (default: found on PATH)")
 
 
-def _suite_result(config: pytest.Config) -> Any:
+def _engine(config: pytest.Config) -> Any:
+    from bagnold.adapters import EngineUnavailableError, UnknownEngineError
     from bagnold.check.engines import engine_under_test
-    from bagnold.check.suite import run_suite
 
-    key = (config.getoption("--bagnold-engine"), config.getoption("--bagnold-suite"),
-           config.getoption("--bagnold-executable"))
-    if key not in _CACHE:
-        from bagnold.adapters import EngineUnavailableError, UnknownEngineError
-
+    key = (config.getoption("--bagnold-engine"), config.getoption("--bagnold-executable"))
+    if key not in _ENGINES:
         try:
-            engine = engine_under_test(key[0], key[2])
+            _ENGINES[key] = engine_under_test(key[0], key[1])
         except (UnknownEngineError, EngineUnavailableError, ValueError) as exc:
             raise pytest.UsageError(f"--bagnold-engine {key[0]}: {exc}") from None
-        _CACHE[key] = run_suite(engine, key[1])
-    return _CACHE[key]
+    return _ENGINES[key]
+
+
+def _group_results(config: pytest.Config, group: Any) -> dict[str, Any]:
+    """The results of one group of cases, run once (in the test phase) and kept by name."""
+    from bagnold.check.suite import run_group
+
+    key = (config.getoption("--bagnold-engine"), config.getoption("--bagnold-executable"),
+           group.label)
+    if key not in _GROUP_RESULTS:
+        with tempfile.TemporaryDirectory(prefix="bagnold-check-") as scratch:
+            results = run_group(_engine(config), group, Path(scratch))
+        _GROUP_RESULTS[key] = {r.name: r for r in results}
+    return _GROUP_RESULTS[key]
 
 
 class BagnoldCheckItem(pytest.Item):
-    def __init__(self, *, index: int, **kwargs: Any) -> None:
+    def __init__(self, *, group: Any, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        self.index = index
+        self.group = group
 
     def runtest(self) -> None:
-        result = _suite_result(self.config).results[self.index]
+        results = _group_results(self.config, self.group)
+        result = results.get(self.name)
+        if result is None:
+            raise BagnoldCheckFailure(f"the group {self.group.label!r} reported no case "
+                                      f"{self.name!r} (it reported {sorted(results)})")
+        self.user_properties.append(("measured", result.measured))
+        self.user_properties.append(("tolerance", result.tolerance))
         if not result.passed:
             raise BagnoldCheckFailure(result.message())
 
@@ -60,24 +82,40 @@ class BagnoldCheckItem(pytest.Item):
         return str(super().repr_failure(excinfo))
 
     def reportinfo(self) -> tuple[Path, int, str]:
-        return self.path, 0, f"bagnold check: {self.name}"
+        return self.path, 0, f"bagnold check: {self.group.label}: {self.name}"
 
 
 class BagnoldCheckFailure(AssertionError):
     pass
 
 
-class BagnoldCheckCollector(pytest.Collector):
+class BagnoldGroupCollector(pytest.Collector):
+    def __init__(self, *, group: Any, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.group = group
+
     def collect(self) -> list[pytest.Item]:
-        result = _suite_result(self.config)
-        return [BagnoldCheckItem.from_parent(self, name=case.name, index=k)
-                for k, case in enumerate(result.results)]
+        return [BagnoldCheckItem.from_parent(self, name=name, group=self.group)
+                for name in self.group.case_names]
+
+
+class BagnoldSuiteCollector(pytest.Collector):
+    def collect(self) -> list[pytest.Collector]:
+        from bagnold.check.suite import planned_groups
+
+        suite = self.config.getoption("--bagnold-suite")
+        return [BagnoldGroupCollector.from_parent(self, name=g.label, group=g)
+                for g in planned_groups(suite)]
 
 
 def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config,
                                   items: list[pytest.Item]) -> None:
-    if not config.getoption("--bagnold-engine", default=None):
+    engine = config.getoption("--bagnold-engine", default=None)
+    if not engine:
         return
-    engine = config.getoption("--bagnold-engine")
-    collector = BagnoldCheckCollector.from_parent(session, name=f"bagnold-check[{engine}]")
-    items.extend(collector.collect())
+    _engine(config)  # an unknown or missing engine is a usage error, before anything runs
+    name = f"bagnold_check/{engine}"  # no "[": JUnit would read the rest as parameters
+    suite = BagnoldSuiteCollector.from_parent(session, name=name, nodeid=name)
+    # through the session's own item generator: each collector's report is fired as for a
+    # test file, so the terminal summary and --collect-only count these items too
+    items.extend(session.genitems(suite))

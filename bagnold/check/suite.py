@@ -26,17 +26,50 @@ SUITES = ("fast", "full")
 Group = tuple[str, Callable[[Any, Path], list[CaseResult]]]
 
 
-def groups(suite: str) -> list[Group]:
+@dataclass(frozen=True)
+class PlannedGroup:
+    """A group of cases that run together (one scene or a few), and the names of the cases it
+    reports, known before anything runs (so a test runner can list them)."""
+
+    label: str
+    run: Callable[[Any, Path], list[CaseResult]]
+    case_names: tuple[str, ...]
+
+
+def planned_groups(suite: str) -> list[PlannedGroup]:
     if suite not in SUITES:
         raise ValueError(f"--suite {suite!r}: allowed {list(SUITES)}")
-    fast: list[Group] = [
-        ("linear impacts", lambda e, w: cases.impact_cases(e, w, laws.LINEAR.name)),
-        ("Hertz impacts", lambda e, w: cases.impact_cases(e, w, laws.HERTZ.name)),
-        ("free clouds", lambda e, w: cases.cloud_cases(e, w)),
+    linear, hertz = laws.LINEAR.name, laws.HERTZ.name
+    fast = [
+        PlannedGroup("linear impacts", lambda e, w: cases.impact_cases(e, w, linear),
+                     tuple(cases.impact_case_names(linear))),
+        PlannedGroup("Hertz impacts", lambda e, w: cases.impact_cases(e, w, hertz),
+                     tuple(cases.impact_case_names(hertz))),
+        PlannedGroup("free clouds", lambda e, w: cases.cloud_cases(e, w),
+                     cases.CLOUD_CASE_NAMES),
     ]
     if suite == "fast":
         return fast
-    return fast + [("dense piles", lambda e, w: cases.pile_cases(e, w, laws.HERTZ.name))]
+    return fast + [PlannedGroup("dense piles", lambda e, w: cases.pile_cases(e, w, hertz),
+                                cases.PILE_CASE_NAMES)]
+
+
+def groups(suite: str) -> list[Group]:
+    return [(g.label, g.run) for g in planned_groups(suite)]
+
+
+def run_group(engine: Any, group: PlannedGroup, folder: Path) -> list[CaseResult]:
+    """The group's cases; an engine failure fails each of its cases, with the reason (never
+    an exception)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        return group.run(engine, folder)
+    except Exception as exc:
+        reason = f"{type(exc).__name__}: {exc}"
+        if not isinstance(exc, (RuntimeError, ValueError, OSError)):
+            reason += " | " + traceback.format_exc(limit=3).replace("\n", " ")
+        return [CaseResult(name, "-", 0.0, float("nan"), 0.0, "-", error=reason)
+                for name in group.case_names]
 
 
 @dataclass
@@ -61,24 +94,15 @@ class SuiteResult:
 def run_suite(engine: Any, suite: str = "fast", workdir: str | Path | None = None,
               progress: Callable[[str], None] | None = None) -> SuiteResult:
     """Run ``suite`` on ``engine`` (:func:`bagnold.check.engines.engine_under_test`)."""
-    chosen = groups(suite)
+    chosen = planned_groups(suite)
     executable = getattr(engine, "executable_path", lambda: None)()
     result = SuiteResult(engine.name, engine.version(), executable, suite)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="bagnold-check-") as scratch:
         root = Path(workdir) if workdir is not None else Path(scratch)
-        for label, group in chosen:
+        for group in chosen:
             if progress:
-                progress(f"[{engine.name}] {label} ...")
-            folder = root / label.replace(" ", "-")
-            folder.mkdir(parents=True, exist_ok=True)
-            try:
-                result.results.extend(group(engine, folder))
-            except Exception as exc:  # an engine failure fails the group, with the reason
-                reason = f"{type(exc).__name__}: {exc}"
-                if not isinstance(exc, (RuntimeError, ValueError, OSError)):
-                    reason += " | " + traceback.format_exc(limit=3).replace("\n", " ")
-                result.results.append(CaseResult(label, "-", 0.0, float("nan"), 0.0, "-",
-                                                 error=reason))
+                progress(f"[{engine.name}] {group.label} ...")
+            result.results.extend(run_group(engine, group, root / group.label.replace(" ", "-")))
     result.seconds = time.perf_counter() - t0
     return result

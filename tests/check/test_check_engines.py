@@ -200,3 +200,48 @@ def test_pytest_plugin_reports_a_broken_build(tmp_path):
     code, out = run_pytest(["--bagnold-engine", "lammps", "--bagnold-executable",
                             str(wrapper)], tmp_path)
     assert code == 1 and "failed" in out and "tolerance" in out, out
+
+
+def test_pytest_plugin_collects_without_running(tmp_path):
+    import time
+
+    t0 = time.perf_counter()
+    code, out = run_pytest(["--bagnold-engine", "reference", "--bagnold-suite", "full",
+                            "--collect-only"], tmp_path)
+    elapsed = time.perf_counter() - t0
+    listed = [line for line in out.splitlines()
+              if line.startswith("bagnold_check/reference::")]
+    from bagnold.check.suite import planned_groups
+
+    planned = sum(len(g.case_names) for g in planned_groups("full"))
+    assert code == 0 and len(listed) == planned == 24, out
+    assert f"{planned + 1} tests collected" in out, out  # and the project's own test
+    # nothing ran: a run of one impact group alone takes longer than the whole collection
+    assert elapsed < 30, elapsed
+
+
+@pytest.mark.slow
+def test_pytest_plugin_junit_names_times_and_classnames(tmp_path):
+    import xml.etree.ElementTree as ET
+
+    code, out = run_pytest(["--bagnold-engine", "reference", "-k", "linear and impacts",
+                            "--junit-xml", str(tmp_path / "j.xml")], tmp_path)
+    assert code == 0, out
+    cases = ET.parse(tmp_path / "j.xml").getroot().iter("testcase")
+    mine = [c for c in cases if c.get("classname", "").startswith("bagnold_check")]
+    assert len(mine) == 8
+    assert {c.get("classname") for c in mine} == {"bagnold_check.reference.linear impacts"}
+    assert all(not c.get("name").endswith("]") for c in mine)
+    assert "linear head-on v_n=0.5" in {c.get("name") for c in mine}
+    assert sum(float(c.get("time")) for c in mine) > 0.05  # the engine ran in the test phase
+
+
+@pytest.mark.slow
+def test_planned_case_names_are_the_names_the_cases_report(tmp_path):
+    from bagnold.check.suite import planned_groups, run_group
+
+    engine = engine_under_test("reference")
+    for group in planned_groups("fast"):
+        results = run_group(engine, group, tmp_path / group.label.replace(" ", "-"))
+        assert [r.name for r in results] == list(group.case_names)
+        assert all(r.error is None for r in results), [r.error for r in results]
