@@ -51,11 +51,23 @@ from bagnold.analysis.profiles import (
     compute_profiles,
     height_range,
 )
-from bagnold.analysis.statistics import Estimate, critical_value, require_in_range
+from bagnold.analysis.statistics import (
+    DEFAULT_BLOCK_FACTOR,
+    DEFAULT_MIN_BLOCKS,
+    DEFAULTS,
+    Estimate,
+    VerdictPolicy,
+    critical_value,
+    require_in_range,
+)
 from bagnold.analysis.steady_state import (
+    DriftBound,
     FlowRegime,
+    PlateauAssessment,
     SteadyState,
+    assess_drift,
     detect_steady_state,
+    refuse,
     series_from_snapshots,
 )
 
@@ -216,6 +228,150 @@ def find_bulk_region(
 # ------------------------------------------------------------------------- bulk analysis
 
 
+# The paper's Fig 3 region: "Below the first 6-8 layers, and away from the bottom wall, both
+# systems exhibit Bagnold scaling" -- the constant-phi bulk, less its top six layers.
+FIG3_SURFACE_LAYERS = 6.0
+
+
+@dataclass(frozen=True, eq=False)
+class BagnoldBulk:
+    """Fig 3 as the paper draws it, for one run: ``-sigma_xz`` against ``(dv_x/dz)^2`` in
+    the bulk below the first ``FIG3_SURFACE_LAYERS`` layers (``region``: the constant-phi
+    slices at least that deep below the half-density surface, the bottom boundary layer left
+    out by phi's constancy), the strain rate from a polynomial fit of ``v_x(z)`` over that
+    region (degree ``degree``; not neighbouring-slab differences), its error and the Bagnold
+    fits' from the jackknife over time blocks (the whole chain refitted per block). A fit
+    that failed is None, with ``reasons[key]`` saying why; it is never reported as a number.
+    """
+
+    region: BulkRegion
+    z: np.ndarray
+    shear_stress: np.ndarray
+    shear_stress_err: np.ndarray
+    strain_rate: np.ndarray
+    strain_rate_err: np.ndarray
+    degree: int
+    with_offset: BagnoldStressFit | None
+    without_offset: BagnoldStressFit | None
+    reasons: Mapping[str, str]
+
+    def describe_region(self) -> str:
+        if not self.region.found:
+            return f"no Fig 3 bulk: {self.region.reason}"
+        return (f"z = {self.region.z_low:.3g} to {self.region.z_high:.3g} d: constant phi, at "
+                f"least {FIG3_SURFACE_LAYERS:g} layers below the surface "
+                f"(z = {self.region.surface_z:.3g}) and above the bottom boundary layer "
+                f"(bed at {self.region.bottom_z:.3g}); {self.region.n_slices} slices")
+
+    def to_dict(self) -> dict[str, Any]:
+        def fit(f: BagnoldStressFit | None) -> dict[str, Any] | None:
+            return None if f is None else f.to_dict()
+
+        return {
+            "region": {**self.region.to_dict(), "description": self.describe_region(),
+                       "surface_layers_excluded": FIG3_SURFACE_LAYERS},
+            "strain_rate_fit_degree": self.degree,
+            "points": [{"z": float(z), "shear_stress": _finite(t),
+                        "shear_stress_err": _finite(te), "strain_rate": _finite(r),
+                        "strain_rate_err": _finite(re)}
+                       for z, t, te, r, re in zip(self.z, self.shear_stress,
+                                                  self.shear_stress_err, self.strain_rate,
+                                                  self.strain_rate_err, strict=True)],
+            "with_offset": fit(self.with_offset),
+            "without_offset": fit(self.without_offset),
+            "reasons": dict(self.reasons),
+        }
+
+
+def fig3_region(profiles: DepthProfiles, *, surface_layers: float = FIG3_SURFACE_LAYERS,
+                confidence: float = 0.95, phi_tolerance: float = 0.01) -> BulkRegion:
+    """The slices of Fig 3: :func:`find_bulk_region` with ``min_surface_depth =
+    surface_layers``."""
+    return find_bulk_region(profiles, confidence=confidence, phi_tolerance=phi_tolerance,
+                            min_surface_depth=surface_layers)
+
+
+def _sane(fit: BagnoldStressFit) -> str:
+    """Why a Bagnold fit is not a number to report; "" when it is. ``A`` must be positive,
+    finite, with a finite error smaller than itself (a relative error of 100 % or more
+    leaves A undetermined), and so must an offset's error be finite."""
+    a = fit.coefficient
+    if not (math.isfinite(a.value) and math.isfinite(a.error)):
+        return "the fit did not converge (A or its error is not finite)"
+    if a.value <= 0:
+        return f"A = {a.value:.3g} <= 0: the strain rate does not grow with the stress"
+    if a.error >= a.value:
+        return (f"A is not determined: its error {a.error:.2g} is as large as A = "
+                f"{a.value:.2g}")
+    if fit.offset is not None and not math.isfinite(fit.offset.error):
+        return "the offset's error is not finite"
+    return ""
+
+
+def fig3_bagnold(profiles: DepthProfiles, region: BulkRegion | None = None, *,
+                 confidence: float = 0.95, phi_tolerance: float = 0.01) -> BagnoldBulk:
+    """:class:`BagnoldBulk` of ``profiles`` (region from :func:`fig3_region` if not given)."""
+    region = region or fig3_region(profiles, confidence=confidence,
+                                   phi_tolerance=phi_tolerance)
+    empty = np.zeros(0)
+    reasons: dict[str, str] = {}
+
+    def failed(why: str, degree: int = 0) -> BagnoldBulk:
+        return BagnoldBulk(region, empty, empty, empty, empty, empty, degree, None, None,
+                           {"with_offset": why, "without_offset": why})
+
+    if not region.found:
+        return failed(f"no bulk below the first {FIG3_SURFACE_LAYERS:g} layers: "
+                      f"{region.reason}")
+    mask = region.mask & np.isfinite(profiles.value("vx"))
+    z = profiles.z[mask]
+    n = int(z.size)
+    degree = 3 if n >= 6 else 2 if n >= 4 else 0
+    if degree == 0:
+        return failed(f"the bulk below the first {FIG3_SURFACE_LAYERS:g} layers holds {n} "
+                      "slices: too few to fit a strain rate (need 4)")
+    centre = float(z.mean())
+
+    def rate_of(f: Mapping[str, np.ndarray]) -> np.ndarray:
+        coefficients = np.polyfit(z - centre, f["vx"][mask], degree)
+        return np.polyval(np.polyder(coefficients), z - centre)
+
+    rate, rate_err = profiles.jackknife(rate_of)
+    tau = -np.asarray(profiles.value("sxz"))[mask]
+    tau_err = np.asarray(profiles.error("sxz"))[mask]
+    results: dict[str, BagnoldStressFit | None] = {}
+    for offset, key in ((True, "with_offset"), (False, "without_offset")):
+        names = ("coefficient", "offset") if offset else ("coefficient",)
+
+        def fit(f: Mapping[str, np.ndarray], rates: np.ndarray, errors: bool = False,
+                offset: bool = offset) -> BagnoldStressFit:
+            return fit_bagnold_stress(
+                -f["sxz"][mask], rates, _errors_or_none(rate_err) if errors else None,
+                _errors_or_none(tau_err) if errors else None, offset=offset)
+
+        try:
+            fitted = fit(profiles.values, rate, errors=True)
+
+            def refit(f: Mapping[str, np.ndarray], offset: bool = offset) -> list[float]:
+                replicate = fit(f, rate_of(f), offset=offset)
+                values = [replicate.coefficient.value]
+                if replicate.offset is not None:
+                    values.append(replicate.offset.value)
+                return values
+
+            fitted = _with_jackknife_errors(profiles, fitted, names, refit)
+        except (ValueError, RuntimeError, np.linalg.LinAlgError) as error:
+            results[key], reasons[key] = None, f"the fit failed: {error}"
+            continue
+        why = _sane(fitted)
+        results[key] = None if why else fitted
+        if why:
+            reasons[key] = why
+    return BagnoldBulk(region, z, tau, tau_err, np.asarray(rate, float),
+                       np.asarray(rate_err, float), degree, results["with_offset"],
+                       results["without_offset"], reasons)
+
+
 @dataclass(frozen=True, eq=False)
 class BulkAnalysis:
     """The paper's numbers in the bulk of one set of profiles (None where not computable).
@@ -244,6 +400,7 @@ class BulkAnalysis:
     bagnold_without_offset: BagnoldStressFit | None = None
     bagnold_velocity: BagnoldVelocityFit | None = None
     bagnold_velocity_coefficient: Estimate | None = None
+    fig3: BagnoldBulk | None = None
     warnings: tuple[str, ...] = field(default_factory=tuple)
 
     def to_dict(self) -> dict[str, Any]:
@@ -272,6 +429,7 @@ class BulkAnalysis:
                 "velocity_profile": obj(self.bagnold_velocity),
                 "velocity_profile_coefficient": est(self.bagnold_velocity_coefficient),
             },
+            "fig3": obj(self.fig3),
             "eq10": self.eq10.to_dict(),
             "eq11": self.eq11.to_dict(),
             "warnings": list(self.warnings),
@@ -306,6 +464,13 @@ class BulkAnalysis:
             "bagnold_coefficient_no_offset": None if self.bagnold_without_offset is None
             else self.bagnold_without_offset.coefficient,
         }
+        fig3 = self.fig3
+        for name, fit, part in (("fig3_coefficient", "with_offset", "coefficient"),
+                                ("fig3_offset", "with_offset", "offset"),
+                                ("fig3_coefficient_no_offset", "without_offset",
+                                 "coefficient")):
+            fitted = None if fig3 is None else getattr(fig3, fit)
+            named[name] = None if fitted is None else getattr(fitted, part)
         for name, estimate in named.items():
             row[name] = math.nan if estimate is None else estimate.value
             row[f"{name}_err"] = math.nan if estimate is None else estimate.error
@@ -452,6 +617,10 @@ def analyze_profiles(
             )
         except (ValueError, RuntimeError, np.linalg.LinAlgError) as error:
             warnings.append(f"Bagnold velocity-profile fit failed: {error}")
+    try:
+        results["fig3"] = fig3_bagnold(profiles, confidence=confidence)
+    except (ValueError, RuntimeError, np.linalg.LinAlgError) as error:
+        warnings.append(f"Fig 3 Bagnold fit failed: {error}")
     if not profiles.errors_adequate:
         warnings.append(
             f"errors may be underestimated: {profiles.n_blocks} blocks of "
@@ -538,7 +707,8 @@ def _json_safe(value: Any) -> Any:
 
 
 def _steady_state_of(run_dir: Path, snapshots: Sequence[rundir.Snapshot],
-                     confidence: float, warnings: list[str] | None = None) -> SteadyState:
+                     confidence: float, warnings: list[str] | None = None,
+                     policy: VerdictPolicy = DEFAULTS) -> SteadyState:
     """The plateau test on series.csv, else on series computed from the snapshots; a
     series.csv that cannot be read is named in ``warnings``."""
     series_path = run_dir / "series.csv"
@@ -556,7 +726,7 @@ def _steady_state_of(run_dir: Path, snapshots: Sequence[rundir.Snapshot],
     reasons = []
     for source in sources:
         try:
-            return detect_steady_state(source(), confidence=confidence)
+            return detect_steady_state(source(), confidence=confidence, policy=policy)
         except ValueError as error:
             reasons.append(str(error))
     return SteadyState(FlowRegime.TRANSIENT, False, None, None, None, (),
@@ -583,6 +753,70 @@ def _stress_contributions(run_dir: Path, window: Sequence[rundir.Snapshot]
     return {"kinetic": True, "contact": False, "reason": reason}
 
 
+def block_times(window: Sequence[rundir.Snapshot], profiles: DepthProfiles) -> np.ndarray:
+    """Mean time of each of the profiles' blocks (the earliest snapshots that fill no block
+    are left out, as :func:`~bagnold.analysis.profiles.compute_profiles` does)."""
+    length, n_blocks = profiles.block_length, profiles.n_blocks
+    times = np.array([s.time for s in window], dtype=float)
+    used = times[times.size - n_blocks * length:]
+    return used.reshape(n_blocks, length).mean(axis=1)
+
+
+def bulk_phi_drift(profiles: DepthProfiles, region: BulkRegion, times: np.ndarray, *,
+                   policy: VerdictPolicy = DEFAULTS) -> PlateauAssessment | None:
+    """The drift test of bulk phi over the window: block by block, the mean phi of the bulk
+    slices (recovered from the jackknife replicates, ``n full - (n - 1) loo``: phi is linear
+    in the moments), its one-sided ``policy.confidence`` drift bound against
+    ``policy.phi_drift`` (absolute). Blocks of at least ``block_factor`` statistical
+    inefficiencies are nearly independent, so no autocorrelation correction is applied. None
+    without a bulk or with fewer than 3 blocks."""
+    n = profiles.n_blocks
+    if not region.found or n < 3 or times.size != n:
+        return None
+    mask = region.mask
+    full = float(np.mean(profiles.value("phi")[mask]))
+    loo = np.asarray(profiles.replicates["phi"])[:, mask].mean(axis=1)
+    blocks = n * full - (n - 1) * loo
+    return assess_drift(times, blocks, column="phi", bound=DriftBound(policy.phi_drift, False),
+                        confidence=policy.confidence, min_effective_samples=0.0,
+                        independent=True)
+
+
+def errors_inadequate_reason(profiles: DepthProfiles) -> str | None:
+    """Why the window's profile errors are not adequate, in words; None when they are."""
+    if profiles.errors_adequate:
+        return None
+    g = profiles.statistical_inefficiency
+    wanted = math.ceil(DEFAULT_BLOCK_FACTOR * g)
+    return (f"the profile errors are not adequate: {profiles.n_snapshots} snapshots in the "
+            f"window make {profiles.n_blocks} blocks of {profiles.block_length} for a "
+            f"statistical inefficiency of {g:.2f} snapshots; adequate errors need "
+            f"{DEFAULT_MIN_BLOCKS} blocks of >= {wanted} ({DEFAULT_MIN_BLOCKS * wanted} "
+            "snapshots), i.e. a longer plateau or denser snapshots")
+
+
+def _window_tests(steady: SteadyState, profiles: DepthProfiles, region: BulkRegion,
+                  window: Sequence[rundir.Snapshot], policy: VerdictPolicy,
+                  warnings: list[str]) -> SteadyState:
+    """The series' plateau refused unless the profile errors are adequate and bulk phi is
+    shown flat (see :func:`analyze_run_dir`)."""
+    refusals = []
+    inadequate = errors_inadequate_reason(profiles)
+    if inadequate:
+        refusals.append(inadequate)
+    drift = bulk_phi_drift(profiles, region, block_times(window, profiles), policy=policy)
+    extra = () if drift is None else (drift,)
+    if drift is not None and not drift.passed:
+        refusals.append(f"bulk {drift.reason}")
+    if not refusals:
+        return dataclasses.replace(
+            steady, assessments=steady.assessments + extra,
+            reason=steady.reason + ("" if drift is None else f"; bulk {drift.reason}"))
+    refused = refuse(steady, extra, "; ".join(refusals))
+    warnings.append(f"not steady: {refused.reason}")
+    return refused
+
+
 def analyze_run_dir(
     run_dir: str | Path,
     *,
@@ -591,12 +825,13 @@ def analyze_run_dir(
     gaussian_width: float | None = None,
     block_length: int | None = None,
     confidence: float = 0.95,
-    steady_state_confidence: float = 0.99,
+    steady_state_confidence: float | None = None,
     include_fixed_in_phi: bool = False,
     phi_tolerance: float = 0.01,
     min_surface_depth: float = 0.0,
     require_steady: bool = False,
     write: bool = True,
+    policy: VerdictPolicy = DEFAULTS,
 ) -> RunAnalysis:
     """Analyse a run directory; write ``profiles.csv`` and ``bulk.json`` beside it.
 
@@ -606,6 +841,13 @@ def analyze_run_dir(
     ``require_steady=True``). ``kernel`` is ``"slab"`` (slices of ``bin_width`` d) or
     ``"gaussian"`` (width ``gaussian_width``, default ``bin_width / 2``, stations every half
     width).
+
+    A plateau of the series is steady only if the window passes two more tests, or the verdict
+    is refused (``transient``, with the reason; :func:`~bagnold.analysis.steady_state.refuse`):
+    the profile errors are adequate (``errors_adequate``: at least ``min_blocks`` blocks of
+    ``block_factor`` statistical inefficiencies), and bulk phi is shown not to drift by more
+    than ``policy.phi_drift`` over the window (:func:`bulk_phi_drift`).
+    ``steady_state_confidence`` defaults to ``policy.confidence``.
     """
     run_dir = Path(run_dir)
     require_in_range("bin_width", bin_width, low=0.0, low_inclusive=False)
@@ -616,7 +858,9 @@ def analyze_run_dir(
         raise ValueError(f"run_dir={str(run_dir)!r} holds no snapshots in "
                          f"{rundir.SNAPSHOT_DIR}/; nothing to analyse")
     warnings: list[str] = []
-    steady = _steady_state_of(run_dir, snapshots, steady_state_confidence, warnings)
+    confidence_steady = (policy.confidence if steady_state_confidence is None
+                         else steady_state_confidence)
+    steady = _steady_state_of(run_dir, snapshots, confidence_steady, warnings, policy)
     if steady.reached and steady.start_time is not None:
         window = [s for s in snapshots if s.time >= steady.start_time]
     else:
@@ -643,6 +887,8 @@ def analyze_run_dir(
     bulk = analyze_profiles(profiles, confidence=confidence, phi_tolerance=phi_tolerance,
                             min_surface_depth=min_surface_depth)
     warnings.extend(bulk.warnings)
+    if steady.reached:
+        steady = _window_tests(steady, profiles, bulk.region, window, policy, warnings)
     result = RunAnalysis(run_dir, steady, profiles, bulk,
                          (profiles.time_first, profiles.time_last), tuple(warnings),
                          stress_contributions=stress_contributions)

@@ -2,8 +2,11 @@
 fits of Eqs 8-9), Fig 3 (strain rate against shear stress in the bulk, Bagnold scaling), the
 2D hysteresis, a table per engine and a verdict per claim of the paper.
 
-Reads ``results.csv``, ``fits.json``, ``claims.json``, ``study.json`` and each steady run's
-``profiles.csv`` and ``bulk.json``; imports neither engines nor studies.
+Reads ``results.csv``, ``ensemble.csv`` (when there), ``fits.json``, ``claims.json``,
+``study.json`` and each steady run's ``profiles.csv`` and ``bulk.json``; imports neither
+engines nor studies. The start runs are shown as preparations, never as data; points are the
+ensembles over realisations (the spread between them as error), or single runs (their
+time-average error) where a system has one realisation -- and the page says which.
 """
 
 from __future__ import annotations
@@ -39,19 +42,30 @@ def _fmt(value: Any, err: Any = None, digits: int = 4) -> str:
     return fmt(value, err, digits)  # bulk phi needs four digits
 
 
-def _fig2(table: pd.DataFrame, fits: dict[str, Any], system: str, paper: dict[str, Any]
-          ) -> bytes:
-    """phi(theta) and (sigma_xx - sigma_zz)/sigma_zz against theta, every engine on one plot;
-    open symbols are not steady (shown, never fitted)."""
+def _fig2(table: pd.DataFrame, fits: dict[str, Any], system: str, paper: dict[str, Any],
+          ensembles: pd.DataFrame | None = None) -> bytes:
+    """phi(theta) and (sigma_xx - sigma_zz)/sigma_zz against theta, every engine on one plot:
+    the ensemble per angle (mean, error bar: the spread between realisations, or one run's
+    time-average error), single realisations as small grey-edged dots beside it when there
+    are several; open symbols are not steady in every realisation (shown, never fitted)."""
     rows = table[(table["system"] == system) & (table["status"] == "done")
                  & (table["sweep"] == "down")]
     dimension = int(rows["dimension"].iloc[0]) if len(rows) else 3
     starts = table[(table["system"] == system) & (table["sweep"] == "start")]
     main_law = starts["law"].iloc[0] if len(starts) else None  # the system's own law
     rows = rows[rows["law"] == main_law]
+    points = rows
+    if ensembles is not None and len(ensembles):
+        points = ensembles[(ensembles["system"] == system) & (ensembles["sweep"] == "down")
+                           & (ensembles["law"] == main_law)]
+    several = "realisation" in rows and rows["realisation"].nunique() > 1
     fig, (ax_phi, ax_nsa) = plt.subplots(2, 1, figsize=(5.6, 6.4), sharex=True)
-    for engine, group in rows.groupby("engine"):
+    for engine, group in points.groupby("engine"):
         colour = ENGINE_COLOURS.get(str(engine))
+        if several:
+            single = rows[(rows["engine"] == engine) & (rows["regime"] == "steady")]
+            ax_phi.plot(single["tilt_deg"], single["phi"], ".", color=colour, alpha=0.35,
+                        ms=4)
         for regime, sub in group.groupby("regime"):
             steady = regime == "steady"
             style = {"color": colour, "marker": REGIME_MARKERS.get(str(regime), "x"),
@@ -81,48 +95,83 @@ def _fig2(table: pd.DataFrame, fits: dict[str, Any], system: str, paper: dict[st
     return png_bytes(fig)
 
 
+def _fig3_data(run_dir: str) -> dict[str, Any] | None:
+    try:
+        bulk = json.loads((Path(run_dir) / "bulk.json").read_text()).get("bulk") or {}
+    except (FileNotFoundError, json.JSONDecodeError, TypeError):
+        return None
+    return bulk.get("fig3")
+
+
+def _fig3_failure(fig3: dict[str, Any] | None, key: str) -> str:
+    """Why the Fig 3 fit ``key`` of a run is missing, in words."""
+    if fig3 is None:
+        return "no Fig 3 analysis in bulk.json (analysed before it existed)"
+    return (fig3.get("reasons") or {}).get(key, "no fit")
+
+
 def _fig3(table: pd.DataFrame, system: str, paper: dict[str, Any]) -> bytes | None:
-    """(dv_x/dz)^2 against -sigma_xz in the bulk of every steady run (Bagnold: a straight
-    line, through the origin or offset), every engine on one plot."""
+    """Fig 3 as the paper draws it: per steady angle, (dv_x/dz)^2 against -sigma_xz in the
+    bulk below the first six layers (the region named in the title), one marker set and one
+    fitted line per angle (2D with the offset, 3D without); a failed fit draws no line and
+    says so in the legend. One panel per engine."""
     rows = table[(table["system"] == system) & (table["regime"] == "steady")
                  & (table["sweep"] == "down")]
     if rows.empty:
         return None
-    starts = table[(table["system"] == system) & (table["sweep"] == "start")]
-    main_law = starts["law"].iloc[0] if len(starts) else None
-    fig, ax = plt.subplots(figsize=(5.6, 4.0))
-    plotted = False
-    for engine, group in rows.groupby("engine"):
-        colour = ENGINE_COLOURS.get(str(engine))
-        for k, (_, row) in enumerate(group.iterrows()):
-            profiles = Path(row["run_dir"]) / "profiles.csv"
-            bulk_file = Path(row["run_dir"]) / "bulk.json"
-            if not profiles.exists() or not bulk_file.exists():
-                continue
-            prof = pd.read_csv(profiles)
-            region = (json.loads(bulk_file.read_text()).get("bulk") or {}).get("region") or {}
-            if not region.get("found"):
-                continue
-            inside = prof[(prof["z"] >= region["z_low"]) & (prof["z"] <= region["z_high"])]
-            if "shear_rate" not in inside or "sxz" not in inside:
-                continue
-            marker = ["o", "s", "^", "v", "D", "<", ">", "p"][k % 8]
-            own_law = row["law"] == main_law
-            ax.plot(-inside["sxz"], inside["shear_rate"] ** 2, marker, color=colour, ms=3.5,
-                    mfc=colour if own_law else "white",
-                    label=f"{engine} {row['tilt_deg']:g}°" + ("" if own_law
-                                                              else f" {row['law']}"))
-            plotted = True
+    two_d = system.startswith("2d")
+    key = "with_offset" if two_d else "without_offset"
+    engines = sorted(rows["engine"].unique())
+    fig, axes = plt.subplots(1, len(engines), figsize=(5.6 * len(engines), 4.2), squeeze=False)
+    plotted, regions = False, set()
+    angles = sorted(rows["tilt_deg"].unique())
+    colours = plt.cm.viridis(np.linspace(0.0, 0.9, max(len(angles), 1)))
+    # the sweep's own law (most of its runs); a run with another law is the comparison rerun
+    main_law = rows["law"].mode().iloc[0]
+    for ax, engine in zip(axes[0], engines, strict=True):
+        group = rows[rows["engine"] == engine]
+        for (tilt, law), sub in group.groupby(["tilt_deg", "law"]):
+            colour = colours[angles.index(tilt)]
+            tau_all, label_done = [], False
+            for _, row in sub.iterrows():
+                fig3 = _fig3_data(row["run_dir"])
+                points = (fig3 or {}).get("points") or []
+                if not points:
+                    continue
+                regions.add((fig3.get("region") or {}).get("surface_layers_excluded"))
+                tau = np.array([pt["shear_stress"] for pt in points], float)
+                rate2 = np.array([pt["strain_rate"] for pt in points], float) ** 2
+                compared = law != main_law
+                marker = "s" if compared else "o"
+                fit = fig3.get(key)
+                label = None
+                if not label_done:
+                    label = f"{tilt:g}°" + (f" {law}" if compared else "")
+                    if fit is None:
+                        label += f": no fit ({_fig3_failure(fig3, key)[:60]})"
+                    label_done = True
+                ax.plot(tau, rate2, marker, color=colour, ms=4,
+                        mfc="white" if compared else colour, label=label)
+                if fit is not None:
+                    a = fit["coefficient"]["value"]
+                    t0 = (fit.get("offset") or {}).get("value") or 0.0
+                    tau_all.extend(tau.tolist())
+                    t = np.linspace(min(t0, float(tau.min())), float(tau.max()), 40)
+                    ax.plot(t, (t - t0) / a, "-", color=colour, lw=1)
+                plotted = True
+        if two_d:
+            ax.axvline(paper["offset_2d"], color="#f2c94c", lw=2,
+                       label=f"paper offset {paper['offset_2d']} σ0")
+        ax.set_xlabel("shear stress −σ_xz (mg/d², 2D: mg/d)")
+        ax.set_ylabel("(∂v_x/∂z)² (g/d), ∂v_x/∂z from a fit over the bulk")
+        ax.set_title(f"{engine}", fontsize=9)
+        ax.legend(fontsize=6.5, frameon=False, ncol=2)
     if not plotted:
         plt.close(fig)
         return None
-    if system.startswith("2d"):
-        ax.axvline(paper["offset_2d"], color="#f2c94c", lw=2,
-                   label=f"paper offset {paper['offset_2d']} σ0")
-    ax.set_xlabel("shear stress −σ_xz (mg/d², 2D: mg/d)")
-    ax.set_ylabel("(∂v_x/∂z)² (g/d)")
-    ax.set_title(f"Fig 3 — {system}: Bagnold scaling in the bulk", fontsize=10)
-    ax.legend(fontsize=6.5, frameon=False, ncol=2)
+    layers = ", ".join(f"{r:g}" for r in sorted(x for x in regions if x is not None)) or "6"
+    fig.suptitle(f"Fig 3 — {system}: Bagnold scaling in the bulk below the first {layers} "
+                 f"layers (line: A γ̇² {'+ τ0' if two_d else ''} fit per angle)", fontsize=10)
     return png_bytes(fig)
 
 
@@ -153,6 +202,8 @@ def render_tilt_report(study_dir: str | Path) -> tuple[Path, Path]:
     fits = json.loads((study_dir / "fits.json").read_text())
     verdicts = json.loads((study_dir / "claims.json").read_text())
     meta = json.loads((study_dir / "study.json").read_text())
+    ensemble_file = study_dir / "ensemble.csv"
+    ensembles = pd.read_csv(ensemble_file) if ensemble_file.exists() else None
     paper = meta["paper"]
     title = f"bagnold tilt study — preset {meta['preset']}"
     skipped = meta.get("jobs_skipped", 0)
@@ -163,12 +214,29 @@ def render_tilt_report(study_dir: str | Path) -> tuple[Path, Path]:
              f"`{meta['command']}`."
              " Units: d = m = g = 1. Protocol: a poured pile started above its maximum angle "
              "of stability, θ lowered by continuation; each angle runs until the steady-state "
-             "detector says steady or stopped, or to its cap. Only steady angles are fitted.")
-    md = [f"# {title}", "", intro, "", "## Verdicts", ""]
-    parts = [f"<h1>{html.escape(title)}</h1>", f"<p>{html.escape(intro)}</p>",
-             "<h2>Verdicts</h2>"]
+             "detector says steady or stopped, or to its cap. The start run of each chain is a "
+             "preparation (it pours the pile and starts it flowing): it is shown, never "
+             "fitted or judged. Only angles steady in every realisation are fitted.")
+    caveats = meta.get("caveats") or {}
+    md = [f"# {title}", ""]
+    parts = [f"<h1>{html.escape(title)}</h1>"]
+    for system, caveat in sorted(caveats.items()):
+        banner = f"Outside the paper's regime — {system}: {caveat}. Every verdict below on " \
+                 f"{system} is qualified so."
+        md += [f"> **{banner}**", ""]
+        parts.append(f"<p class='caveat'><b>{html.escape(banner)}</b></p>")
+    policy_text = _policy_text(meta)
+    md += [intro, "", policy_text, "", "## Verdicts", ""]
+    parts += [f"<p>{html.escape(intro)}</p>", f"<p>{html.escape(policy_text)}</p>",
+              "<h2>Verdicts</h2>"]
     header = ["claim", "engine", "system", "verdict", "reason"]
     rows = [[v["claim"], v["engine"], v["system"], v["verdict"], v["reason"]] for v in verdicts]
+    if caveats:
+        header.append("qualification")
+        for row, v in zip(rows, verdicts, strict=True):
+            row.append(f"thin pile (about {meta.get('pile_layers', {}).get(v['system'], '?')} "
+                       "layers < 20): a thin pile's value, not the paper's deep-pile regime"
+                       if v.get("caveat") else "—")
     vmd, vhtml = table_pair(header, rows)
     for verdict, colour in VERDICT_STYLE.items():
         vhtml = vhtml.replace(f"<td>{verdict}</td>",
@@ -178,7 +246,7 @@ def render_tilt_report(study_dir: str | Path) -> tuple[Path, Path]:
     for system in sorted(table["system"].unique()):
         md += [f"## {system}", ""]
         parts.append(f"<h2>{html.escape(system)}</h2>")
-        figures = [("fig2", _fig2(table, fits, system, paper)),
+        figures = [("fig2", _fig2(table, fits, system, paper, ensembles)),
                    ("fig3", _fig3(table, system, paper)),
                    ("hysteresis", _fig_hysteresis(table, system))]
         for label, png in figures:
@@ -194,25 +262,29 @@ def render_tilt_report(study_dir: str | Path) -> tuple[Path, Path]:
             fit = fits.get(f"{engine}/{system}") or {}
             md += [f"### {engine}", ""]
             parts.append(f"<h3>{html.escape(engine)}</h3>")
-            header = ["sweep", "law", "θ (°)", "status", "regime", "bulk φ", "mean v_x",
+            header = ["sweep", "R", "law", "θ (°)", "status", "regime", "bulk φ", "mean v_x",
                       "−σxz/σzz", "tan θ", "(σxx−σzz)/σzz", "σyy deficit", "Bagnold A",
                       "offset τ0", "steps", "wall s", "M p-steps/s"]
             rows = []
+            failures: list[str] = []
             for _, r in group.iterrows():
                 pss = r.get("particle_steps_per_second")
+                preparation = r.get("role") == "preparation" or r["sweep"] == "start"
+                realisation = r.get("realisation")
                 rows.append([
-                    str(r["sweep"]), str(r["law"]), f"{r['tilt_deg']:g}", str(r["status"]),
+                    "start (preparation)" if preparation else str(r["sweep"]),
+                    f"{int(realisation)}" if isinstance(realisation, int | float)
+                    and math.isfinite(realisation) else "1",
+                    str(r["law"]), f"{r['tilt_deg']:g}", str(r["status"]),
                     str(r["regime"]) if isinstance(r["regime"], str) else "—",
                     _fmt(r["phi"], r["phi_err"]), _fmt(r["mean_vx"], None, 3),
                     _fmt(r["stress_ratio"], r["stress_ratio_err"]),
                     f"{math.tan(math.radians(r['tilt_deg'])):.4f}",
                     _fmt(r["normal_stress_anomaly"], r["normal_stress_anomaly_err"], 3),
                     _fmt(r["syy_deficit"], r["syy_deficit_err"], 3),
-                    # Bagnold fits mean something only for a steady flow
-                    _fmt(r["bagnold_coefficient"], r["bagnold_coefficient_err"], 3)
-                    if r["regime"] == "steady" else "—",
-                    _fmt(r["bagnold_offset"], r["bagnold_offset_err"], 3)
-                    if r["regime"] == "steady" else "—",
+                    # Bagnold fits mean something only for a steady flow; a failed fit
+                    # is never a number
+                    *_bagnold_cells(r, failures),
                     f"{int(r['steps'])}" if math.isfinite(r["steps"]) else "—",
                     f"{r['wall_seconds']:.0f}",
                     _fmt(pss / 1e6 if isinstance(pss, float) and math.isfinite(pss) else None,
@@ -221,6 +293,16 @@ def render_tilt_report(study_dir: str | Path) -> tuple[Path, Path]:
             tmd, thtml = table_pair(header, rows)
             md += tmd + [""]
             parts.append(thtml)
+            for note in failures:
+                md.append(f"- {note}")
+                parts.append(f"<p class='note'>{html.escape(note)}</p>")
+            if failures:
+                md.append("")
+            if ensembles is not None:
+                etitle, emd, ehtml = _ensemble_table(ensembles, system, engine)
+                if emd:
+                    md += [etitle, ""] + emd + [""]
+                    parts += [f"<p>{html.escape(etitle)}</p>", ehtml]
             summary = _fit_summary(fit)
             md += [summary, ""]
             parts.append(f"<p>{html.escape(summary)}</p>")
@@ -232,7 +314,75 @@ def render_tilt_report(study_dir: str | Path) -> tuple[Path, Path]:
             if len(not_run):
                 md.append("")
     return write_report(study_dir, title, md, parts, image_css="max-width:49%",
-                        extra_css=".note{color:#666;font-size:12px}")
+                        extra_css=".note{color:#666;font-size:12px}"
+                        ".caveat{background:#fff4d6;padding:6px;border-left:4px solid #9a6700}")
+
+
+def _bagnold_cells(r: pd.Series, failures: list[str]) -> list[str]:
+    """Bagnold A (and tau_0) of Fig 3 for one run's table row: numbers only for a steady
+    run whose fit succeeded; otherwise a dash, and why goes into ``failures``."""
+    if r["regime"] != "steady":
+        return ["—", "—"]
+    cells = []
+    fig3 = None
+    for value, err, key in (("fig3_coefficient", "fig3_coefficient_err", "with_offset"),
+                            ("fig3_offset", "fig3_offset_err", "with_offset")):
+        v, e = r.get(value), r.get(err)
+        if isinstance(v, float) and math.isfinite(v) and isinstance(e, float) \
+                and math.isfinite(e):
+            cells.append(_fmt(v, e, 3))
+            continue
+        cells.append("— (no fit)")
+        if key == "with_offset" and value == "fig3_coefficient":
+            fig3 = _fig3_data(r["run_dir"])
+            failures.append(f"{r['sweep']} {r['tilt_deg']:g}° (R {r.get('realisation', 1)}): "
+                            f"Bagnold fit (with offset) not reported: "
+                            f"{_fig3_failure(fig3, 'with_offset')}")
+    return cells
+
+
+def _policy_text(meta: dict[str, Any]) -> str:
+    """How the verdicts are made: the policy's numbers, and what the errors are."""
+    policy = meta.get("policy") or {}
+    realisations = meta.get("realisations") or {}
+    conf = policy.get("confidence", 0.95)
+    text = [f"Verdicts: agreement is an equivalence test (two one-sided tests at "
+            f"{conf:.0%}), never non-significance; engines against the reference engine "
+            f"within δφ = ±{policy.get('phi_margin', 0.005):g} in bulk φ per angle and for "
+            "the fitted φ(θ) (`--phi-margin`). Steady means the drift over the averaging "
+            f"window is shown below {policy.get('vx_drift', 0.05):.0%} of the mean in mean "
+            f"v_x, {policy.get('kinetic_energy_drift', 0.1):.0%} in kinetic energy and "
+            f"{policy.get('phi_drift', 0.002):g} in bulk φ (the {conf:.0%} upper bound), with "
+            "adequate errors (at least 8 blocks of 8 statistical inefficiencies)."]
+    for system, r in sorted(realisations.items()):
+        if r >= 2:
+            text.append(f"{system}: {r} realisations (fill seeds 1–{r}); errors are the "
+                        "spread between them.")
+        else:
+            text.append(f"{system}: one realisation; every error is a single run's "
+                        "time-average error, which omits the spread between realisations, "
+                        "so engine-against-engine verdicts are inconclusive unless the "
+                        "difference is large (beyond the margin).")
+    return " ".join(text)
+
+
+def _ensemble_table(ensembles: pd.DataFrame, system: str, engine: str
+                    ) -> tuple[str, list[str], str]:
+    """Per angle of the down-sweep: the realisations' regimes and the ensemble means."""
+    rows_e = ensembles[(ensembles["system"] == system) & (ensembles["engine"] == engine)
+                       & (ensembles["sweep"] != "start")]
+    if rows_e.empty or int(rows_e["realisations"].max()) < 2:
+        return "", [], ""
+    header = ["sweep", "law", "θ (°)", "realisations", "regime", "bulk φ (ensemble)",
+              "spread", "mean v_x", "−σxz/σzz", "σyy deficit"]
+    rows = [[str(r["sweep"]), str(r["law"]), f"{r['tilt_deg']:g}", str(r["regimes"]),
+             str(r["regime"]), _fmt(r["phi"], r["phi_err"]), _fmt(r["phi_spread"], None, 2),
+             _fmt(r["mean_vx"], r["mean_vx_err"], 3),
+             _fmt(r["stress_ratio"], r["stress_ratio_err"]),
+             _fmt(r["syy_deficit"], r["syy_deficit_err"], 3)] for _, r in rows_e.iterrows()]
+    emd, ehtml = table_pair(header, rows)
+    return (f"Ensembles of {engine} ({int(rows_e['realisations'].max())} realisations; "
+            "error: the spread between those steady, over √n):"), emd, ehtml
 
 
 def _fit_summary(fit: dict[str, Any]) -> str:
@@ -243,9 +393,12 @@ def _fit_summary(fit: dict[str, Any]) -> str:
         def e(d: dict[str, Any]) -> str:
             return _fmt(d["value"], d["error"])
 
+        reduced = f.get("reduced_chi2")
         pieces.append(f"{eq}: φ_max = {e(f['phi_max'])}, c = {e(f['c'])}, θ_r = "
                       f"{e(f['theta_r'])}° ({'fitted' if f['theta_r_fitted'] else 'bracket'})"
-                      f", χ² = {_fmt(f['chi2'], None, 3)} for {f['dof']} dof")
+                      f", χ² = {_fmt(f['chi2'], None, 3)} for {f['dof']} dof"
+                      + (f" (χ²/dof = {reduced:.2f})" if reduced is not None else "")
+                      + (f"; errors: {fit['errors']}" if fit.get("errors") else ""))
     else:
         pieces.append(f"{eq}: not fitted ({fit.get('fit_reason', 'no data')})")
     bracket = fit.get("theta_r_bracket")

@@ -344,7 +344,17 @@ def _regime_of(run_dir: Path) -> tuple[str, str]:
         verdict = detect_steady_state(read_series(run_dir))
     except ValueError as exc:  # too few samples yet
         return "transient", str(exc)
-    return str(verdict.regime), verdict.reason
+    if str(verdict.regime) != "steady":
+        return str(verdict.regime), verdict.reason
+    # The series alone says steady: the run stops only if the analysis agrees (bulk phi
+    # shown flat and the window's profile errors adequate), else it runs its next chunk.
+    from bagnold.analysis import analyze_run_dir
+
+    try:
+        full = analyze_run_dir(run_dir, write=False).steady_state
+    except (ValueError, RuntimeError) as exc:
+        return "transient", f"series steady, but the analysis could not confirm it: {exc}"
+    return str(full.regime), full.reason
 
 
 def _checked_run_dir(study_dir: Path, run_dir: Path) -> Path:
@@ -492,7 +502,7 @@ def execute_job(job: Job, key: str, dependency: JobResult | None,
             _write_job_file(run_dir, {"key": key, "status": RUNNING, "steps": done_steps,
                                       "target": target, "input_sha256": initial_sha256})
             summary = adapter.run_scene(job.scene, run_dir, steps=target, state=state,
-                                        resume=resume)
+                                        resume=resume, overwrite=not resume)
             resume = True
             done_steps = int(summary["steps"])
             regime, reason = _regime_of(run_dir)

@@ -13,11 +13,26 @@ the first stopped angle nothing is run (a static pile stays static; reported ``n
 hysteresis: flow restarts only above the maximum angle of stability; where failure starts is
 measured from the velocity profiles over time (:func:`failure_onset`).
 
-Only steady angles enter the fits; transient points are shown, never fitted. Outputs, in
-``OUT/tilt-PRESET/``: ``results.csv`` (one row per engine x system x angle), ``fits.json``
-(per engine and system: Eq 8/9 parameters, theta_r bracketed and fitted, Bagnold offsets,
-each ``{value, error}`` with chi2 and dof), ``claims.json`` (a verdict per claim of the paper
-and per engine against the reference), ``study.json``.
+The start run is a *preparation*: it pours the pile and starts its flow; it is labelled so
+(``role = preparation``) and never enters a fit or a verdict.
+
+Realisations: each system is run ``realisations`` times (R) with different fill seeds and the
+same protocol; realisations are independent chains of jobs, so they run in parallel. Per
+angle the *ensemble* (:func:`ensemble_table`) gives every bulk quantity as the mean over the
+realisations that are steady there, with the spread between them as the error (an angle is
+steady for the ensemble only if every realisation is). With R = 1 the error is a single run's
+time-average error, which omits the spread between realisations: engine-against-engine
+verdicts are then inconclusive unless the difference is large (beyond the margin).
+
+Only steady angles enter the fits; transient points are shown, never fitted. Verdicts of
+agreement are equivalence tests (:func:`bagnold.analysis.statistics.equivalence_test`) with
+the margins of one policy (:data:`bagnold.analysis.statistics.DEFAULTS`; ``phi_margin`` can
+be changed, ``bagnold study tilt --phi-margin``). Outputs, in ``OUT/tilt-PRESET/``:
+``results.csv`` (one row per engine x system x angle x realisation), ``ensemble.csv`` (one
+row per engine x system x angle: ensemble means and errors), ``fits.json`` (per engine and
+system: Eq 8/9 parameters, theta_r bracketed and fitted, Bagnold offsets, each ``{value,
+error}`` with chi2 and dof, the fitted curve's covariance), ``claims.json`` (a verdict per
+claim of the paper and per engine against the reference), ``study.json`` (with the policy).
 """
 
 from __future__ import annotations
@@ -34,13 +49,29 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from bagnold.analysis.bulk import FIG3_SURFACE_LAYERS
+from bagnold.analysis.statistics import (
+    DEFAULTS,
+    Ensemble,
+    Equivalence,
+    EquivalenceVerdict,
+    Estimate,
+    VerdictPolicy,
+    beyond_margin,
+    compare_estimates,
+    equivalence_test,
+)
 from bagnold.scene import Scene, laws
 from bagnold.studies.runner import Job, JobResult, RunPolicy, run_jobs
 
 STUDY = "tilt"
 # The paper's stated values, drawn into the figures and used by the verdicts.
 PAPER = {"phi_max_2d": (0.81, 0.01), "phi_max_3d": (0.60, 0.01), "offset_2d": 1.5,
-         "linear_over_hertz_strain_rate": 1.35, "syy_deficit_3d": (0.10, 0.15)}
+         "linear_over_hertz_strain_rate": 1.35, "syy_deficit_3d": (0.10, 0.15),
+         # "For very thin piles, less than about 20 layers, the value of theta_r depends on
+         # the depth of the pile"; the paper considers deep piles only (~40 layers in 3D,
+         # ~100 in 2D)
+         "depth_independent_layers": 20, "deep_layers_3d": 40, "deep_layers_2d": 100}
 
 
 @dataclass(frozen=True)
@@ -63,6 +94,24 @@ class SystemPreset:
     compare_linear_at: float | None = None  # 3D: one angle rerun with the linear law
     sample_every: int = 10000
     series_every: int = 2000
+    realisations: int = 1                # independent fills (seeds 1..R), the same protocol
+    # The time step. 3D Hertz at 4e-4 is the accuracy study's recommendation for bulk phi
+    # within 0.002 on the reference engine (README: its 99 % trend bound on the phi shift is
+    # 0.0015 there; LAMMPS's bound allows 8e-4); 2D linear keeps the paper's 1e-4.
+    dt: float = 1e-4
+    # 3D only: the down-sweep as this many parallel branches, each continuing from the start
+    # run's flowing state (0: one chain). The paper finds no hysteresis in 3D -- the steady
+    # state is set by the tilt alone -- so an angle may start from any flowing state above it;
+    # 2D keeps its chain (hysteresis).
+    fan_out: int = 0
+
+    def __post_init__(self) -> None:
+        if self.fan_out < 0:
+            raise ValueError(f"SystemPreset.fan_out = {self.fan_out}: must be >= 0")
+        if self.fan_out and self.dimension != 3:
+            raise ValueError(f"SystemPreset.fan_out = {self.fan_out} in {self.dimension}D: "
+                             "only 3D may fan out (2D flows are hysteretic, its sweep is a "
+                             "chain)")
 
 
 def _angles(high: float, low: float, step: float) -> tuple[float, ...]:
@@ -75,19 +124,25 @@ PRESETS: dict[str, dict[str, SystemPreset]] = {
     "smoke": {
         "3d-hertz": SystemPreset(3, laws.HERTZ.name, 6.2, 5.3, 300, 24.0, 20000, (22.0, 20.0), (),
                                  10000, 10000, 20000, ("reference", "lammps"),
-                                 compare_linear_at=22.0, sample_every=2000, series_every=500),
+                                 compare_linear_at=22.0, sample_every=2000, series_every=500,
+                                 realisations=2),
         "2d-linear": SystemPreset(2, laws.LINEAR.name, 20.0, 0.0, 200, 24.0, 20000, (20.0,),
                                   (22.0,), 10000, 10000, 20000, ("reference",),
                                   sample_every=2000, series_every=500),
     },
     "quick": {
         # ~17 layers (the notes' thin quick pile) on a smaller, non-commensurate cross-section;
-        # the steady window of such a pile is ~20-22 degrees, so it is swept in half degrees.
-        # Measured: steady from 22.5 to 20.5 degrees, stopped at 20, stop-and-go at 20.5;
-        # quarter degrees put at least four steady angles in that window on each engine.
+        # the steady window of such a pile is ~20-22 degrees (measured: flowing from 22.5 to
+        # 20.5 degrees, stopped at 20), swept in half degrees.
+        # dt = 4e-4 (the accuracy study's 3D Hertz recommendation): a thin pile's mean v_x
+        # wanders between levels a few per cent apart, with a correlation time of ~20 t0
+        # (measured), so the drift bound needs windows of many hundreds of t0; at dt = 1e-4
+        # the 10^6-step cap (100 t0) left every angle transient, at 4e-4 it covers 400 t0.
         "3d-hertz": SystemPreset(3, laws.HERTZ.name, 8.3, 4.7, 800, 23.0, 300000,
-                                 _angles(22.5, 19.75, 0.25), (), 200000, 400000, 1000000,
-                                 ("reference", "lammps"), compare_linear_at=21.5),
+                                 _angles(22.5, 20.0, 0.5), (), 200000, 400000, 1000000,
+                                 ("reference", "lammps"), compare_linear_at=21.5, dt=4e-4),
+        # One realisation (R = 1): a second would double the 3D chains and break the
+        # 20-minute budget of the main job; its engine verdicts say so.
         # 25 layers: a fill poured at 20 degrees flows, at 16 it stops (measured); the steady
         # 2D window is narrow, so the down-sweep is in half degrees.
         "2d-linear": SystemPreset(2, laws.LINEAR.name, 40.0, 0.0, 1000, 20.0, 300000,
@@ -98,12 +153,36 @@ PRESETS: dict[str, dict[str, SystemPreset]] = {
         "3d-hertz": SystemPreset(3, laws.HERTZ.name, 18.6, 9.3, 8000, 26.0, 5_000_000,
                                  _angles(25.0, 19.0, 0.5), (), 1_000_000, 5_000_000,
                                  20_000_000, ("reference", "lammps", "liggghts", "yade"),
-                                 compare_linear_at=22.0),
+                                 compare_linear_at=22.0, realisations=3, fan_out=4),
         "2d-linear": SystemPreset(2, laws.LINEAR.name, 100.0, 0.0, 10000, 24.0, 5_000_000,
                                   _angles(22.0, 16.0, 0.5), _angles(17.0, 25.0, -1.0),
-                                  1_000_000, 5_000_000, 20_000_000, ("reference", "lammps")),
+                                  1_000_000, 5_000_000, 20_000_000, ("reference", "lammps"),
+                                  realisations=3),
     },
 }
+
+
+def pile_layers(p: SystemPreset) -> float:
+    """The pile's depth in layers (d): its grains' volume (area in 2D) over the cross-section
+    and the paper's phi_max (the bulk of a flowing pile is a little looser, so this is a
+    slight underestimate)."""
+    phi = PAPER["phi_max_3d" if p.dimension == 3 else "phi_max_2d"][0]
+    grain = math.pi / 6.0 if p.dimension == 3 else math.pi / 4.0
+    section = p.lx * p.ly if p.dimension == 3 else p.lx
+    return p.count * grain / (section * phi)
+
+
+def regime_caveat(p: SystemPreset) -> str | None:
+    """Why a pile is outside the paper's regime, in words; None when it is deep enough."""
+    layers = pile_layers(p)
+    limit = PAPER["depth_independent_layers"]
+    if layers >= limit:
+        return None
+    deep = PAPER["deep_layers_3d" if p.dimension == 3 else "deep_layers_2d"]
+    return (f"thin pile: about {layers:.0f} layers, below the paper's regime (theta_r depends "
+            f"on the depth below about {limit} layers; the paper's {p.dimension}D piles are "
+            f"about {deep} deep): theta_r, phi(theta) and the flows near theta_r are a thin "
+            "pile's, not the deep-pile values the paper's claims are about")
 
 
 def _contact(law: str, dimension: int) -> dict[str, Any]:
@@ -113,15 +192,15 @@ def _contact(law: str, dimension: int) -> dict[str, Any]:
     return {"law": laws.get(law).name, **row.as_dict()}
 
 
-def _scene(p: SystemPreset, tilt: float, law: str, name: str, state_file: Path | None
-           ) -> Scene:
+def _scene(p: SystemPreset, tilt: float, law: str, name: str, state_file: Path | None,
+           seed: int = 1) -> Scene:
     box: dict[str, float] = {"lx": p.lx}
     if p.dimension == 3:
         box["ly"] = p.ly
     data: dict[str, Any] = {
-        "name": name, "dimension": p.dimension, "seed": 1, "box": box,
+        "name": name, "dimension": p.dimension, "seed": seed, "box": box,
         "gravity": {"tilt_deg": tilt}, "contact": _contact(law, p.dimension),
-        "run": {"dt": 1e-4, "steps": p.max_steps, "sample_every": p.sample_every,
+        "run": {"dt": p.dt, "steps": p.max_steps, "sample_every": p.sample_every,
                 "series_every": p.series_every},
     }
     if state_file is None:
@@ -135,8 +214,12 @@ def _scene(p: SystemPreset, tilt: float, law: str, name: str, state_file: Path |
 
 def tilt_jobs(preset: str, study_dir: Path, engines: Sequence[str] | None = None,
               systems: Sequence[str] | None = None) -> list[Job]:
-    """Every job of the tilt study: per system and engine, a start, the down-sweep, (2D) the
-    up-sweep, (3D) the linear-law comparison."""
+    """Every job of the tilt study: per system, engine and realisation, a start (the
+    preparation), the down-sweep, (2D) the up-sweep, (3D) the linear-law comparison.
+
+    Realisation ``k`` (1..R) fills the pile with seed ``k``; with R > 1 its jobs are named
+    ``SYSTEM/ENGINE/rK/...`` and run in ``SYSTEM/ENGINE/rK/``, with R = 1 in
+    ``SYSTEM/ENGINE/`` as before. Each realisation is an independent chain."""
     if preset not in PRESETS:
         raise ValueError(f"preset {preset!r} is not one of {sorted(PRESETS)}")
     jobs: list[Job] = []
@@ -145,52 +228,78 @@ def tilt_jobs(preset: str, study_dir: Path, engines: Sequence[str] | None = None
             continue
         chosen = p.engines if engines is None else tuple(engines)
         for engine in chosen:
-            root = study_dir / system / engine
+            for k in range(1, p.realisations + 1):
+                jobs += _chain(system, engine, p, k, study_dir)
+    return jobs
 
-            def job(kind: str, tilt: float, law: str, depends: Job | None,
-                    policy: RunPolicy, skip: frozenset[str] = frozenset(),
-                    root: Path = root, engine: str = engine, system: str = system,
-                    p: SystemPreset = p) -> Job:
-                name = f"{system}/{engine}/{kind}-{tilt:g}" + ("" if law == p.law else
-                                                               f"-{law}")
-                run_dir = root / f"{kind}-{tilt:g}{'' if law == p.law else '-' + law}"
-                state = None if depends is None else Path(depends.run_dir) / "final_state.csv"
-                scene = _scene(p, tilt, law, name.replace("/", "_"), state)
-                labels = {"system": system, "dimension": p.dimension, "law": law,
-                          "tilt_deg": tilt, "sweep": kind, "engine": engine}
-                return Job(name, engine, scene, run_dir, policy,
-                           depends.name if depends else None, skip, labels)
 
-            until = RunPolicy(p.max_steps, p.chunk_steps, p.min_steps, True)
-            start = job("start", p.start_tilt, p.law, None,
-                        RunPolicy(p.start_steps, p.start_steps, 0, False))
-            jobs.append(start)
-            previous = start
-            down_jobs: dict[float, Job] = {}
-            for tilt in p.down:
-                previous = job("down", tilt, p.law, previous, until, frozenset({"stopped"}))
-                down_jobs[tilt] = previous
-                jobs.append(previous)
-            for tilt in p.up:
-                # once the pile has failed, a higher tilt flows too: nothing more to learn
-                previous = job("up", tilt, p.law, previous, until,
-                               frozenset({"steady", "accelerating", "transient"})
-                               if previous.labels["sweep"] == "up" else frozenset())
-                jobs.append(previous)
-            if p.compare_linear_at is not None and p.compare_linear_at in down_jobs \
-                    and engine == "reference":
-                jobs.append(job("down", p.compare_linear_at, laws.LINEAR.name,
-                                down_jobs[p.compare_linear_at], until))
+def down_branches(p: SystemPreset) -> list[tuple[float, ...]]:
+    """The down-sweep's angles as chains: one chain of every angle, or (3D ``fan_out = n``)
+    n interleaved chains, each in falling tilt and starting from the start run, so that
+    neighbouring angles run side by side and each branch steps down by n angle steps."""
+    if p.fan_out <= 1 or len(p.down) <= 1:
+        return [tuple(p.down)]
+    n = min(p.fan_out, len(p.down))
+    return [tuple(p.down[b::n]) for b in range(n)]
+
+
+def _chain(system: str, engine: str, p: SystemPreset, realisation: int, study_dir: Path
+           ) -> list[Job]:
+    """The jobs of one realisation of one system on one engine, in dependency order."""
+    tag = "" if p.realisations == 1 else f"r{realisation}/"
+    root = study_dir / system / engine / tag.rstrip("/") if tag else study_dir / system / engine
+
+    def job(kind: str, tilt: float, law: str, depends: Job | None, policy: RunPolicy,
+            skip: frozenset[str] = frozenset()) -> Job:
+        suffix = "" if law == p.law else f"-{law}"
+        name = f"{system}/{engine}/{tag}{kind}-{tilt:g}{suffix}"
+        run_dir = root / f"{kind}-{tilt:g}{suffix}"
+        state = None if depends is None else Path(depends.run_dir) / "final_state.csv"
+        scene = _scene(p, tilt, law, name.replace("/", "_"), state, seed=realisation)
+        labels = {"system": system, "dimension": p.dimension, "law": law, "tilt_deg": tilt,
+                  "sweep": kind, "engine": engine, "realisation": realisation}
+        return Job(name, engine, scene, run_dir, policy, depends.name if depends else None,
+                   skip, labels)
+
+    jobs: list[Job] = []
+    until = RunPolicy(p.max_steps, p.chunk_steps, p.min_steps, True)
+    start = job("start", p.start_tilt, p.law, None,
+                RunPolicy(p.start_steps, p.start_steps, 0, False))
+    jobs.append(start)
+    previous = start
+    down_jobs: dict[float, Job] = {}
+    branches = down_branches(p)
+    for branch in branches:
+        previous = start
+        for tilt in branch:
+            previous = job("down", tilt, p.law, previous, until, frozenset({"stopped"}))
+            down_jobs[tilt] = previous
+            jobs.append(previous)
+    if len(branches) > 1:  # the up-sweep (2D only, never fanned out) follows the whole sweep
+        previous = down_jobs[p.down[-1]] if p.down else start
+    for tilt in p.up:
+        # once the pile has failed, a higher tilt flows too: nothing more to learn
+        previous = job("up", tilt, p.law, previous, until,
+                       frozenset({"steady", "accelerating", "transient"})
+                       if previous.labels["sweep"] == "up" else frozenset())
+        jobs.append(previous)
+    if p.compare_linear_at is not None and p.compare_linear_at in down_jobs \
+            and engine == "reference":
+        jobs.append(job("down", p.compare_linear_at, laws.LINEAR.name,
+                        down_jobs[p.compare_linear_at], until))
     return jobs
 
 
 # ---- results ------------------------------------------------------------------------------
 RESULT_COLUMNS = (
-    "engine", "system", "dimension", "law", "sweep", "tilt_deg", "status", "regime", "phi",
+    "engine", "system", "dimension", "law", "sweep", "role", "realisation", "tilt_deg",
+    "status", "regime", "phi",
     "phi_err", "mean_vx", "surface_vx", "stress_ratio", "stress_ratio_err",
     "normal_stress_anomaly", "normal_stress_anomaly_err", "syy_deficit", "syy_deficit_err",
     "bagnold_coefficient", "bagnold_coefficient_err", "bagnold_offset", "bagnold_offset_err",
-    "bagnold_coefficient_no_offset", "bagnold_coefficient_no_offset_err", "steps",
+    "bagnold_coefficient_no_offset", "bagnold_coefficient_no_offset_err",
+    "fig3_coefficient", "fig3_coefficient_err", "fig3_offset", "fig3_offset_err",
+    "fig3_coefficient_no_offset", "fig3_coefficient_no_offset_err", "steps",
     "wall_seconds", "particle_steps_per_second", "engine_version", "deviations", "run_dir",
     "reason", "failure_onset_height", "failure_onset_fraction",
 )
@@ -202,6 +311,8 @@ RESULT_COLUMNS = (
 # three below the slowest flow. The steady-state detector's own rest criterion (0.01) is
 # kept for the runner; the study adds this one, and says so in the row's reason.
 CREEP_VELOCITY = 0.05
+PREPARATION = ("preparation: pours the pile and starts it flowing above theta_max; never "
+               "fitted or judged")
 
 
 def results_table(results: Sequence[JobResult]) -> pd.DataFrame:
@@ -213,8 +324,12 @@ def results_table(results: Sequence[JobResult]) -> pd.DataFrame:
             regime = "stopped"
             reason = (f"creeping, counted as stopped: mean v_x {mean_vx:.3g} < "
                       f"{CREEP_VELOCITY} sqrt(g d) (the detector found a steady creep)")
+        if r.labels.get("sweep") == "start":
+            reason = f"{PREPARATION}; {reason}" if reason else PREPARATION
         row = {**r.labels, "status": r.status, "regime": regime, "steps": r.steps,
-               "wall_seconds": r.wall_seconds, "run_dir": r.run_dir, "reason": reason}
+               "wall_seconds": r.wall_seconds, "run_dir": r.run_dir, "reason": reason,
+               "role": "preparation" if r.labels.get("sweep") == "start" else "measurement"}
+        row.setdefault("realisation", 1)
         for key, value in r.row.items():
             if key not in ("tilt_deg", "dimension", "run_dir", "regime", "steps"):
                 row[key] = value
@@ -229,6 +344,86 @@ def results_table(results: Sequence[JobResult]) -> pd.DataFrame:
             table[column] = np.nan
     extra = [c for c in table.columns if c not in RESULT_COLUMNS]
     return table[list(RESULT_COLUMNS) + extra]
+
+
+# The bulk quantities of the ensemble: mean over the steady realisations, the spread between
+# them as the error (R >= 2), or the single run's own error (R = 1; NaN where it has none).
+ENSEMBLE_QUANTITIES = ("phi", "mean_vx", "surface_vx", "stress_ratio", "normal_stress_anomaly",
+                       "syy_deficit", "fig3_coefficient", "fig3_offset",
+                       "fig3_coefficient_no_offset")
+ENSEMBLE_KEYS = ("engine", "system", "dimension", "law", "sweep", "tilt_deg")
+
+
+def _measurements(table: pd.DataFrame) -> pd.DataFrame:
+    """Every row but the preparations (the start runs)."""
+    if "role" in table:
+        return table[table["role"].fillna("measurement") != "preparation"]
+    return table[table["sweep"] != "start"]
+
+
+def ensemble_table(table: pd.DataFrame) -> pd.DataFrame:
+    """One row per engine x system x law x sweep x angle over its realisations (runs that
+    are ``done``; preparations left out): ``realisations`` (how many ran), ``n_steady``,
+    ``regimes`` (e.g. ``steady x2, transient x1``), ``regime`` (``steady`` / ``stopped``
+    when every realisation is, ``mixed`` when some are steady and some not, else the most
+    common one), ``error_kind`` (``realisations`` when at least two are steady: each
+    quantity's error is their spread / sqrt(n); ``time-average`` for one: the run's own
+    error) and per quantity ``Q``, ``Q_err``, ``Q_spread`` (NaN for one run)."""
+    rows = []
+    done = _measurements(table)
+    done = done[done["status"] == "done"]
+    if "realisation" not in done:
+        done = done.assign(realisation=1)
+    for key, group in done.groupby(list(ENSEMBLE_KEYS), dropna=False, sort=True):
+        regimes = group["regime"].fillna("none").astype(str)
+        counts = regimes.value_counts()
+        steady = group[regimes == "steady"]
+        n, n_steady = len(group), len(steady)
+        if n_steady == n:
+            regime = "steady"
+        elif (regimes == "stopped").all():
+            regime = "stopped"
+        elif n_steady:
+            regime = "mixed"
+        else:
+            regime = str(counts.index[0])
+        row: dict[str, Any] = dict(zip(ENSEMBLE_KEYS, key))
+        row.update({"realisations": n, "n_steady": n_steady, "regime": regime,
+                    "regimes": ", ".join(f"{r} x{c}" for r, c in counts.items()),
+                    "error_kind": "realisations" if n_steady >= 2 else "time-average"})
+        for q in ENSEMBLE_QUANTITIES:
+            values = steady[q].to_numpy(float) if q in steady else np.array([])
+            values = values[np.isfinite(values)]
+            if values.size >= 2:
+                spread = float(values.std(ddof=1))
+                row.update({q: float(values.mean()), f"{q}_err": spread / math.sqrt(values.size),
+                            f"{q}_spread": spread, f"{q}_n": int(values.size)})
+            elif values.size == 1:
+                err = steady[f"{q}_err"].to_numpy(float) if f"{q}_err" in steady else [math.nan]
+                err = [e for e in err if math.isfinite(e)] or [math.nan]
+                row.update({q: float(values[0]), f"{q}_err": float(err[0]),
+                            f"{q}_spread": math.nan, f"{q}_n": 1})
+            else:
+                row.update({q: math.nan, f"{q}_err": math.nan, f"{q}_spread": math.nan,
+                            f"{q}_n": 0})
+        rows.append(row)
+    columns = list(ENSEMBLE_KEYS) + ["realisations", "n_steady", "regime", "regimes",
+                                     "error_kind"] + [
+        f"{q}{suffix}" for q in ENSEMBLE_QUANTITIES for suffix in ("", "_err", "_spread", "_n")]
+    return pd.DataFrame(rows, columns=columns)
+
+
+def ensemble_of(row: pd.Series, quantity: str = "phi") -> Ensemble | None:
+    """The :class:`~bagnold.analysis.statistics.Ensemble` of one ensemble-table row: the
+    realisations' mean and spread, or one run with its time-average error; None without a
+    finite value and error."""
+    value, error = row.get(quantity), row.get(f"{quantity}_err")
+    n = int(row.get(f"{quantity}_n", 1) or 0)
+    if value is None or error is None or not (math.isfinite(value) and math.isfinite(error)):
+        return None
+    if n >= 2:
+        return Ensemble(float(value), float(row[f"{quantity}_spread"]), n)
+    return Ensemble.single_run(Estimate(float(value), float(error)))
 
 
 def failure_onset(run_dir: Path, threshold: float = 0.05) -> tuple[float, float] | None:
@@ -265,22 +460,49 @@ def _est(value: float, error: float) -> dict[str, float | None]:
 
 
 def _steady(table: pd.DataFrame) -> pd.DataFrame:
-    return table[(table["status"] == "done") & (table["regime"] == "steady")
-                 & table["phi"].notna()]
+    """Steady runs with a bulk phi; never a preparation."""
+    t = _measurements(table)
+    ok = (t["regime"] == "steady") & t["phi"].notna()
+    if "status" in t:
+        ok &= t["status"] == "done"
+    return t[ok]
+
+
+def _steady_ensembles(ensembles: pd.DataFrame) -> pd.DataFrame:
+    return ensembles[(ensembles["regime"] == "steady") & ensembles["phi"].notna()]
+
+
+def _errors_text(realisations: int) -> str:
+    if realisations >= 2:
+        return f"the spread between {realisations} realisations (standard error of their mean)"
+    return ("a single run's time-average error (R = 1): it omits the spread between "
+            "realisations, so chi2 and every engine-against-engine verdict rest on errors that "
+            "may be too small")
 
 
 def fit_system(table: pd.DataFrame, dimension: int) -> dict[str, Any]:
     """Eq 8 (2D) / Eq 9 (3D), theta_r (bracket and fit) and the Bagnold offset for one
-    engine and system (its down-sweep, main law)."""
+    engine and system (its down-sweep, main law; one row per run and realisation). The
+    fit is to the ensemble means of the angles steady in every realisation, weighted by
+    their errors (:func:`ensemble_table`); chi2/dof says whether those errors describe the
+    scatter about the curve."""
     from bagnold.analysis import estimate_angle_of_repose, fit_phi_tilt_2d, fit_phi_tilt_3d
 
     out: dict[str, Any] = {"equation": "Eq 8" if dimension == 2 else "Eq 9"}
-    ran = table[(table["status"] == "done") & table["regime"].notna()]
-    steady = _steady(table)
+    runs = _measurements(table)
+    ran = runs[(runs["status"] == "done") & runs["regime"].notna()]
+    ensembles = ensemble_table(runs)
+    steady = _steady_ensembles(ensembles)
+    realisations = int(ensembles["realisations"].max()) if len(ensembles) else 0
+    out["realisations"] = realisations
+    out["errors"] = _errors_text(int(steady["phi_n"].min()) if len(steady) else realisations)
     out["steady_angles"] = sorted(float(t) for t in steady["tilt_deg"])
+    out["mixed_angles"] = sorted(float(t) for t in ensembles[ensembles["regime"] == "mixed"]
+                                 ["tilt_deg"])
     theta_r_bracket = None
     flowing = ran["regime"] != "stopped"
     if flowing.any() and (~flowing).any():
+        # every realisation's runs: a bracket as wide as the realisations disagree
         bracket = estimate_angle_of_repose(ran["tilt_deg"].to_numpy(), flowing.to_numpy())
         theta_r_bracket = bracket.theta_r_deg
         out["theta_r_bracket"] = {**bracket.to_dict(), **_est(bracket.theta_r_deg.value,
@@ -326,87 +548,129 @@ def fit_system(table: pd.DataFrame, dimension: int) -> dict[str, Any]:
         out["fit"] = None
         out["fit_reason"] = f"fit failed: {exc}"
         return out
+    chi2 = fit.fit.chi2 if math.isfinite(fit.fit.chi2) else None
+    reduced = chi2 / fit.fit.dof if chi2 is not None and fit.fit.dof > 0 else None
+    covariance = np.asarray(fit.fit.covariance, dtype=float)
     out["fit"] = {
         "phi_max": _est(fit.phi_max.value, fit.phi_max.error),
         "c": _est(fit.coefficient.value, fit.coefficient.error),
         "theta_r": _est(fit.theta_r_deg.value, fit.theta_r_deg.error),
         "theta_r_fitted": fit.theta_r_fitted,
-        "chi2": fit.fit.chi2 if math.isfinite(fit.fit.chi2) else None, "dof": fit.fit.dof,
+        "chi2": chi2, "dof": fit.fit.dof, "reduced_chi2": reduced,
+        "p_value": fit.fit.p_value if math.isfinite(fit.fit.p_value) else None,
+        # the curve phi(theta) and its error over the fitted range (theta_r held where it
+        # was given), for comparing curves between engines
+        "parameters": list(fit.fit.parameter_names),
+        "covariance": covariance.tolist() if np.all(np.isfinite(covariance)) else None,
+        "theta_range": [float(theta.min()), float(theta.max())],
     }
     return out
 
 
-# A fit is acceptable when its chi-square p-value is at least this (the errors are the
-# jackknife errors of the profiles, so a worse fit means the form does not describe the data).
-ACCEPTABLE_P = 1e-3
-DELTA_CHI2_99 = 6.635  # chi-square with 1 dof at 99 %: the offset is one extra parameter
+def curve_at(fit: dict[str, Any], theta: float, dimension: int) -> Estimate | None:
+    """The fitted phi(theta) of :func:`fit_system` at ``theta``, its error from the fit's
+    covariance (``theta_r`` held at its value where it was not fitted), scaled by
+    ``sqrt(chi2/dof)`` when that exceeds 1 (the errors then do not describe the scatter)."""
+    if not fit or fit.get("covariance") is None or fit["phi_max"]["value"] is None:
+        return None
+    phi_max, c, theta_r = (fit[k]["value"] for k in ("phi_max", "c", "theta_r"))
+    x = theta - theta_r
+    basis = x * x if dimension == 2 else x
+    gradient = [1.0, -basis] + ([2.0 * c * x] if len(fit["parameters"]) == 3 else [])
+    g = np.asarray(gradient)
+    variance = float(g @ np.asarray(fit["covariance"]) @ g)
+    scale = max(1.0, fit.get("reduced_chi2") or 1.0)
+    return Estimate(phi_max - c * basis, math.sqrt(max(variance, 0.0) * scale))
+
+
+# The 2D offset is a claim that something exists: shown positive at 99 % (one-sided). "3D
+# none" is a claim of absence: an equivalence test, |tau_0| within OFFSET_MARGIN sigma_0 at the
+# policy's confidence -- a third of the paper's 2D offset, 1.5 sigma_0, so that a 3D offset
+# equivalent to zero within it cannot be the 2D one.
+OFFSET_CONFIDENCE = 0.99
+OFFSET_MARGIN = 0.5
 
 
 def _bagnold_fits(run_dir: Path) -> dict[str, Any] | None:
+    """The Fig 3 fits of a run (``bulk.json`` -> ``bulk.fig3``: the bulk below the first six
+    layers, strain rate from a fit); a failed fit is None with its reason in ``reasons``.
+    Runs analysed before Fig 3 existed give None (no Bagnold verdict from slab
+    differences)."""
     try:
-        bulk = json.loads((Path(run_dir) / "bulk.json").read_text())["bulk"]["bagnold"]
+        bulk = json.loads((Path(run_dir) / "bulk.json").read_text())["bulk"]["fig3"]
     except (FileNotFoundError, KeyError, TypeError, json.JSONDecodeError):
         return None
     return bulk
 
 
-def _offset_needed(steady: pd.DataFrame) -> dict[str, Any]:
-    """Which form of Bagnold scaling the bulk of each steady angle needs (Fig 3):
-    ``tau = A gamma_dot^2`` or ``tau = A gamma_dot^2 + tau_0``, by their chi-square. A form is
-    acceptable when A > 0 and its p-value is at least :data:`ACCEPTABLE_P`; the offset is
-    needed when adding it lowers chi-square by more than :data:`DELTA_CHI2_99` and the
-    offset form is acceptable. Reports the weighted mean offset over the angles that need it.
-    """
-    per_angle = []
+def _offset_needed(steady: pd.DataFrame, policy: VerdictPolicy = DEFAULTS) -> dict[str, Any]:
+    """Whether the bulk of each steady run needs the offset of ``tau = A gamma_dot^2 +
+    tau_0`` (Fig 3, from ``bulk.json`` -> ``fig3``: the bulk below the first six layers,
+    strain rate from a fit, errors from the jackknife over time blocks). Per run: the offset
+    is *needed* when shown positive (``tau_0 - t sigma > 0``, one-sided at
+    :data:`OFFSET_CONFIDENCE`), *absent* when shown within ``+-OFFSET_MARGIN`` (TOST at the
+    policy's confidence), else unresolved. ``needed`` is True / False when a majority of the
+    runs that fit is needed / absent, None otherwise (with the reason); a run whose fit failed
+    is named with why. Also the weighted mean offset over the runs that need it."""
+    from bagnold.analysis.statistics import one_sided_critical_value
+
+    per_angle: list[dict[str, Any]] = []
+    failed: list[str] = []
     for _, row in steady.iterrows():
         fits = _bagnold_fits(Path(row["run_dir"]))
-        if not fits or not fits.get("with_offset") or not fits.get("without_offset"):
+        if not fits:
             continue
-        with_fit, without_fit = fits["with_offset"], fits["without_offset"]
-
-        def acceptable(f: dict[str, Any]) -> bool:
-            a = f["coefficient"]["value"]
-            p_value = f["fit"].get("p_value")
-            return bool(a is not None and a > 0 and p_value is not None
-                        and p_value >= ACCEPTABLE_P)
-
-        chi_with, chi_without = with_fit["fit"]["chi2"], without_fit["fit"]["chi2"]
-        offset = (with_fit.get("offset") or {})
-        needed = bool(acceptable(with_fit) and chi_with is not None and chi_without is not None
-                      and chi_without - chi_with > DELTA_CHI2_99
-                      and (offset.get("value") or 0) > 0)
+        if not fits.get("with_offset") or not fits.get("without_offset"):
+            reasons = fits.get("reasons") or {}
+            failed.append(f"{row['tilt_deg']:g}°: " + "; ".join(
+                f"{k.replace('_', ' ')}: {v}" for k, v in reasons.items()))
+            continue
+        offset = fits["with_offset"].get("offset") or {}
+        value, error = offset.get("value"), offset.get("error")
+        dof = offset.get("dof") or math.inf
+        if value is None or error is None:
+            failed.append(f"{row['tilt_deg']:g}°: the offset has no error")
+            continue
+        needed = value - one_sided_critical_value(OFFSET_CONFIDENCE, dof) * error > 0
+        absent = abs(value) + one_sided_critical_value(policy.confidence, dof) * error \
+            < OFFSET_MARGIN
         per_angle.append({
-            "tilt_deg": float(row["tilt_deg"]),
-            "acceptable_without_offset": acceptable(without_fit),
-            "acceptable_with_offset": acceptable(with_fit), "offset_needed": needed,
-            "offset": offset.get("value"), "offset_err": offset.get("error"),
-            "reduced_chi2_without": (chi_without / without_fit["fit"]["dof"]
-                                     if without_fit["fit"]["dof"] else None),
-            "reduced_chi2_with": (chi_with / with_fit["fit"]["dof"]
-                                  if with_fit["fit"]["dof"] else None),
+            "tilt_deg": float(row["tilt_deg"]), "realisation": int(row.get("realisation", 1)
+                                                                    or 1),
+            "offset": value, "offset_err": error, "offset_needed": bool(needed),
+            "offset_absent": bool(absent),
+            "coefficient": fits["without_offset"]["coefficient"]["value"],
+            "coefficient_err": fits["without_offset"]["coefficient"]["error"],
         })
+    base: dict[str, Any] = {"angles": per_angle, "failed": failed,
+                            "margin": OFFSET_MARGIN, "confidence_needed": OFFSET_CONFIDENCE}
     if not per_angle:
-        return {"offset": None, "needed": None, "reason": "no Bagnold fit in the steady runs",
-                "angles": []}
-    fitting = [a for a in per_angle if a["acceptable_with_offset"]
-               or a["acceptable_without_offset"]]
-    if not fitting:
-        worst = sorted(x for a in per_angle for x in (a["reduced_chi2_without"],
-                                                      a["reduced_chi2_with"]) if x)
-        return {"offset": None, "needed": None, "angles": per_angle,
-                "reason": f"the Bagnold form fits the bulk of none of the {len(per_angle)} "
-                          f"steady angle(s) (chi2/dof {worst[0]:.1f} to {worst[-1]:.1f}, "
-                          "or A < 0)"}
-    needing = [a for a in fitting if a["offset_needed"]]
-    result: dict[str, Any] = {"needed": len(needing) > len(fitting) / 2, "angles": per_angle,
-                              "n_angles": len(fitting), "n_steady": len(per_angle),
-                              "n_needing_offset": len(needing)}
-    if len(fitting) < max(2, math.ceil(len(per_angle) / 2)):
+        why = "no Bagnold fit in the steady runs" + (
+            " (" + "; ".join(failed) + ")" if failed else "")
+        return {**base, "offset": None, "needed": None, "reason": why, "n_angles": 0,
+                "n_needing_offset": 0, "n_without_offset": 0}
+    needing = [a for a in per_angle if a["offset_needed"]]
+    absent = [a for a in per_angle if a["offset_absent"]]
+    n = len(per_angle)
+    result: dict[str, Any] = {**base, "n_angles": n, "n_steady": n + len(failed),
+                              "n_needing_offset": len(needing),
+                              "n_without_offset": len(absent)}
+    if len(needing) > n / 2:
+        result["needed"] = True
+    elif len(absent) > n / 2:
+        result["needed"] = False
+    else:
         result["needed"] = None
-        result["reason"] = (f"the Bagnold form fits only {len(fitting)} of the "
-                            f"{len(per_angle)} steady angles' bulk (need at least half, and 2)")
-    weighted = [(a["offset"], a["offset_err"]) for a in needing
-                if a["offset_err"] and a["offset_err"] > 0]
+        result["reason"] = (f"of {n} steady run(s) whose bulk the Bagnold form fits, "
+                            f"{len(needing)} show an offset > 0 ({OFFSET_CONFIDENCE:.0%}) and "
+                            f"{len(absent)} one within ±{OFFSET_MARGIN:g} sigma0; neither is a "
+                            "majority")
+    if n < max(2, math.ceil((n + len(failed)) / 2)):
+        result["needed"] = None
+        result["reason"] = (f"the Bagnold form fits only {n} of the {n + len(failed)} steady "
+                            "runs' bulk (need at least half, and 2)"
+                            + (": " + "; ".join(failed) if failed else ""))
+    weighted = [(a["offset"], a["offset_err"]) for a in needing if a["offset_err"] > 0]
     if weighted:
         w = np.array([1 / e**2 for _, e in weighted])
         v = np.array([o for o, _ in weighted])
@@ -416,66 +680,112 @@ def _offset_needed(steady: pd.DataFrame) -> dict[str, Any]:
     return result
 
 
-def agreement(a: float, ea: float, b: float, eb: float, confidence: float = 0.99
-              ) -> bool | None:
-    """Whether two estimates agree within combined errors
-    (:func:`bagnold.analysis.statistics.estimates_agree`, errors taken as exact)."""
-    from bagnold.analysis.statistics import Estimate, estimates_agree
+AGREES = "agrees with the reference engine (bulk phi per angle and the fitted phi(theta))"
+LINEAR_HERTZ = "3D linear vs Hertz: same phi, strain rates differ by ~1.35"
+HYSTERESIS = ("2D hysteresis: a stopped pile restarts only above theta_r; failure starts at "
+              "the bottom")
+FIG2 = "phi falls as theta rises (Fig 2)"
+SYY = "sigma_yy smaller than the other normal stresses by 10-15 %"
+BAGNOLD_CLAIM = "Bagnold scaling in the bulk; 2D needs a ~1.5 sigma0 offset, 3D none (Fig 3)"
 
-    return estimates_agree(Estimate(a, ea), Estimate(b, eb), confidence)
+
+def _slope(steady: pd.DataFrame) -> Estimate:
+    """Weighted least-squares slope of phi against theta (per degree) over steady
+    ensembles, its error scaled by ``sqrt(chi2/dof)`` when that exceeds 1; unweighted (the
+    scatter as error) without finite errors."""
+    x = steady["tilt_deg"].to_numpy(float)
+    y = steady["phi"].to_numpy(float)
+    e = steady["phi_err"].to_numpy(float)
+    w = 1.0 / e**2 if np.all(np.isfinite(e) & (e > 0)) else np.ones_like(x)
+    xm = float(np.sum(w * x) / np.sum(w))
+    sxx = float(np.sum(w * (x - xm) ** 2))
+    slope = float(np.sum(w * (x - xm) * (y - np.sum(w * y) / np.sum(w))) / sxx)
+    residual = y - (np.sum(w * y) / np.sum(w)) - slope * (x - xm)
+    dof = x.size - 2
+    chi2 = float(np.sum(w * residual**2))
+    weighted = np.all(np.isfinite(e) & (e > 0))
+    scale = max(1.0, chi2 / dof) if weighted and dof > 0 else (chi2 / dof if dof > 0 else 1.0)
+    return Estimate(slope, math.sqrt(scale / sxx), math.inf if weighted else float(dof))
 
 
-def claims(table: pd.DataFrame, fits: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+def _verdict_word(verdict: EquivalenceVerdict, family: int = 1) -> str:
+    """reproduced (equivalent) / not reproduced (a difference beyond the margin, shown for
+    the family) / inconclusive."""
+    if verdict.outcome is Equivalence.EQUIVALENT:
+        return "reproduced"
+    if verdict.outcome is Equivalence.DIFFERS and beyond_margin(verdict, family):
+        return "not reproduced"
+    return "inconclusive"
+
+
+def claims(table: pd.DataFrame, fits: dict[str, dict[str, Any]],
+           policy: VerdictPolicy = DEFAULTS) -> list[dict[str, Any]]:
     """A verdict per claim of the paper and engine: reproduced / not reproduced /
-    inconclusive, with the reason; and each engine against the reference engine."""
+    inconclusive, with the reason; and each engine against the reference engine (an
+    equivalence test per angle and for the fitted curve, margin ``policy.phi_margin``).
+    Preparations (start runs) never enter."""
+    from bagnold.analysis.statistics import one_sided_critical_value
+
     out: list[dict[str, Any]] = []
 
-    def add(claim: str, engine: str, system: str, verdict: str, reason: str) -> None:
+    def add(claim: str, engine: str, system: str, verdict: str, reason: str,
+            **extra: Any) -> None:
         out.append({"claim": claim, "engine": engine, "system": system, "verdict": verdict,
-                    "reason": reason})
+                    "reason": reason, **extra})
 
+    table = _measurements(table)
+    ensembles = ensemble_table(table)
+    t1 = one_sided_critical_value(policy.confidence)
     for key, fit in fits.items():
         engine, system = key.split("/")
         dimension = 2 if system.startswith("2d") else 3
-        main = table[(table["engine"] == engine) & (table["system"] == system)
-                     & (table["sweep"] == "down") & (table["law"] == fit["law"])]
-        steady = _steady(main)
+        mine = ensembles[(ensembles["engine"] == engine) & (ensembles["system"] == system)
+                         & (ensembles["sweep"] == "down") & (ensembles["law"] == fit["law"])]
+        steady = _steady_ensembles(mine)
         n = len(steady)
-        # phi falls with theta (Fig 2)
+        errors = f"errors: {fit.get('errors', _errors_text(1))}"
+        # phi falls with theta (Fig 2): the slope's sign, shown at the policy's confidence
         if n >= 3:
-            slope = np.polyfit(steady["tilt_deg"], steady["phi"], 1)[0]
-            add("phi falls as theta rises (Fig 2)", engine, system,
-                "reproduced" if slope < 0 else "not reproduced",
-                f"slope {slope:.4f} per degree over {n} steady angles")
+            slope = _slope(steady)
+            shown = f"slope {slope.value:+.4f} ± {slope.error:.4f} per degree over {n} " \
+                    f"steady angles"
+            if slope.value + t1 * slope.error < 0:
+                verdict = "reproduced"
+            elif slope.value - t1 * slope.error > 0:
+                verdict = "not reproduced"
+            else:
+                verdict, shown = "inconclusive", shown + ": its sign is not resolved"
+            add(FIG2, engine, system, verdict, f"{shown}; {errors}")
         else:
-            add("phi falls as theta rises (Fig 2)", engine, system, "inconclusive",
-                f"{n} steady angle(s), need >= 3")
+            add(FIG2, engine, system, "inconclusive", f"{n} steady angle(s), need >= 3")
         paper_phi, paper_err = PAPER["phi_max_2d" if dimension == 2 else "phi_max_3d"]
+        claim = f"phi_max = {paper_phi:.2f}({round(paper_err * 100)}) ({fit['equation']})"
         f = fit.get("fit")
         informative = (f and f["phi_max"]["value"] is not None
                        and f["phi_max"]["error"] is not None
                        and f["phi_max"]["error"] <= 5 * paper_err)
         if f and not informative:
-            add(f"phi_max = {paper_phi:.2f}({round(paper_err * 100)}) ({fit['equation']})",
-                engine, system, "inconclusive",
+            add(claim, engine, system, "inconclusive",
                 f"the fit does not constrain phi_max (error {f['phi_max']['error']:.2g}, "
                 f"more than 5x the paper's {paper_err})")
         elif f:
-            ok = agreement(f["phi_max"]["value"], f["phi_max"]["error"], paper_phi, paper_err)
+            scale = math.sqrt(max(1.0, f.get("reduced_chi2") or 1.0))
+            fitted = Estimate(f["phi_max"]["value"], f["phi_max"]["error"] * scale)
+            verdict = compare_estimates(Estimate(paper_phi, 0.0), fitted, paper_err,
+                                        policy=policy, quantity="phi_max - paper")
             quality = (f"; chi2 = {f['chi2']:.1f} for {f['dof']} dof"
-                       if f.get("chi2") is not None else "")
-            add(f"phi_max = {paper_phi:.2f}({round(paper_err * 100)}) ({fit['equation']})",
-                engine, system, "reproduced" if ok else "not reproduced",
-                f"fitted {f['phi_max']['value']:.4f} ± {f['phi_max']['error']:.4f} at theta_r "
-                f"= {f['theta_r']['value']:.2f}°{quality}")
+                       + (f" (error scaled by sqrt(chi2/dof) = {scale:.2f})" if scale > 1
+                          else "") if f.get("chi2") is not None else "")
+            add(claim, engine, system, _verdict_word(verdict),
+                f"fitted {fitted.value:.4f} ± {fitted.error:.4f} at theta_r = "
+                f"{f['theta_r']['value']:.2f}°{quality}; against the paper's ±{paper_err}: "
+                f"{verdict.text}; {errors}")
         else:
-            add(f"phi_max = {paper_phi:.2f}({round(paper_err * 100)}) ({fit['equation']})",
-                engine, system, "inconclusive", fit.get("fit_reason", "no fit"))
+            add(claim, engine, system, "inconclusive", fit.get("fit_reason", "no fit"))
         offset = fit.get("bagnold_offset_test") or {}
         wanted = dimension == 2
-        claim = "Bagnold scaling in the bulk; 2D needs a ~1.5 sigma0 offset, 3D none (Fig 3)"
         if offset.get("needed") is None:
-            add(claim, engine, system, "inconclusive",
+            add(BAGNOLD_CLAIM, engine, system, "inconclusive",
                 offset.get("reason", "no steady angle"))
         else:
             o = offset.get("offset")
@@ -485,91 +795,178 @@ def claims(table: pd.DataFrame, fits: dict[str, dict[str, Any]]) -> list[dict[st
             if verdict == "reproduced" and wanted and o and o.get("value") is not None \
                     and not 0.5 * PAPER["offset_2d"] <= o["value"] <= 2 * PAPER["offset_2d"]:
                 verdict = "not reproduced"  # needed, but not of the paper's size
-            add(claim, engine, system, verdict,
-                f"the offset is needed at {offset['n_needing_offset']} of the "
-                f"{offset['n_angles']} steady angles the Bagnold form fits{size}")
+            add(BAGNOLD_CLAIM, engine, system, verdict,
+                f"in the bulk below the first {FIG3_SURFACE_LAYERS:g} layers (strain rate from "
+                f"a fit): an offset "
+                f"> 0 at {offset['n_needing_offset']} and one within ±{OFFSET_MARGIN:g} sigma0 "
+                f"at {offset['n_without_offset']} of the {offset['n_angles']} steady runs the "
+                f"Bagnold form fits{size}"
+                + (f"; failed fits: {'; '.join(offset['failed'])}" if offset.get("failed")
+                   else ""))
         if dimension == 3:
             d = steady[["syy_deficit", "syy_deficit_err"]].dropna()
             if len(d):
                 lo, hi = PAPER["syy_deficit_3d"]
                 mean = float(d["syy_deficit"].mean())
-                add("sigma_yy smaller than the other normal stresses by 10-15 %", engine,
-                    system, "reproduced" if lo - 0.03 <= mean <= hi + 0.03 else
+                add(SYY, engine, system, "reproduced" if lo - 0.03 <= mean <= hi + 0.03 else
                     "not reproduced", f"mean deficit {mean:.3f} over {len(d)} steady angles")
             else:
-                add("sigma_yy smaller than the other normal stresses by 10-15 %", engine,
-                    system, "inconclusive", "no steady angle")
-    # engines against the reference: phi at common steady angles
-    for (system, engine), group in table.groupby(["system", "engine"]):
+                add(SYY, engine, system, "inconclusive", "no steady angle")
+    out += _engine_claims(ensembles, fits, policy)
+    out += _linear_claims(ensembles, policy)
+    out += _hysteresis_claims(table)
+    return out
+
+
+def _engine_claims(ensembles: pd.DataFrame, fits: dict[str, dict[str, Any]],
+                   policy: VerdictPolicy) -> list[dict[str, Any]]:
+    """Each engine against the reference: bulk phi per common steady angle and the fitted
+    curves over their common range, each an equivalence test within ``policy.phi_margin``.
+    ``reproduced`` needs every one equivalent (an intersection-union test: no multiplicity
+    correction); ``not reproduced`` a difference shown beyond the margin for the family
+    (Bonferroni); otherwise ``inconclusive``, with how many realisations would settle it."""
+    out: list[dict[str, Any]] = []
+    margin = policy.phi_margin
+    down = ensembles[ensembles["sweep"] == "down"]
+    for (system, engine), group in down.groupby(["system", "engine"]):
         if engine == "reference":
             continue
-        ref = _steady(table[(table["system"] == system) & (table["engine"] == "reference")
-                            & (table["sweep"] == "down")])
-        mine = _steady(group[group["sweep"] == "down"])
+        dimension = int(group["dimension"].iloc[0])
+        law = laws.HERTZ.name if dimension == 3 else laws.LINEAR.name
+        ref = _steady_ensembles(down[(down["system"] == system)
+                                     & (down["engine"] == "reference") & (down["law"] == law)])
+        mine = _steady_ensembles(group[group["law"] == law])
         common = sorted(set(ref["tilt_deg"]) & set(mine["tilt_deg"]))
+        realisations = int(min(ref["phi_n"].min() if len(ref) else 1,
+                               mine["phi_n"].min() if len(mine) else 1))
+        caveat = ("" if realisations >= 2 else
+                  "; R = 1: errors are single runs' time-average errors, which omit the "
+                  "spread between realisations, so equivalence cannot be shown and a "
+                  "difference only when it is large (beyond the margin)")
         if not common:
-            add("agrees with the reference engine (bulk phi, common steady angles)", engine,
-                system, "inconclusive", "no common steady angle")
+            out.append({"claim": AGREES, "engine": engine, "system": system,
+                        "verdict": "inconclusive", "reason": "no common steady angle",
+                        "margin": margin})
             continue
-        verdicts = []
-        # one family of len(common) tests at 99 %: Bonferroni, each at 1 - 0.01/n
-        confidence = 1.0 - 0.01 / len(common)
+        tests: list[tuple[str, EquivalenceVerdict]] = []
         for tilt in common:
-            a = ref[ref["tilt_deg"] == tilt].iloc[0]
-            b = mine[mine["tilt_deg"] == tilt].iloc[0]
-            verdicts.append((tilt, agreement(a["phi"], a["phi_err"], b["phi"], b["phi_err"],
-                                             confidence), b["phi"] - a["phi"]))
-        bad = [v for v in verdicts if v[1] is False]
-        detail = ", ".join(f"{t:g}°: Δφ = {d:+.4f}" for t, _, d in verdicts)
-        add("agrees with the reference engine (bulk phi, common steady angles)", engine, system,
-            "reproduced" if not bad else "not reproduced",
-            f"{len(verdicts) - len(bad)}/{len(verdicts)} angles within combined errors "
-            f"(99 % for the family, Bonferroni; each run's time-average error, not the spread "
-            f"between realisations): {detail}")
-    # 3D linear against Hertz (the paper: same phi, strain rates differ by ~1.35)
-    lin = table[(table["law"] == laws.LINEAR.name) & (table["dimension"] == 3)]
+            a = ensemble_of(ref[ref["tilt_deg"] == tilt].iloc[0])
+            b = ensemble_of(mine[mine["tilt_deg"] == tilt].iloc[0])
+            if a is None or b is None:
+                continue
+            tests.append((f"{tilt:g}°", equivalence_test(a, b, margin, policy=policy,
+                                                         quantity="Δφ")))
+        fa, fb = (fits.get(f"{e}/{system}", {}).get("fit") for e in ("reference", engine))
+        curve_note = "the fitted curves: not compared (a fit is missing)"
+        if fa and fb:
+            lo = max(fa["theta_range"][0], fb["theta_range"][0])
+            hi = min(fa["theta_range"][1], fb["theta_range"][1])
+            ends = sorted({lo, hi}) if lo <= hi else []
+            for theta in ends:
+                ca, cb = curve_at(fa, theta, dimension), curve_at(fb, theta, dimension)
+                if ca is None or cb is None:
+                    continue
+                tests.append((f"curve at {theta:g}°", compare_estimates(
+                    ca, cb, margin, policy=policy, quantity="Δφ",
+                    from_realisations=realisations >= 2)))
+            curve_note = (f"the fitted curves compared at the ends of their common range "
+                          f"{lo:g}-{hi:g}° (linear in theta: the largest difference is at an "
+                          "end)" if ends else "the fitted curves share no range")
+        family = max(1, len(tests))
+        words = [_verdict_word(v, family) for _, v in tests]
+        if tests and all(w == "reproduced" for w in words):
+            verdict = "reproduced"
+        elif "not reproduced" in words:
+            verdict = "not reproduced"
+        else:
+            verdict = "inconclusive"
+        detail = "; ".join(f"{where}: {v.text}" for where, v in tests)
+        more = [v.more_realisations for _, v in tests if v.more_realisations]
+        need = (f"; about {max(more)} more realisation(s) per engine would settle the "
+                "least resolved angle" if more and verdict == "inconclusive" else "")
+        n_equivalent = sum(w == "reproduced" for w in words)
+        out.append({
+            "claim": AGREES, "engine": engine, "system": system, "verdict": verdict,
+            "reason": (f"{n_equivalent} of {len(tests)} tests equivalent within δφ = ±{margin:g} "
+                       f"({policy.confidence:.0%} TOST; differences beyond it judged for the "
+                       f"family of {family}, Bonferroni); {curve_note}{need}{caveat}. "
+                       f"{detail}"),
+            "margin": margin, "tests": [{"where": w, **v.to_dict()} for w, v in tests]})
+    return out
+
+
+def _linear_claims(ensembles: pd.DataFrame, policy: VerdictPolicy) -> list[dict[str, Any]]:
+    """3D linear against Hertz at one angle (the paper: same phi, strain rates differ by
+    ~1.35): phi by an equivalence test within ``policy.phi_margin``; the strain-rate ratio
+    at equal stress from the Bagnold coefficients, ``sqrt(A_Hertz / A_linear)``."""
+    out: list[dict[str, Any]] = []
+    lin = ensembles[(ensembles["law"] == laws.LINEAR.name) & (ensembles["dimension"] == 3)]
     for _, row in lin.iterrows():
-        hertz = table[(table["engine"] == row["engine"]) & (table["system"] == row["system"])
-                      & (table["law"] == laws.HERTZ.name)
-                      & (table["tilt_deg"] == row["tilt_deg"])
-                      & (table["sweep"] == "down")]
+        hertz = ensembles[(ensembles["engine"] == row["engine"])
+                          & (ensembles["system"] == row["system"])
+                          & (ensembles["law"] == laws.HERTZ.name)
+                          & (ensembles["tilt_deg"] == row["tilt_deg"])
+                          & (ensembles["sweep"] == "down")]
         if hertz.empty or row["regime"] != "steady" or hertz.iloc[0]["regime"] != "steady":
-            add("3D linear vs Hertz: same phi, strain rates differ by ~1.35", row["engine"],
-                row["system"], "inconclusive", "both runs must be steady")
+            out.append({"claim": LINEAR_HERTZ, "engine": row["engine"],
+                        "system": row["system"], "verdict": "inconclusive",
+                        "reason": "both ensembles must be steady (every realisation)"})
             continue
         h = hertz.iloc[0]
-        same_phi = agreement(row["phi"], row["phi_err"], h["phi"], h["phi_err"])
-        ratio = math.sqrt(h["bagnold_coefficient_no_offset"]
-                          / row["bagnold_coefficient_no_offset"]) \
-            if h["bagnold_coefficient_no_offset"] > 0 \
-            and row["bagnold_coefficient_no_offset"] > 0 else math.nan
+        a, b = ensemble_of(h), ensemble_of(row)
+        same = None if a is None or b is None else equivalence_test(
+            a, b, policy.phi_margin, policy=policy, quantity="φ_linear − φ_Hertz")
+        a_h, a_l = h["fig3_coefficient_no_offset"], row["fig3_coefficient_no_offset"]
+        ratio = math.sqrt(a_h / a_l) if a_h > 0 and a_l > 0 else math.nan
         factor = max(ratio, 1 / ratio) if ratio > 0 else math.nan  # the paper gives no sign
-        add("3D linear vs Hertz: same phi, strain rates differ by ~1.35", row["engine"],
-            row["system"], "reproduced" if same_phi and 1.1 < factor < 1.6
-            else "not reproduced",
-            f"at {row['tilt_deg']:g}°: phi {row['phi']:.4f} (linear) vs {h['phi']:.4f} "
-            f"(Hertz); strain-rate ratio linear/Hertz at equal stress {ratio:.2f}")
-    # 2D hysteresis
-    up = table[(table["sweep"] == "up") & (table["status"] == "done")]
-    for (system, engine), group in up.groupby(["system", "engine"]):
-        down = table[(table["system"] == system) & (table["engine"] == engine)
-                     & (table["sweep"] == "down") & (table["status"] == "done")]
+        in_band = bool(1.1 < factor < 1.6)
+        if not in_band and math.isfinite(factor):
+            verdict = "not reproduced"
+        elif same is None or not math.isfinite(factor):
+            verdict = "inconclusive"
+        else:
+            verdict = _verdict_word(same) if in_band else "inconclusive"
+        out.append({
+            "claim": LINEAR_HERTZ, "engine": row["engine"], "system": row["system"],
+            "verdict": verdict,
+            "reason": (f"at {row['tilt_deg']:g}°: phi {row['phi']:.4f} (linear) vs "
+                       f"{h['phi']:.4f} (Hertz): "
+                       f"{same.text if same is not None else 'no error'}; strain-rate ratio "
+                       f"linear/Hertz at equal stress {ratio:.2f} (the paper: ~1.35, judged "
+                       "in 1.1-1.6)")})
+    return out
+
+
+def _hysteresis_claims(table: pd.DataFrame) -> list[dict[str, Any]]:
+    """The 2D up-sweep, per engine and realisation."""
+    out: list[dict[str, Any]] = []
+
+    def add(engine: str, system: str, verdict: str, reason: str) -> None:
+        out.append({"claim": HYSTERESIS, "engine": engine, "system": system,
+                    "verdict": verdict, "reason": reason})
+
+    runs = table if "realisation" in table else table.assign(realisation=1)
+    up = runs[(runs["sweep"] == "up") & (runs["status"] == "done")]
+    for (system, engine, k), group in up.groupby(["system", "engine", "realisation"]):
+        several = runs[runs["system"] == system]["realisation"].nunique() > 1
+        which = f"realisation {k}: " if several else ""
+        down = runs[(runs["system"] == system) & (runs["engine"] == engine)
+                    & (runs["realisation"] == k) & (runs["sweep"] == "down")
+                    & (runs["status"] == "done")]
         stopped_down = down[down["regime"] == "stopped"]
         if stopped_down.empty:
-            add("2D hysteresis: a stopped pile restarts only above theta_r; failure starts at "
-                "the bottom", engine, system, "inconclusive",
-                "the down-sweep never stopped: no crystallised state to restart")
+            add(engine, system, "inconclusive",
+                which + "the down-sweep never stopped: no crystallised state to restart")
             continue
         flowing_down = down[down["regime"] != "stopped"]
         lowest_flowing = float(flowing_down["tilt_deg"].min()) if len(flowing_down) else math.nan
         restarted = group[group["regime"] != "stopped"]
         still = group[group["regime"] == "stopped"]
         if restarted.empty:
-            add("2D hysteresis: a stopped pile restarts only above theta_r; failure starts at "
-                "the bottom", engine, system,
+            add(engine, system,
                 "reproduced" if len(still) and float(still["tilt_deg"].max()) >= lowest_flowing
                 else "inconclusive",
-                f"stayed static up to {float(still['tilt_deg'].max()):g}° although the "
+                f"{which}stayed static up to {float(still['tilt_deg'].max()):g}° although the "
                 f"flowing pile kept flowing down to {lowest_flowing:g}°")
             continue
         restart = float(restarted["tilt_deg"].min())
@@ -577,33 +974,37 @@ def claims(table: pd.DataFrame, fits: dict[str, dict[str, Any]]) -> list[dict[st
         onset_text = f"{onset:.2f}" if onset is not None and math.isfinite(onset) else "—"
         hysteretic = bool(len(still)) and float(still["tilt_deg"].max()) >= lowest_flowing
         bottom = onset is not None and math.isfinite(onset) and onset < 0.34
-        add("2D hysteresis: a stopped pile restarts only above theta_r; failure starts at "
-            "the bottom", engine, system,
-            "reproduced" if hysteretic and bottom else "not reproduced",
-            f"restarted at {restart:g}° (static up to "
+        add(engine, system, "reproduced" if hysteretic and bottom else "not reproduced",
+            f"{which}restarted at {restart:g}° (static up to "
             f"{float(still['tilt_deg'].max()) if len(still) else math.nan:g}°, flowing down "
             f"to {lowest_flowing:g}°); failure began at {onset_text} of the pile's height")
     return out
 
 
-def analyse_table(table: pd.DataFrame) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+def analyse_table(table: pd.DataFrame, policy: VerdictPolicy = DEFAULTS
+                  ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
+    """Fits per engine and system (:func:`fit_system`) and the claims (:func:`claims`)."""
     fits: dict[str, dict[str, Any]] = {}
+    table = _measurements(table)
     for (engine, system), group in table.groupby(["engine", "system"]):
         dimension = int(group["dimension"].iloc[0])
         law = laws.HERTZ.name if dimension == 3 else laws.LINEAR.name
         main = group[(group["sweep"] == "down") & (group["law"] == law)]
         fit = fit_system(main, dimension)
         fit["law"] = law
-        fit["bagnold_offset_test"] = _offset_needed(_steady(main))
+        fit["bagnold_offset_test"] = _offset_needed(_steady(main), policy)
         fits[f"{engine}/{system}"] = fit
-    return fits, claims(table, fits)
+    return fits, claims(table, fits, policy)
 
 
 def run_tilt_study(preset: str = "smoke", out_dir: str | Path = "out",
                    engines: Sequence[str] | None = None, workers: int | None = None,
-                   dask_address: str | None = None, systems: Sequence[str] | None = None
-                   ) -> Path:
-    """Run (or resume) the tilt study; returns its directory."""
+                   dask_address: str | None = None, systems: Sequence[str] | None = None,
+                   phi_margin: float | None = None) -> Path:
+    """Run (or resume) the tilt study; returns its directory. ``phi_margin`` replaces the
+    policy's equivalence margin of bulk phi (:data:`~bagnold.analysis.statistics.DEFAULTS`)
+    in the engine verdicts (rerunning re-judges finished runs at the new margin)."""
+    policy = DEFAULTS if phi_margin is None else DEFAULTS.but(phi_margin=phi_margin)
     study_dir = Path(out_dir) / f"{STUDY}-{preset}"
     study_dir.mkdir(parents=True, exist_ok=True)
     chosen = _installed(engines, preset)
@@ -614,12 +1015,24 @@ def run_tilt_study(preset: str = "smoke", out_dir: str | Path = "out",
     results = run_jobs(jobs, workers=workers, dask_address=dask_address)
     table = results_table(results)
     table.to_csv(study_dir / "results.csv", index=False)
-    fits, verdicts = analyse_table(table)
+    ensemble_table(table).to_csv(study_dir / "ensemble.csv", index=False)
+    fits, verdicts = analyse_table(table, policy)
+    caveats = {system: regime_caveat(p) for system, p in PRESETS[preset].items()}
+    for verdict in verdicts:
+        if caveats.get(verdict["system"]):
+            verdict["caveat"] = caveats[verdict["system"]]
     (study_dir / "fits.json").write_text(json.dumps(fits, indent=2, default=_json) + "\n")
     (study_dir / "claims.json").write_text(json.dumps(verdicts, indent=2, default=_json) + "\n")
+    realisations = {system: p.realisations for system, p in PRESETS[preset].items()
+                    if systems is None or system in systems}
     (study_dir / "study.json").write_text(json.dumps({
         "study": STUDY, "preset": preset, "engines": sorted(chosen),
         "systems": sorted({j.labels["system"] for j in jobs}), "jobs": len(jobs),
+        "realisations": realisations, "policy": policy.to_dict(),
+        "pile_layers": {system: round(pile_layers(p), 1) for system, p in
+                        PRESETS[preset].items() if system in realisations},
+        "caveats": {system: c for system, c in caveats.items()
+                    if c and system in realisations},
         "wall_seconds": time.perf_counter() - t0,
         "job_seconds": float(sum(r.wall_seconds for r in results)),
         "jobs_skipped": sum(r.skipped for r in results), "workers": workers,
@@ -651,3 +1064,143 @@ def _installed(engines: Sequence[str] | None, preset: str) -> set[str]:
         else:
             print(f"study: skipping {name}: {infos[name]['reason']}", file=sys.stderr)
     return chosen
+
+
+# ---- the plan: jobs, core-hours, wall time for W workers --------------------------------------
+# Particle-steps per second of one job on one core when no study of the preset has run yet:
+# benchmarks/RESULTS.md (2 000 particles, this 2-core machine, 2026-12-13); 2D LIGGGHTS and
+# YADE are not benchmarked there and take LAMMPS's. A study directory with results.csv
+# replaces them by what its own runs measured (steps x particles / wall seconds, analysis and
+# snapshots included).
+BENCHMARK_THROUGHPUT: dict[tuple[str, int], float] = {
+    ("reference", 3): 10.76e6, ("lammps", 3): 8.25e6,
+    ("reference", 2): 20.72e6, ("lammps", 2): 14.62e6,
+}
+
+
+@dataclass(frozen=True)
+class PlannedJob:
+    name: str
+    engine: str
+    dimension: int
+    particles: int
+    min_steps: int
+    max_steps: int
+    seconds_min: float
+    seconds_max: float
+    depends_on: str | None
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What a preset costs: every job with its step range (``min_steps`` to ``max_steps``:
+    a run that is steady or stopped early stops at the first, one that never is runs to the
+    second) and seconds at the throughput used; core-hours and the wall time for
+    ``workers`` (list scheduling in dependency order, longest remaining chain first, as the
+    runner dispatches), the critical path (the longest chain: the wall time with unlimited
+    workers)."""
+
+    preset: str
+    workers: int
+    jobs: tuple[PlannedJob, ...]
+    throughput: dict[tuple[str, int], float]
+    throughput_source: str
+    core_hours: tuple[float, float]
+    wall_hours: tuple[float, float]
+    critical_path_hours: tuple[float, float]
+
+    def text(self) -> str:
+        lines = [f"plan: tilt preset {self.preset}, {len(self.jobs)} jobs, {self.workers} "
+                 "worker(s)",
+                 f"  throughput ({self.throughput_source}): " + ", ".join(
+                     f"{e} {d}D {v / 1e6:.3g} M particle-steps/s"
+                     for (e, d), v in sorted(self.throughput.items()))]
+        lo, hi = self.core_hours
+        lines.append(f"  core-hours: {lo:.3g} (every angle stops at its minimum) to {hi:.3g} "
+                     "(every angle to its cap)")
+        lo, hi = self.wall_hours
+        lines.append(f"  wall time with {self.workers} worker(s): {lo * 60:.3g} to "
+                     f"{hi * 60:.3g} min")
+        lo, hi = self.critical_path_hours
+        lines.append(f"  critical path (the longest chain; unlimited workers): {lo * 60:.3g} "
+                     f"to {hi * 60:.3g} min")
+        return "\n".join(lines)
+
+
+def measured_throughput(study_dir: Path, preset: str) -> dict[tuple[str, int], float]:
+    """Particle-steps per wall second per engine and dimension from a study's results.csv:
+    the sum of mobile particles (the fill count of ``preset``'s system) x steps over the sum
+    of the runs' wall seconds (a rerun keeps each run's own)."""
+    path = Path(study_dir) / "results.csv"
+    if not path.exists() or preset not in PRESETS:
+        return {}
+    table = pd.read_csv(path)
+    table = table[(table["status"] == "done") & (table["wall_seconds"] > 0)
+                  & (table["steps"] > 0)]
+    counts = {s: p.count for s, p in PRESETS[preset].items()}
+    out: dict[tuple[str, int], float] = {}
+    for (engine, dimension, system), group in table.groupby(["engine", "dimension",
+                                                             "system"]):
+        if system not in counts:
+            continue
+        work = float((group["steps"] * counts[system]).sum())
+        out[(str(engine), int(dimension))] = work / float(group["wall_seconds"].sum())
+    return out
+
+
+def plan_study(preset: str, workers: int, *, engines: Sequence[str] | None = None,
+               systems: Sequence[str] | None = None,
+               throughput: dict[tuple[str, int], float] | None = None,
+               source: str = "benchmarks/RESULTS.md") -> Plan:
+    """The :class:`Plan` of a preset on ``workers`` workers (jobs from :func:`tilt_jobs`)."""
+    if workers < 1:
+        raise ValueError(f"workers = {workers}: must be >= 1")
+    rates = dict(BENCHMARK_THROUGHPUT)
+    rates.update(throughput or {})
+    jobs = tilt_jobs(preset, Path("plan"), engines, systems)
+    planned = []
+    for j in jobs:
+        p = PRESETS[preset][j.labels["system"]]
+        rate = rates.get((j.engine, p.dimension)) or rates[("lammps", p.dimension)]
+        low = j.policy.max_steps if not j.policy.until_steady else j.policy.min_steps
+        low = max(low, min(j.policy.chunk_steps, j.policy.max_steps))
+        planned.append(PlannedJob(j.name, j.engine, p.dimension, p.count, low,
+                                  j.policy.max_steps, p.count * low / rate,
+                                  p.count * j.policy.max_steps / rate, j.depends_on))
+    used = {(j.engine, j.dimension): rates.get((j.engine, j.dimension),
+                                               rates[("lammps", j.dimension)])
+            for j in planned}
+
+    def makespan(seconds: dict[str, float], slots: int) -> float:
+        children: dict[str, list[str]] = {j.name: [] for j in planned}
+        for j in planned:
+            if j.depends_on:
+                children[j.depends_on].append(j.name)
+        tail: dict[str, float] = {}
+
+        def remaining(name: str) -> float:
+            if name not in tail:
+                tail[name] = seconds[name] + max((remaining(c) for c in children[name]),
+                                                 default=0.0)
+            return tail[name]
+
+        ready = [j.name for j in planned if j.depends_on is None]
+        running: list[tuple[float, str]] = []
+        clock = 0.0
+        while ready or running:
+            ready.sort(key=remaining, reverse=True)
+            while ready and len(running) < slots:
+                name = ready.pop(0)
+                running.append((clock + seconds[name], name))
+            running.sort()
+            clock, done = running.pop(0)
+            ready += children[done]
+        return clock
+
+    lows = {j.name: j.seconds_min for j in planned}
+    highs = {j.name: j.seconds_max for j in planned}
+    hour = 3600.0
+    return Plan(preset, workers, tuple(planned), used, source,
+                (sum(lows.values()) / hour, sum(highs.values()) / hour),
+                (makespan(lows, workers) / hour, makespan(highs, workers) / hour),
+                (makespan(lows, len(planned)) / hour, makespan(highs, len(planned)) / hour))

@@ -169,10 +169,16 @@ def write_run(run_dir: Path, snapshots: list[Snapshot], velocity: np.ndarray) ->
 
 def test_analyze_run_dir_writes_profiles_and_bulk(tmp_path: Path) -> None:
     rng = np.random.default_rng(34)
-    snaps = [layered_pile(rng, step=s, force_noise=0.1) for s in range(40)]
-    write_run(tmp_path, snaps, 7.0 + 0.1 * rng.standard_normal(40))
+    # 128 uncorrelated snapshots: a steady verdict needs 64 effectively independent samples
+    # (8 blocks of 8 statistical inefficiencies, for adequate errors), from any plateau start
+    # in the first quarter
+    n = 128
+    snaps = [layered_pile(rng, step=s, force_noise=0.1) for s in range(n)]
+    write_run(tmp_path, snaps, 7.0 + 0.1 * rng.standard_normal(n))
     result = analyze_run_dir(tmp_path)
-    assert result.steady_state.reached
+    assert result.steady_state.reached, result.steady_state.reason
+    assert result.profiles.errors_adequate
+    assert [a.column for a in result.steady_state.assessments][-1] == "phi"
     table = pd.read_csv(tmp_path / "profiles.csv")
     for name in REQUIRED_COLUMNS[1:]:
         assert name in table.columns and f"{name}_err" in table.columns
@@ -186,7 +192,8 @@ def test_analyze_run_dir_writes_profiles_and_bulk(tmp_path: Path) -> None:
     for key in ("with_offset", "without_offset", "velocity_profile"):
         assert payload["bulk"]["bagnold"][key] is not None
     assert payload["bulk"]["effective_surface"]["z_top"]["value"] == pytest.approx(
-        Z_TOP, abs=critical_value(0.999, 39) * result.bulk.effective_surface.z_top.error)
+        Z_TOP, abs=critical_value(0.999, result.profiles.n_blocks - 1)
+        * result.bulk.effective_surface.z_top.error)
     gaussian = analyze_run_dir(tmp_path, kernel="gaussian", gaussian_width=0.5, write=False)
     assert gaussian.bulk.eq10.holds and gaussian.profiles.options["kind"] == "gaussian"
 

@@ -9,7 +9,13 @@ steadily (at 24 degrees the same pile is still accelerating after 1000 ``t_0``: 
 plateau starts near 1500). About 40 s on one core.
 
 Checks: the steady-state detector finds that plateau and refuses the same run cut during its
-acceleration; in steady state the momentum balance -- Eq 10 (``sigma_zz`` equals the weight
+acceleration. "Steady" is an equivalence test (the drift bound of issue 16): this small, soft
+pile's mean velocity wanders slowly (decorrelation time ~ 24 t_0), so 1600 t_0 of plateau fix
+its mean to about 1.2 % and its drift only to about 7 % (one-sided 95 %: t sqrt(12) times the
+error of the mean) -- more than the 5 % the verdicts need. The detector must therefore say
+*transient* for want of resolution, not for a drift: the fitted drift itself is far inside
+the bound. (Under the old significance test this run was "steady".) In the flow the momentum
+balance -- Eq 10 (``sigma_zz`` equals the weight
 above) and Eq 11 (``sigma_xz = -tan(theta) sigma_zz``) -- holds slice by slice within the
 statistical error the analysis computes itself, with slabs and with a Gaussian kernel; and the
 same checks have the power to reject a wrong relation at this precision.
@@ -28,8 +34,8 @@ import pytest
 
 from bagnold.analysis.bulk import analyze_run_dir
 from bagnold.analysis.fits import balance_check, check_eq11
-from bagnold.analysis.statistics import critical_value
-from bagnold.analysis.steady_state import FlowRegime, detect_steady_state
+from bagnold.analysis.statistics import critical_value, one_sided_critical_value
+from bagnold.analysis.steady_state import DRIFT_BOUNDS, FlowRegime, detect_steady_state
 from bagnold.reference_engine import run_scene
 from bagnold.rundir import (
     SeriesWriter,
@@ -73,15 +79,23 @@ def analysis(run_dir: Path):
 
 def test_detector_finds_the_plateau_of_a_run_from_rest(run_dir: Path, analysis) -> None:
     steady = analysis.steady_state
-    assert steady.regime is FlowRegime.STEADY, steady.reason
     series = read_series(run_dir)
     time, velocity = series["time"], series["mean_vx"]
-    assert 0.0 < steady.start_time < time[-1]
+    vx = next(a for a in steady.assessments if a.column == "mean_vx")
+    assert 0.0 < vx.start_time < time[-1]
     # The plateau excludes the start from rest: its mean lies well above the early velocity.
-    plateau = next(a for a in steady.assessments if a.column == "mean_vx").mean
     early = velocity[time < 0.1 * time[-1]].mean()
-    assert plateau.value - early > critical_value(0.999, plateau.dof) * plateau.error
-    assert analysis.window[0] >= steady.start_time
+    assert vx.mean.value - early > critical_value(0.999, vx.mean.dof) * vx.mean.error
+    # Not shown steady: the drift is resolved only to its bound, which exceeds the allowance,
+    # while the fitted drift is well inside it -- a call for longer averaging, not a ramp.
+    assert steady.regime is FlowRegime.TRANSIENT, steady.reason
+    assert vx.relative_drift < 0.5 * DRIFT_BOUNDS["mean_vx"].limit
+    assert not vx.flat and vx.drift_bound > vx.allowed_drift and "upper bound" in vx.reason
+    # the resolution is what the statistics of the window say: t sqrt(12) sigma_mean
+    resolution = one_sided_critical_value(0.95, vx.drift.dof) * math.sqrt(12.0) * (
+        vx.mean.error / vx.mean.value)
+    assert resolution > DRIFT_BOUNDS["mean_vx"].limit
+    assert analysis.window[0] >= vx.start_time
 
 
 def test_detector_refuses_the_run_cut_during_its_acceleration(run_dir: Path,
@@ -141,7 +155,8 @@ def test_outputs_beside_the_run(run_dir: Path, analysis) -> None:
         assert f"{name}_err" in table.columns
         assert np.all(np.isfinite(table[f"{name}_err"][table["phi"] > 0.1]))
     payload = json.loads((run_dir / "bulk.json").read_text())
-    assert payload["steady_state"]["regime"] == "steady"
+    assert payload["steady_state"]["regime"] == str(analysis.steady_state.regime)
+    assert {"drift_bound", "allowed_drift", "flat"} <= set(payload["steady_state"]["series"][0])
     assert payload["bulk"]["eq10"]["holds"] and payload["bulk"]["eq11"]["holds"]
     # The flowing 2D pile is looser than the paper's phi_max = 0.81 and far from the crystal.
     dense = table["phi"][(table["z"] > 2.0) & (table["z"] < 10.0)]

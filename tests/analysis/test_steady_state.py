@@ -1,10 +1,15 @@
 """Steady-state detection on synthetic series with a known answer.
 
 Series: a relaxation ``A (1 - exp(-t / tau_r))`` (a pile started from rest) plus stationary
-AR(1) noise of known statistical inefficiency. A correct detector accepts a stationary plateau
-except with probability ``1 - confidence`` (its drift test), its plateau mean covers ``A`` at
-the stated confidence, and it refuses series that are still relaxing or accelerating.
-Counts over seeds are checked against the binomial distribution at test level 1e-3.
+AR(1) noise of known statistical inefficiency ``g = (1 + a) / (1 - a)``. "Steady" is an
+equivalence test: the one-sided upper bound of the drift over the plateau must lie below the
+series' drift bound (mean v_x 5 %, kinetic energy 10 % of the mean). A correct detector
+therefore accepts a stationary plateau whenever its noise resolves the bound -- with the
+probability that the bound ``|b| + t se(b)`` stays below the allowance, computed here from the
+AR(1) parameters -- its plateau mean covers ``A`` at the stated confidence, and it refuses
+series that are still relaxing, accelerating or drifting (a noisy ramp, whose drift is not
+significantly non-zero, included). Counts over seeds are checked against the binomial
+distribution at test level 1e-3.
 """
 
 from __future__ import annotations
@@ -14,10 +19,11 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
-from scipy import signal
+from scipy import signal, stats
 
-from bagnold.analysis.statistics import binomial_acceptance
+from bagnold.analysis.statistics import DEFAULTS, binomial_acceptance, one_sided_critical_value
 from bagnold.analysis.steady_state import (
+    DRIFT_BOUNDS,
     FlowRegime,
     assess_plateau,
     detect_steady_state,
@@ -37,6 +43,18 @@ def ar1(n: int, a: float, sd: float, rng: np.random.Generator) -> np.ndarray:
     return signal.lfilter([1.0], [1.0, -a], noise)
 
 
+def pass_probability(n_plateau: int, a: float, relative_sd: float, limit: float,
+                     confidence: float = DEFAULTS.confidence) -> float:
+    """Probability that a stationary AR(1) plateau of ``n_plateau`` samples (relative noise
+    ``relative_sd``) passes a relative drift bound ``limit``: the OLS drift over the window
+    is normal with sd ``s = relative_sd sqrt(12 g / N)`` (``S_tt = N T^2 / 12``), and the
+    test needs ``|b| + t s < limit``."""
+    g = (1.0 + a) / (1.0 - a)
+    s = relative_sd * math.sqrt(12.0 * g / n_plateau)
+    t = one_sided_critical_value(confidence, n_plateau / g - 2.0)
+    return float(max(0.0, 1.0 - 2.0 * stats.norm.sf(limit / s - t)))
+
+
 def relaxation(n: int, plateau: float, tau_r: float, noise: np.ndarray) -> pd.DataFrame:
     t = np.arange(n, dtype=float)
     velocity = plateau * (1.0 - np.exp(-t / tau_r)) + noise
@@ -46,12 +64,12 @@ def relaxation(n: int, plateau: float, tau_r: float, noise: np.ndarray) -> pd.Da
 
 def test_run_from_rest_reaches_a_plateau_whose_mean_covers_the_truth() -> None:
     rng = np.random.default_rng(21)
-    plateau, tau_r, confidence = 10.0, 50.0, 0.99
+    plateau, tau_r, sd, a = 10.0, 50.0, 0.2, 0.9
     n = 2000
     accepted, covered, small_bias = 0, 0, 0
     for _ in range(SEEDS):
-        series = relaxation(n, plateau, tau_r, ar1(n, 0.9, 1.0, rng))
-        result = detect_steady_state(series, columns=("mean_vx",), confidence=confidence)
+        series = relaxation(n, plateau, tau_r, ar1(n, a, sd, rng))
+        result = detect_steady_state(series, columns=("mean_vx",))
         if not result.reached:
             continue
         accepted += 1
@@ -60,7 +78,9 @@ def test_run_from_rest_reaches_a_plateau_whose_mean_covers_the_truth() -> None:
         # What is left of the approach shifts the plateau mean by less than its error bar.
         left = plateau * np.exp(-np.arange(result.start_index, n) / tau_r)
         small_bias += float(np.mean(left)) < assessment.mean.error
-    low, _ = binomial_acceptance(SEEDS, confidence, TEST_LEVEL)
+    # the plateau holds at least the last quarter: the least likely pass
+    p_pass = pass_probability(n // 4, a, sd / plateau, DRIFT_BOUNDS["mean_vx"].limit)
+    low, _ = binomial_acceptance(SEEDS, p_pass, TEST_LEVEL)
     assert accepted >= low, f"accepted {accepted} of {SEEDS} plateaus, expected >= {low}"
     low, high = binomial_acceptance(accepted, 0.95, TEST_LEVEL)
     assert low <= covered <= high, f"plateau mean covered the truth {covered}/{accepted}"
@@ -69,16 +89,21 @@ def test_run_from_rest_reaches_a_plateau_whose_mean_covers_the_truth() -> None:
 
 def test_stationary_series_is_steady_from_the_start() -> None:
     rng = np.random.default_rng(22)
-    confidence, accepted, starts = 0.99, 0, []
+    accepted, starts, n, a, sd, mean = 0, [], 1000, 0.5, 0.1, 5.0
     for _ in range(SEEDS):
-        series = relaxation(1000, 5.0, 1e-9, ar1(1000, 0.5, 0.3, rng))
-        result = detect_steady_state(series, confidence=confidence)
+        velocity = mean + ar1(n, a, sd, rng)
+        series = pd.DataFrame({"time": np.arange(n, dtype=float), "mean_vx": velocity,
+                               "kinetic_energy": 0.5 * 300 * velocity**2})
+        result = detect_steady_state(series)
         accepted += result.reached
         starts.append(result.start_index if result.reached else 0)
-    # Two series (KE and mean_vx) tested: a correct detector refuses at most 2 (1 - conf).
-    low, _ = binomial_acceptance(SEEDS, 1.0 - 2.0 * (1.0 - confidence), TEST_LEVEL)
+    # Both series (KE ~ v^2: twice the relative noise, twice the bound) must pass; a union
+    # bound on the two failures, for the shortest plateau allowed (a quarter).
+    fail = sum(1.0 - pass_probability(n // 4, a, k * sd / mean, DRIFT_BOUNDS[c].limit)
+               for k, c in ((1, "mean_vx"), (2, "kinetic_energy")))
+    low, _ = binomial_acceptance(SEEDS, 1.0 - fail, TEST_LEVEL)
     assert accepted >= low
-    assert np.median(starts) < 1000 / 4
+    assert np.median(starts) < n / 4
 
 
 def test_relaxing_run_that_has_not_reached_its_plateau_is_refused() -> None:
@@ -123,8 +148,12 @@ def test_find_plateau_start_and_assessment() -> None:
     assert 90 <= start <= 110  # candidates every 2 samples; the step is at 100
     assessment = assess_plateau(np.arange(400.0), step, column="x")
     assert assessment.passed and assessment.relative_drift == 0.0
-    as_dict = detect_steady_state(relaxation(100, 1.0, 1e-9, np.zeros(100))).to_dict()
+    assert assessment.drift_bound == 0.0 and assessment.flat and assessment.long_enough
+    flat = pd.DataFrame({"time": np.arange(100.0), "mean_vx": np.ones(100),
+                         "kinetic_energy": np.full(100, 150.0)})
+    as_dict = detect_steady_state(flat).to_dict()
     assert as_dict["regime"] == "steady" and len(as_dict["series"]) == 2
+    assert {"drift_bound", "allowed_drift", "flat", "long_enough"} <= set(as_dict["series"][0])
 
 
 def test_series_from_snapshots_uses_mobile_particles() -> None:

@@ -16,7 +16,7 @@ from bagnold.studies.tilt import PRESETS, analyse_table, fit_system, tilt_jobs
 
 
 def write_bagnold(run_dir: Path, offset: float, rng: np.random.Generator) -> None:
-    """A bulk.json whose Bagnold fits come from synthetic slices obeying
+    """A bulk.json whose Fig 3 Bagnold fits come from synthetic slices obeying
     tau = A gamma_dot^2 + offset (A = 2) with 2 % noise on gamma_dot, fitted by the
     analysis's own fit_bagnold_stress, both forms."""
     from bagnold.analysis import fit_bagnold_stress
@@ -28,13 +28,13 @@ def write_bagnold(run_dir: Path, offset: float, rng: np.random.Generator) -> Non
     fits = {"with_offset": fit_bagnold_stress(tau, rate, rate_err, offset=True).to_dict(),
             "without_offset": fit_bagnold_stress(tau, rate, rate_err, offset=False).to_dict()}
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "bulk.json").write_text(json.dumps({"bulk": {"bagnold": fits}}))
+    (run_dir / "bulk.json").write_text(json.dumps({"bulk": {"fig3": {**fits, "reasons": {}}}}))
 
 
 def synthetic_sweep(dimension: int, phi_max: float, c: float, theta_r: float,
                     tilts: list[float], stopped: list[float], sigma: float,
                     seed: int = 0, engine: str = "reference", root: Path | None = None,
-                    offset: float = 0.0) -> pd.DataFrame:
+                    offset: float = 0.0, realisation: int = 1) -> pd.DataFrame:
     """A down-sweep whose steady angles follow Eq 8 (2D) or Eq 9 (3D) plus noise sigma;
     with ``root``, each steady angle gets a run directory with Bagnold fits of ``offset``."""
     rng = np.random.default_rng(seed)
@@ -49,12 +49,13 @@ def synthetic_sweep(dimension: int, phi_max: float, c: float, theta_r: float,
                      "tilt_deg": t, "status": "done", "regime": "steady",
                      "phi": phi_max - c * x + rng.normal(0, sigma), "phi_err": sigma,
                      "syy_deficit": 0.12, "syy_deficit_err": 0.01,
-                     "bagnold_coefficient_no_offset": 1.0, "run_dir": run_dir})
+                     "bagnold_coefficient_no_offset": 1.0, "run_dir": run_dir,
+                     "realisation": realisation})
     for t in stopped:
         rows.append({"engine": engine, "system": f"{dimension}d", "dimension": dimension,
                      "law": "linear" if dimension == 2 else "hertz", "sweep": "down",
                      "tilt_deg": t, "status": "done", "regime": "stopped", "phi": math.nan,
-                     "phi_err": math.nan, "run_dir": ""})
+                     "phi_err": math.nan, "run_dir": "", "realisation": realisation})
     return pd.DataFrame(rows)
 
 
@@ -130,16 +131,47 @@ def test_bagnold_offset_test_finds_the_2d_offset_and_its_size(tmp_path: Path) ->
     assert {v["claim"]: v["verdict"] for v in verdicts}[BAGNOLD] == "not reproduced"
 
 
-def test_engine_against_reference_agreement_can_fail() -> None:
-    ref = synthetic_sweep(3, 0.60, 0.004, 19.75, [20.0, 20.5, 21.0], [19.5], 2e-4)
+def ensemble_sweep(engine: str, shift: float, realisations: int, seed: int) -> pd.DataFrame:
+    """``realisations`` independent sweeps (Eq 9, noise 2e-4 each) of one engine, phi
+    shifted by ``shift``."""
+    sweeps = [synthetic_sweep(3, 0.60 + shift, 0.004, 19.75, [20.0, 20.5, 21.0], [19.5], 2e-4,
+                              seed=seed + k, engine=engine, realisation=k + 1)
+              for k in range(realisations)]
+    return pd.concat(sweeps, ignore_index=True)
+
+
+def agreement_verdict(table: pd.DataFrame, policy=None) -> dict:
+    from bagnold.analysis.statistics import DEFAULTS
+
+    _, verdicts = analyse_table(table, policy or DEFAULTS)
+    [v] = [v for v in verdicts if v["claim"].startswith("agrees with the reference")]
+    return v
+
+
+def test_engine_against_reference_is_an_equivalence_test_that_can_fail() -> None:
+    ref = ensemble_sweep("reference", 0.0, 3, 0)
+    # three realisations each: the same phi is equivalent within 0.005, a 0.01 shift is not
+    for shift, verdict in ((0.0, "reproduced"), (0.01, "not reproduced")):
+        v = agreement_verdict(pd.concat([ref, ensemble_sweep("lammps", shift, 3, 10)]))
+        assert v["verdict"] == verdict, v["reason"]
+        assert v["margin"] == 0.005 and len(v["tests"]) == 3 + 2  # 3 angles, 2 curve ends
+    # the margin is the policy's: at 0.02 a 0.01 shift is equivalent
+    from bagnold.analysis.statistics import DEFAULTS
+
+    v = agreement_verdict(pd.concat([ref, ensemble_sweep("lammps", 0.01, 3, 10)]),
+                          DEFAULTS.but(phi_margin=0.02))
+    assert v["verdict"] == "reproduced" and v["margin"] == 0.02, v["reason"]
+    # one realisation: its time-average error omits the spread between realisations, so
+    # non-significance is not agreement -- inconclusive -- but a large difference still shows
+    one = synthetic_sweep(3, 0.60, 0.004, 19.75, [20.0, 20.5, 21.0], [19.5], 2e-4)
     same = synthetic_sweep(3, 0.60, 0.004, 19.75, [20.0, 20.5, 21.0], [19.5], 2e-4, seed=5,
                            engine="lammps")
     off = same.copy()
-    off["phi"] += 0.01  # 35 combined sigma
-    for other, verdict in ((same, "reproduced"), (off, "not reproduced")):
-        _, verdicts = analyse_table(pd.concat([ref, other]))
-        [v] = [v for v in verdicts if v["claim"].startswith("agrees with the reference")]
-        assert v["verdict"] == verdict, v
+    off["phi"] += 0.01  # 35 combined sigma, twice the margin
+    for other, verdict in ((same, "inconclusive"), (off, "not reproduced")):
+        v = agreement_verdict(pd.concat([one, other]))
+        assert v["verdict"] == verdict, v["reason"]
+        assert "R = 1" in v["reason"]
 
 
 def test_job_graph_is_a_down_chain_with_the_2d_up_sweep_after_it(tmp_path: Path) -> None:
