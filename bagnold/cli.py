@@ -7,13 +7,12 @@ import json
 import math
 import os
 import sys
+import warnings
 from pathlib import Path
+from typing import Any
 
-from bagnold.scene import SceneError, load_scene
-
-# Files whose presence makes a directory a run directory (bagnold.rundir).
-RUN_MARKERS = ("summary.json", "series.csv", "checkpoint.npz", "final_state.csv", "snapshots",
-               "manifest.json")
+from bagnold.manifest import RUN_MARKERS  # the files that make a folder a run directory
+from bagnold.scene import Scene, SceneError, SceneWarning, load_scene
 
 
 def _positive_option(name: str, value: int | None) -> None:
@@ -103,14 +102,44 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from bagnold.adapters import get_adapter
 
     adapter = get_adapter(args.engine or "reference")
-    summary = adapter.run_scene(scene, out, steps=args.steps, threads=args.threads,
-                                progress=not args.quiet, mpi_ranks=args.mpi,
-                                resume=bool(args.resume))
+    found = warn_scene(scene)
+    try:
+        summary = adapter.run_scene(scene, out, steps=args.steps, threads=args.threads,
+                                    progress=not args.quiet, mpi_ranks=args.mpi,
+                                    resume=bool(args.resume), overwrite=args.overwrite)
+    except RuntimeError:  # the run started and failed: its summary.json is this run's
+        record_scene_warnings(out, found)
+        raise
+    record_scene_warnings(out, found)
     keys = ("engine", "engine_version", "particles", "steps", "dt", "wall_seconds",
             "particle_steps_per_second", "kinetic_energy", "max_overlap")
     print(json.dumps({k: summary.get(k) for k in keys}, indent=2))
     print(f"run directory: {out}")
     return 0
+
+
+def warn_scene(scene: Scene) -> list[SceneWarning]:
+    """Print each accepted-but-suspicious setting of ``scene`` on stderr (docs/scene.md)."""
+    found = scene.suspicious()
+    for warning in found:
+        print(f"bagnold: warning: {warning}", file=sys.stderr)
+    return found
+
+
+def record_scene_warnings(out: Path, found: list[SceneWarning]) -> None:
+    """Add ``scene_warnings`` to the run's summary.json (and its manifest, written last):
+    what was accepted but suspicious stays with the run, not only on a terminal."""
+    if not found:
+        return
+    from bagnold.rundir import RunDirectory, read_summary, write_summary
+
+    try:
+        summary = read_summary(out)
+    except (FileNotFoundError, ValueError):
+        return  # nothing was written (refused before the run)
+    summary["scene_warnings"] = [w.to_dict() for w in found]
+    write_summary(out, summary)
+    RunDirectory(out).finish()
 
 
 def _recorded_engine(run_dir: Path) -> str:
@@ -142,12 +171,68 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
     for warning in result.warnings:  # also in bulk.json
         if warning.startswith("series file"):  # a damaged file is not only a footnote
             print(f"bagnold: warning: {warning}", file=sys.stderr)
-    bulk = Path(args.run_dir) / "bulk.json"
-    if bulk.exists():
-        print(bulk.read_text())
+    if args.json:
+        print(json.dumps(result.to_dict(), indent=2, default=str))
     else:
-        print(result)
+        print("\n".join(analysis_summary(result)))
     return 0
+
+
+def analysis_summary(result: Any) -> list[str]:
+    """A run's analysis in a few lines a person reads: the steady-state verdict first (a
+    warning when the run is not steady), then bulk phi, v_x and the Eq 10 / Eq 11 checks."""
+    steady = result.steady_state
+    lines = []
+    if str(steady.regime) != "steady":
+        lines.append(f"WARNING: not in steady state ({steady.regime}): {steady.reason}. The "
+                     "time averages below describe a run that is still changing.")
+    else:
+        lines.append(f"steady state: yes, from t = {steady.start_time:.4g} "
+                     f"(step {steady.start_step}); {steady.reason}")
+    bulk = result.bulk
+
+    def estimate(name: str, value: Any, unit: str = "") -> str:
+        if value is None:
+            return f"{name}: not computed"
+        return f"{name}: {value.value:.5g} +- {value.error:.2g}{unit}"
+
+    t0, t1 = result.window
+    adequate = ("adequate" if result.profiles.errors_adequate
+                else "NOT adequate: too few independent blocks")
+    lines.append(f"averaged over t = {t0:.4g} to {t1:.4g} ({result.profiles.n_snapshots} "
+                 f"snapshots, errors {adequate})")
+    if bulk.region.found:
+        lines.append(f"bulk: z = {bulk.region.z_low:.3g} to {bulk.region.z_high:.3g} d "
+                     f"({bulk.region.n_slices} slices)")
+    else:
+        lines.append(f"bulk: not found ({bulk.region.reason})")
+    lines.append(estimate("bulk phi", bulk.phi))
+    vx = _mean_bulk_vx(result)
+    lines.append(f"mean v_x (mobile grains): {vx:.5g} sqrt(g d)" if vx is not None
+                 else "mean v_x: not computed")
+    lines.append(estimate("-sigma_xz / sigma_zz (Eq 11: tan theta = "
+                          f"{math.tan(math.radians(bulk.tilt_deg)):.4f})", bulk.stress_ratio))
+    for check in (bulk.eq10, bulk.eq11):
+        verdict = "holds" if check.holds else "does NOT hold"
+        lines.append(f"{check.equation} slice by slice: {verdict} ({check.n_outside} of "
+                     f"{check.n_slices} slices outside the {check.confidence:.0%} interval, "
+                     f"{check.expected_outside:.1f} expected by chance)")
+    for warning in result.warnings:
+        if not warning.startswith("not in steady state"):  # said first, above
+            lines.append(f"note: {warning}")
+    lines.append(f"written: {result.profiles_path}, {result.bulk_path} (bagnold analyze "
+                 "--json prints the whole record)")
+    return lines
+
+
+def _mean_bulk_vx(result: Any) -> float | None:
+    table = result.profiles.table
+    if "vx" not in table or "rho" not in table:
+        return None
+    mobile = table[table["rho"] > 0]
+    if not len(mobile):
+        return None
+    return float((mobile["vx"] * mobile["rho"]).sum() / mobile["rho"].sum())
 
 
 def _cmd_engines(_args: argparse.Namespace) -> int:
@@ -166,6 +251,8 @@ def _cmd_study(args: argparse.Namespace) -> int:
     from bagnold.studies import run_study
     from bagnold.studies.runner import check_workers
 
+    if args.plan:  # a plan forks nothing: any worker count, e.g. a cluster's
+        return _print_plan(args, Path(args.out))
     # 1 to a few processes per core: a huge count would fork that many processes
     check_workers(args.workers, args.dask, name="--workers")
     out = Path(args.out)
@@ -186,6 +273,23 @@ def _cmd_study(args: argparse.Namespace) -> int:
     md, page = render_report(study_dir)
     print(md.read_text())
     print(f"report: {page}")
+    return 0
+
+
+def _print_plan(args: argparse.Namespace, out: Path) -> int:
+    """``bagnold study tilt --plan``: jobs, core-hours and wall time, nothing run."""
+    from bagnold.studies.tilt import measured_throughput, plan_study
+
+    if args.name != "tilt":
+        raise SceneError("--plan: only the tilt study has a plan")
+    study_dir = out / f"tilt-{args.preset}"
+    measured = measured_throughput(study_dir, args.preset)
+    engines = None if args.engines is None else sorted({"reference", *args.engines})
+    plan = plan_study(args.preset, args.workers or os.cpu_count() or 1, engines=engines,
+                      throughput=measured,
+                      source=(f"measured in {study_dir / 'results.csv'}" if measured else
+                              "benchmarks/RESULTS.md: no study of this preset in --out yet"))
+    print(plan.text())
     return 0
 
 
@@ -213,6 +317,9 @@ def build_parser() -> argparse.ArgumentParser:
     analyze = sub.add_parser("analyze", help="profiles.csv and bulk.json of a run directory")
     analyze.add_argument("run_dir")
     analyze.add_argument("--bin-width", type=float, default=1.0)
+    analyze.add_argument("--json", action="store_true",
+                         help="print the whole analysis record (bulk.json) instead of the "
+                              "short summary")
     analyze.set_defaults(func=_cmd_analyze)
 
     engines = sub.add_parser("engines", help="installed engines, versions and deviations")
@@ -228,6 +335,9 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--workers", type=int, default=None,
                        help="parallel jobs (default: the number of cores; at most "
                        "4 per core)")
+    study.add_argument("--plan", action="store_true",
+                       help="tilt: print the jobs, core-hours and wall time for --workers "
+                       "(from throughput measured in --out, else the benchmarks); run nothing")
     study.add_argument("--phi-margin", type=float, default=None, metavar="DELTA",
                        help="tilt: the equivalence margin of bulk phi between engines "
                        "(default 0.005, bagnold.analysis.statistics.DEFAULTS)")
@@ -244,6 +354,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    # the commands print a scene's warnings themselves, as "bagnold: warning: ..."
+    warnings.simplefilter("ignore", SceneWarning)
     from bagnold.reference_engine.engine import RunInterrupted
 
     try:

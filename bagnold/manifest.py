@@ -54,6 +54,35 @@ WRITTEN_LATER = ("bulk.json", "job.json", "job_error.txt", "outcome.json", "prof
 # What a format-1 manifest (bagnold before WRITTEN_LATER) left out.
 FORMAT1_NOT_RECORDED = ("bulk.json", "profiles.csv")
 NOT_RECORDED = frozenset({MANIFEST, *WRITTEN_LATER})
+# Files (and the snapshots folder) whose presence makes a folder a run directory: a fresh
+# run, or an import, into a folder holding any of them replaces a run, so it is refused
+# unless asked for (``overwrite``, ``--overwrite``).
+RUN_MARKERS = ("summary.json", "series.csv", "checkpoint.npz", "final_state.csv", "snapshots",
+               "manifest.json")
+
+
+class ExistingRunError(FileExistsError):
+    """A fresh run or an import into a folder that already holds a run, without overwrite."""
+
+
+def held_run_files(folder: str | Path) -> list[str]:
+    """The :data:`RUN_MARKERS` present in ``folder`` ([] when it holds no run, or is absent);
+    a link in a marker's place counts as present (it is never followed)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    return [name for name in RUN_MARKERS if os.path.lexists(folder / name)]
+
+
+def refuse_existing_run(folder: str | Path, overwrite: bool, what: str = "run_scene") -> None:
+    """Raise :class:`ExistingRunError` when ``folder`` holds a run and ``overwrite`` is
+    false: a run is never replaced silently."""
+    held = held_run_files(folder)
+    if held and not overwrite:
+        raise ExistingRunError(f"{what}: {folder} already holds a run ({', '.join(held)}); "
+                               "pass overwrite=True (--overwrite) to replace it, or resume it")
+
+
 PROVENANCE_KEYS = ("engine", "engine_version", "engine_variant", "engine_command",
                    "integrator", "dt", "steps", "particles", "threads", "mpi_ranks",
                    "completed", "scene", "initial_state_hash", "invocations")

@@ -13,6 +13,8 @@ Contract (reduced units d = m = g = 1 throughout)::
       snapshots/snapshot_<step:010d>.npz   one Snapshot per sampled step
       checkpoint.npz      engine-specific restart data (reference engine)
       engine.log          the engine's own log (adapters)
+      failure.json        after a failed invocation: a :class:`RunFailure` (kind, quantity,
+                          value, limit, step, message) and how to continue (checkpoint, ...)
 
 A :class:`Snapshot` holds everything the coarse-graining needs: per-particle state and the
 contact list with, per contact, the force on particle ``i`` exerted by ``j`` and the branch
@@ -32,6 +34,7 @@ depend on it and on nothing of each other.
 from __future__ import annotations
 
 import csv
+import enum
 import hashlib
 import json
 import math
@@ -204,7 +207,8 @@ def list_snapshots(run_dir: Path) -> list[Path]:
     folder = member_path(run_dir, SNAPSHOT_DIR, directory=True)
     if not folder.is_dir():
         return []
-    found = sorted(p for p in folder.glob("snapshot_*.npz") if _SNAPSHOT_NAME.fullmatch(p.name))
+    found = sorted((p for p in folder.glob("snapshot_*.npz") if _SNAPSHOT_NAME.fullmatch(p.name)),
+                   key=lambda p: int(p.stem.split("_")[-1]))  # by step: 10^10 has 11 digits
     for path in found:
         member_path(run_dir, f"{SNAPSHOT_DIR}/{path.name}")
     return found
@@ -569,10 +573,156 @@ class RunDirectory:
         truncate_after(self.path, step)
         self.remove(FAILURE_FILE, *ANALYSIS_FILES)
 
-    def write_failure(self, message: str, step: int, **details: Any) -> None:
-        record = {"message": message, "step": int(step), **details}
-        self.write_text(FAILURE_FILE, json.dumps(record, indent=2, default=_json_default))
+    def write_failure(self, failure: RunFailure, **details: Any) -> None:
+        """``failure.json``: the typed record and ``details`` (how to continue: checkpoint,
+        checkpoint_step, resume; the engine's log)."""
+        if not isinstance(failure, RunFailure):
+            raise TypeError(f"write_failure: failure = {failure!r}: must be a RunFailure")
+        record = {**failure.to_dict(), **details}
+        self.write_text(FAILURE_FILE, json.dumps(record, indent=2, default=_json_default,
+                                                 allow_nan=False))
+
+    def read_failure(self) -> RunFailure | None:
+        """The run's :class:`RunFailure`, or None when it has no ``failure.json``."""
+        return read_failure(self.path)
 
     def finish(self) -> Path:
         """Write ``manifest.json`` last: the sha256 of every file the run wrote."""
         return write_manifest(self.path)
+
+
+# ---- failures: one typed record, written by every engine, read by every study ---------------
+class FailureKind(enum.Enum):
+    """Why a run stopped before its last step. The value is what ``failure.json`` stores.
+
+    The reference engine's core reports the first four (``_core.RunOutcome``), its Python
+    guard the energy runaway; adapters report what their engine's output says.
+    """
+
+    NON_FINITE_STATE = "non-finite-state"          # a position, velocity, spin or overlap NaN/inf
+    OVERLAP_BEYOND_BOUND = "overlap-beyond-bound"  # max overlap > [run] max_overlap
+    PARTICLE_ESCAPED = "particle-escaped"          # a particle left the range the engine handles
+    BOX_TOO_SMALL = "box-too-small"                # periodic box shorter than two neighbour cells
+    ENERGY_RUNAWAY = "energy-runaway"              # more energy than gravity can supply
+    PARTICLES_LOST = "particles-lost"              # the engine lost particles (LAMMPS lost atoms)
+    # a particle left the region the engine's set-up simulates (YADE's cell, periodic in z
+    # too, is made only so tall): a limit of the set-up, which a sound trajectory can reach
+    OUTSIDE_DOMAIN = "outside-domain"
+    TIMEOUT = "timeout"                            # wall time beyond the invocation's limit
+    INTERRUPTED = "interrupted"                    # Ctrl-C
+    WRITE_ERROR = "write-error"                    # the run directory could not be written
+    ENGINE_ERROR = "engine-error"                  # the engine printed an error
+    ENGINE_EXIT_STATUS = "engine-exit-status"      # the engine exited with a non-zero status
+    STOPPED_EARLY = "stopped-early"                # fewer steps than asked, no error
+    UNREADABLE_OUTPUT = "unreadable-output"        # the engine's output could not be read
+    # a failure.json written before failures were typed (main 9fb74bd and earlier): only its
+    # message and step are known
+    UNRECORDED = "unrecorded"
+
+    @property
+    def diverged(self) -> bool:
+        """Whether this stop means the integration diverged (a blow-up), not a fault of the
+        set-up, the machine or the engine's process."""
+        return self in DIVERGENCES
+
+
+DIVERGENCES = frozenset({FailureKind.NON_FINITE_STATE, FailureKind.OVERLAP_BEYOND_BOUND,
+                         FailureKind.PARTICLE_ESCAPED, FailureKind.ENERGY_RUNAWAY,
+                         FailureKind.PARTICLES_LOST})
+
+
+@dataclass(frozen=True)
+class RunFailure:
+    """How a run failed, as fields: ``kind``; the ``quantity`` the stopping check measured
+    (a series column such as ``max_overlap``, a per-particle array such as ``position``, a
+    scene key such as ``lx``, or "" when no quantity applies); the ``value`` it found and the
+    ``limit`` it broke (None when not measured; NaN and infinities are kept); the ``step``
+    at which the run stopped; and the ``message`` for people, which no program parses.
+
+    Stored in ``failure.json`` (:meth:`RunDirectory.write_failure`) under these keys beside
+    the older ``message`` and ``step``; non-finite numbers as the strings ``"nan"``,
+    ``"inf"``, ``"-inf"`` so that the file stays strict JSON.
+    """
+
+    kind: FailureKind
+    message: str
+    step: int
+    quantity: str = ""
+    value: float | None = None
+    limit: float | None = None
+
+    @property
+    def diverged(self) -> bool:
+        return self.kind.diverged
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.kind.value, "quantity": self.quantity,
+                "value": _number_to_json(self.value), "limit": _number_to_json(self.limit),
+                "step": int(self.step), "message": self.message}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str = "failure record") -> RunFailure:
+        """Read a record; one without ``kind`` (written before failures were typed) is
+        :attr:`FailureKind.UNRECORDED` with its message and step. A damaged one is a
+        ValueError naming the key, the value and what is allowed."""
+        if not isinstance(data, dict):
+            raise ValueError(f"{source}: not a JSON object")
+        allowed = [k.value for k in FailureKind]
+        raw_kind = data.get("kind", FailureKind.UNRECORDED.value)
+        try:
+            kind = FailureKind(raw_kind)
+        except ValueError:
+            raise ValueError(f"{source}: key 'kind' = {raw_kind!r}: must be one of "
+                             f"{allowed}") from None
+        step = data.get("step", 0)
+        if isinstance(step, bool) or not isinstance(step, int):
+            raise ValueError(f"{source}: key 'step' = {step!r}: must be an integer")
+        message = data.get("message", "")
+        if not isinstance(message, str):
+            raise ValueError(f"{source}: key 'message' = {message!r}: must be a string")
+        quantity = data.get("quantity", "") or ""
+        if not isinstance(quantity, str):
+            raise ValueError(f"{source}: key 'quantity' = {quantity!r}: must be a string")
+        return cls(kind=kind, message=message, step=step, quantity=quantity,
+                   value=_number_from_json(data.get("value"), f"{source}: key 'value'"),
+                   limit=_number_from_json(data.get("limit"), f"{source}: key 'limit'"))
+
+
+def read_failure(run_dir: Path) -> RunFailure | None:
+    """``failure.json`` of a run directory as a :class:`RunFailure` (None when absent);
+    a damaged file is a ValueError naming it."""
+    path = member_path(Path(run_dir), FAILURE_FILE)
+    if not path.exists():
+        return None
+    check_regular_file(path, "failure record")
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"failure record {path} is not valid JSON (truncated?): {exc}"
+                         ) from None
+    return RunFailure.from_dict(data, f"failure record {path}")
+
+
+_NON_FINITE_TEXT = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}
+
+
+def _number_to_json(value: float | None) -> float | str | None:
+    if value is None:
+        return None
+    value = float(value)
+    if math.isnan(value):
+        return "nan"
+    if math.isinf(value):
+        return "inf" if value > 0 else "-inf"
+    return value
+
+
+def _number_from_json(value: Any, where: str) -> float | None:
+    if value is None:
+        return None
+    if isinstance(value, str) and value in _NON_FINITE_TEXT:
+        return _NON_FINITE_TEXT[value]
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"{where} = {value!r}: must be a number, null, or one of "
+                         f"{sorted(_NON_FINITE_TEXT)}")
+    return float(value)

@@ -1,7 +1,8 @@
 """Bitwise trajectory check across builds of the reference engine.
 
 Runs every compiled variant the benchmarks touch (3D Hertz and 2D linear; frictionless,
-elastic and damped tangential models; velocity Verlet and Gear; one and two threads) for a
+elastic and damped tangential models; velocity Verlet and Gear; one and two threads; YADE's
+Hertz-Mindlin law with its incremental shear) for a
 few hundred steps from the cached benchmark piles, with the contacts of the last step
 recorded, and writes the final state, forces and contacts to an .npz. Run it with one
 build (``--out old.npz``), rebuild, and run it again with ``--compare old.npz``: a
@@ -36,6 +37,9 @@ VARIANTS = [
     ("2d-linear-2000", {}, "velocity-verlet", 1),
     ("2d-linear-2000", {"mu": 0.0}, "gear3", 1),
     ("2d-linear-2000", {"tau_t_over_tau_n": 1.0, "law": "hertz"}, "velocity-verlet", 2),
+    # YADE's Hertz-Mindlin (incremental shear, damping ~ sqrt(m_eff f)), damped tangentially
+    ("3d-hertz-2000", {"law": "hertz-mindlin-yade", "tau_n": 2.4650062617e-05,
+                       "tau_t_over_tau_n": 1.0}, "velocity-verlet", 1),
 ]
 
 

@@ -89,17 +89,19 @@ class ReferenceAdapter:
     def run_scene(self, scene: Scene, out_dir: str | Path, steps: int | None = None,
                   threads: int | None = None, progress: bool = False,
                   mpi_ranks: int | None = None, timeout: float | None = None, *,
-                  state: ParticleState | None = None, resume: bool = False) -> RunSummary:
+                  state: ParticleState | None = None, resume: bool = False,
+                  overwrite: bool = False) -> RunSummary:
         """As :meth:`Adapter.run_scene`; a resume continues bit for bit from the run's
         checkpoint (contact history included). ``timeout`` (seconds; None: no limit) stops
-        the run between steps with its last checkpoint kept (:class:`RunTimeout`)."""
+        the run between steps with its last checkpoint kept (:class:`RunTimeout`); a fresh
+        run into a directory holding a run is refused unless ``overwrite``."""
         if mpi_ranks not in (None, 1):
             raise ValueError(f"mpi_ranks = {mpi_ranks}: the reference engine runs on one "
                              "process (use threads)")
         from bagnold.reference_engine import run_scene
 
         return run_scene(scene, out_dir, steps=steps, threads=threads, progress=progress,
-                         state=state, resume=resume, timeout=timeout)
+                         state=state, resume=resume, timeout=timeout, overwrite=overwrite)
 
 
 _ADAPTERS: dict[str, type] = {

@@ -29,10 +29,13 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
+from bagnold.manifest import refuse_existing_run
 from bagnold.provenance import provenance
 from bagnold.rundir import (
     FAILURE_FILE,
+    FailureKind,
     RunDirectory,
+    RunFailure,
     RunSummary,
     SeriesWriter,
     Snapshot,
@@ -59,7 +62,12 @@ class EngineUnavailableError(RuntimeError):
 
 class EngineRunError(RuntimeError):
     """The engine crashed, printed an error or ran past its timeout; the message quotes the
-    engine's error lines and names its log."""
+    engine's error lines and names its log. ``failure`` is the typed record
+    (:class:`bagnold.rundir.RunFailure`) when the run directory got one."""
+
+    def __init__(self, message: str, failure: RunFailure | None = None) -> None:
+        super().__init__(message)
+        self.failure = failure
 
 
 # ---- deviations -------------------------------------------------------------------------
@@ -469,7 +477,8 @@ class Adapter(ABC):
     def run_scene(self, scene: Scene, out_dir: str | Path, steps: int | None = None,
                   threads: int | None = None, progress: bool = False,
                   mpi_ranks: int | None = None, timeout: float | None = None, *,
-                  state: ParticleState | None = None, resume: bool = False) -> RunSummary:
+                  state: ParticleState | None = None, resume: bool = False,
+                  overwrite: bool = False) -> RunSummary:
         """Run ``scene`` on this engine and write a run directory like the reference engine's.
 
         ``state`` is the initial configuration (default: the scene's own,
@@ -482,8 +491,11 @@ class Adapter(ABC):
         Returns the summary. Raises :class:`EngineUnavailableError` when the engine is not
         installed, :class:`SceneError` for scenes it cannot express, and
         :class:`EngineRunError` when it fails (after writing what it produced, ``failure.json``
-        and ``summary.json`` with ``completed = false``).
+        and ``summary.json`` with ``completed = false``). A fresh run into a directory that
+        already holds a run is refused unless ``overwrite`` (ExistingRunError).
         """
+        if not resume:
+            refuse_existing_run(out_dir, overwrite)
         self.require_available()
         self.check_scene(scene, mpi_ranks)
         total = scene.run.steps if steps is None else int(steps)
@@ -523,14 +535,9 @@ class Adapter(ABC):
                                      step_of_line=job.step_of_line,
                                      is_error_line=job.is_error_line, progress=reporter,
                                      env=job.env)
-        failure = self._failure_message(outcome, timeout)
         last_step, final, last_row, read_error = self._write_outputs(job, scene, out, table,
                                                                      offset)
-        if failure is None and read_error is not None:
-            failure = read_error
-        if failure is None and last_step != total:
-            failure = (f"engine {self.name} stopped at step {last_step} of {total} without an "
-                       f"error message; see {outcome.log_path}")
+        failure = self._failure(outcome, timeout, last_step, total, read_error)
         reporter.update(last_step - offset, force=True)
         stepping = self.engine_timing(out) or outcome.wall_seconds
         done = last_step - offset
@@ -551,7 +558,8 @@ class Adapter(ABC):
             max_overlap=last_row.get("max_overlap") if last_row else None,
             contacts=int(last_row["contacts"]) if last_row else None,
             deviations=self.deviations(scene), threads=threads, completed=failure is None,
-            failure=failure, provenance=provenance(threads, scene.seed, scene.hash()),
+            failure=None if failure is None else failure.message,
+            provenance=provenance(threads, scene.seed, scene.hash()),
             initial_state_hash=initial_hash, mpi_ranks=mpi_ranks or 1,
             engine_parameters=self.mapping(scene), engine_command=" ".join(job.command),
             engine_input=job.input_file.name, engine_seconds=outcome.wall_seconds,
@@ -560,11 +568,11 @@ class Adapter(ABC):
         if failure is None and final is not None:
             write_final_state(out, final)
         else:
-            run_directory.write_failure(failure, last_step, log=str(outcome.log_path))
+            run_directory.write_failure(failure, log=str(outcome.log_path))
         summary.write(out)
         run_directory.finish()
         if failure is not None:
-            raise EngineRunError(failure)
+            raise EngineRunError(failure.message, failure)
         return summary
 
     def resume_point(self, out_dir: str | Path) -> int | None:
@@ -596,16 +604,47 @@ class Adapter(ABC):
                              f"in {out} has already done")
         return previous
 
-    def _failure_message(self, outcome: ProcessOutcome, timeout: float | None) -> str | None:
+    def _failure(self, outcome: ProcessOutcome, timeout: float | None, last_step: int,
+                 total: int, read_error: str | None) -> RunFailure | None:
+        """The invocation's RunFailure, from the engine's process and output (None: it
+        completed). In order: the timeout, the engine's error lines (what they mean for this
+        engine: :meth:`failure_from_output`, else an engine error), a non-zero exit status,
+        output that could not be read, fewer steps than asked."""
         log = outcome.log_path
         if outcome.timed_out:
-            return f"engine {self.name} ran past its timeout of {timeout} s and was stopped; " \
-                   f"see {log}"
+            return RunFailure(
+                kind=FailureKind.TIMEOUT, quantity="wall_seconds", value=outcome.wall_seconds,
+                limit=None if timeout is None else float(timeout), step=int(last_step),
+                message=f"engine {self.name} ran past its timeout of {timeout} s and was "
+                        f"stopped; see {log}")
         if outcome.error_lines:
             quoted = "; ".join(outcome.error_lines[:3])
-            return f"engine {self.name} reported an error: {quoted} (log: {log})"
+            message = f"engine {self.name} reported an error: {quoted} (log: {log})"
+            known = self.failure_from_output(outcome, int(last_step), message)
+            return known or RunFailure(kind=FailureKind.ENGINE_ERROR, step=int(last_step),
+                                       message=message)
         if outcome.returncode not in (0, None):
-            return f"engine {self.name} exited with status {outcome.returncode}; see {log}"
+            return RunFailure(
+                kind=FailureKind.ENGINE_EXIT_STATUS, quantity="exit_status",
+                value=float(outcome.returncode), limit=0.0, step=int(last_step),
+                message=f"engine {self.name} exited with status {outcome.returncode}; "
+                        f"see {log}")
+        if read_error is not None:
+            return RunFailure(kind=FailureKind.UNREADABLE_OUTPUT, step=int(last_step),
+                              message=read_error)
+        if last_step != total:
+            return RunFailure(
+                kind=FailureKind.STOPPED_EARLY, quantity="steps", value=float(last_step),
+                limit=float(total), step=int(last_step),
+                message=f"engine {self.name} stopped at step {last_step} of {total} without "
+                        f"an error message; see {log}")
+        return None
+
+    def failure_from_output(self, outcome: ProcessOutcome, step: int, message: str
+                            ) -> RunFailure | None:
+        """What this engine's error output means, as a RunFailure with ``message``, when it
+        is one the engine reports in a form of its own (LAMMPS: lost atoms; the YADE driver:
+        a record line); None: a plain engine error. ``step`` is the last step written."""
         return None
 
     def _write_outputs(self, job: EngineJob, scene: Scene, out: Path, table: ParticleTable,

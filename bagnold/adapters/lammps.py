@@ -39,6 +39,7 @@ from bagnold.adapters.base import (
     Deviation,
     EngineJob,
     EngineRunError,
+    ProcessOutcome,
     engine_environment,
     mpi_prefix,
     require_integrator_note,
@@ -54,6 +55,7 @@ from bagnold.adapters.input_text import (
     lammps_word,
     write_input_file,
 )
+from bagnold.rundir import FailureKind, RunFailure
 from bagnold.scene import ParticleState, Scene, laws
 
 ATOM_COLUMNS = "id x y z vx vy vz omegax omegay omegaz"
@@ -228,10 +230,32 @@ def is_lammps_error(line: str) -> bool:
         "MPI_ABORT") or "MPI_ABORT was invoked" in line
 
 
+# The error `thermo_modify lost error` makes LAMMPS and LIGGGHTS stop with (src/thermo.cpp,
+# Thermo::lost_check): "ERROR: Lost atoms: original N current M". The engine's own format,
+# read here, in the adapter of the engine that writes it, and nowhere else.
+_LOST_ATOMS = re.compile(r"Lost atoms: original (\d+) current (\d+)", re.IGNORECASE)
+
+
+def lost_atoms_failure(error_lines: list[str], step: int, message: str) -> RunFailure | None:
+    """A PARTICLES_LOST RunFailure (value: the atoms lost, limit 0) when the engine's error
+    lines report lost atoms; None otherwise."""
+    for line in error_lines:
+        found = _LOST_ATOMS.search(line)
+        if found:
+            lost = int(found.group(1)) - int(found.group(2))
+            return RunFailure(kind=FailureKind.PARTICLES_LOST, quantity="particles",
+                              value=float(lost), limit=0.0, step=step, message=message)
+    return None
+
+
 class LammpsFamilyAdapter(Adapter):
     """What LAMMPS and LIGGGHTS share: data file, dumps, log parsing, MPI launching."""
 
     atoms_header = "Atoms # sphere"
+
+    def failure_from_output(self, outcome: ProcessOutcome, step: int, message: str
+                            ) -> RunFailure | None:
+        return lost_atoms_failure(outcome.error_lines, step, message)
 
     @staticmethod
     def _dump_and_run_lines(series: str, sample: str, total: str, contact_columns: str,

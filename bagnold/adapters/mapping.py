@@ -28,6 +28,9 @@ three engines write the same law differently:
   (``mindlin_elastic_constants``); its damping grows as delta^(1/4), not delta^(1/2), and uses
   the mobile particle's mass against a fixed body ("frozen-partner" effective mass), so its
   coefficient is chosen to reproduce the paper's Hertz restitution at one impact speed.
+  YADE's own law is also a registered law, ``hertz-mindlin-yade`` (:mod:`bagnold.scene.laws`),
+  which YADE's table maps exactly: beta_n = tau_n sqrt(kn/3), beta_s = tau_s sqrt(kt/2), the
+  same for every pair (``mindlin_yade_betas``).
 """
 
 from __future__ import annotations
@@ -215,6 +218,18 @@ def mindlin_damping(kn: float, tau_n: float, m_eff: float, m_frozen: float, d_ef
     beta_mobile = eta / (2.0 * math.sqrt(1.5 * k * m_eff))
     beta_fixed = eta / (2.0 * math.sqrt(1.5 * k * m_frozen))
     return MindlinDamping(match_speed, target, ratio, beta_mobile, beta_fixed)
+
+
+def mindlin_yade_betas(contact: Contact) -> tuple[float, float]:
+    """(beta_n, beta_s) of YADE's Mindlin law for the law ``hertz-mindlin-yade``: exact at
+    every contact. YADE: c_n = 2 beta_n sqrt(mbar 3/2 kno sqrt(delta)), c_s = 2 beta_s
+    sqrt(mbar kso sqrt(delta)); the law: kn tau_n sqrt(2 m_eff f), kt tau_t sqrt(2 m_eff f),
+    f = sqrt(delta/d_eff), kno sqrt(delta) = kn f, kso sqrt(delta) = kt f, mbar = m_eff (the
+    mobile mass against a fixed body in both). So beta_n = tau_n sqrt(kn/3) and beta_s =
+    tau_t sqrt(kt/2) (0 without friction: YADE would copy beta_n)."""
+    beta_n = contact.tau_n * math.sqrt(contact.kn / 3.0)
+    beta_s = contact.tau_t * math.sqrt(contact.kt / 2.0) if contact.has_friction else 0.0
+    return beta_n, beta_s
 
 
 # ---- mapping tables: one structured row per engine parameter -------------------------------
@@ -436,6 +451,21 @@ def _mindlin_beta_s(contact: Contact, scales: ParticleScales, mbar: float) -> fl
 _YADE_FRICTION = MappingRow(
     "mu", "frictionAngle", "atan(mu) (0 if kt or mu is 0)",
     "YADE's Coulomb cap is tan(frictionAngle) |F_n|", lambda c, s: math.atan(_friction(c)))
+_YADE_MINDLIN_ELASTIC = (
+    MappingRow("law", "law", "Mindlin", "FrictMat + Ip2_FrictMat_FrictMat_MindlinPhys + "
+               "Law2_ScGeom_MindlinPhys_Mindlin: Hertz-Mindlin, f = sqrt(x) elastically",
+               lambda c, s: "Mindlin"),
+    MappingRow("kt_over_kn", "poisson", "(3 - 2 kt/kn)/(3 - kt/kn)",
+               "Mindlin's kt/kn = 3(1 - nu)/(2 - nu) equals the paper's ks/kn (Eq 6)",
+               lambda c, s: _mindlin_poisson(c)),
+    MappingRow("kn", "young", "3 (1 - nu^2) kn / d_eff",
+               "4/3 E* sqrt(R*) = kn/sqrt(d_eff), E* = E/(2(1 - nu^2)) for equal materials",
+               lambda c, s: mindlin_young_modulus(c.kn, _mindlin_poisson(c),
+                                                  s.effective_diameter)),
+)
+_YADE_OWN_LAW_REASON = ("YADE's c = 2 beta sqrt(mbar k_tangent) is the law's k tau sqrt(2 m_eff "
+                        "f) at every overlap; mbar is the law's m_eff (the mobile mass against "
+                        "a fixed body in both), so one beta for every pair")
 YADE = EngineMapping("yade", {
     laws.LINEAR.name: (
         MappingRow("law", "law", "ViscElMat", "Ip2_ViscElMat_ViscElMat_ViscElPhys + "
@@ -454,17 +484,7 @@ YADE = EngineMapping("yade", {
                    lambda c, s: 2.0 * c.kt * c.tau_t),
         _YADE_FRICTION,
     ),
-    laws.HERTZ.name: (
-        MappingRow("law", "law", "Mindlin", "FrictMat + Ip2_FrictMat_FrictMat_MindlinPhys + "
-                   "Law2_ScGeom_MindlinPhys_Mindlin: Hertz-Mindlin, f = sqrt(x) elastically",
-                   lambda c, s: "Mindlin"),
-        MappingRow("kt_over_kn", "poisson", "(3 - 2 kt/kn)/(3 - kt/kn)",
-                   "Mindlin's kt/kn = 3(1 - nu)/(2 - nu) equals the paper's ks/kn (Eq 6)",
-                   lambda c, s: _mindlin_poisson(c)),
-        MappingRow("kn", "young", "3 (1 - nu^2) kn / d_eff",
-                   "4/3 E* sqrt(R*) = kn/sqrt(d_eff), E* = E/(2(1 - nu^2)) for equal materials",
-                   lambda c, s: mindlin_young_modulus(c.kn, _mindlin_poisson(c),
-                                                      s.effective_diameter)),
+    laws.HERTZ.name: _YADE_MINDLIN_ELASTIC + (
         MappingRow("tau_n", "betan_mobile", "root of e_Mindlin(beta_n) = e_Eq5(v = 0.5)",
                    "Mindlin damping grows as delta^(1/4): restitution matched at one speed "
                    "(listed deviation)", lambda c, s: _mindlin(c, s).beta_n_mobile),
@@ -485,6 +505,18 @@ YADE = EngineMapping("yade", {
         MappingRow("tau_n", "matched_restitution", "e of Eq 5 (Hertz) at v = match_speed",
                    "the restitution betan_mobile reproduces (not a YADE input)",
                    lambda c, s: _mindlin(c, s).target_restitution),
+    ),
+    # YADE's own law: every row exact (no matched speed, no deviation of the damping)
+    laws.HERTZ_MINDLIN_YADE.name: _YADE_MINDLIN_ELASTIC + (
+        MappingRow("tau_n", "betan_mobile", "tau_n sqrt(kn/3)", _YADE_OWN_LAW_REASON,
+                   lambda c, s: mindlin_yade_betas(c)[0]),
+        MappingRow("tau_n", "betan_fixed", "tau_n sqrt(kn/3)", _YADE_OWN_LAW_REASON,
+                   lambda c, s: mindlin_yade_betas(c)[0]),
+        MappingRow("tau_t_over_tau_n", "betas_mobile", "tau_t sqrt(kt/2) (0 without friction)",
+                   _YADE_OWN_LAW_REASON, lambda c, s: mindlin_yade_betas(c)[1]),
+        MappingRow("tau_t_over_tau_n", "betas_fixed", "tau_t sqrt(kt/2) (0 without friction)",
+                   _YADE_OWN_LAW_REASON, lambda c, s: mindlin_yade_betas(c)[1]),
+        _YADE_FRICTION,
     ),
 })
 
@@ -528,8 +560,8 @@ def liggghts_parameters(contact: Contact, scales: ParticleScales) -> dict[str, A
 
 
 def yade_parameters(contact: Contact, scales: ParticleScales) -> dict[str, Any]:
-    """YADE: ``ViscElMat`` (linear) or ``FrictMat`` + Mindlin (Hertz) per material, from
-    :data:`YADE`."""
+    """YADE: ``ViscElMat`` (linear) or ``FrictMat`` + Mindlin (Hertz, hertz-mindlin-yade) per
+    material, from :data:`YADE`."""
     rows = YADE.rows(contact)
     params = YADE.evaluate(contact, scales)
     header = (f"m_eff = {scales.effective_mass:g}; d_eff = {scales.effective_diameter:g}; "

@@ -1,4 +1,5 @@
-"""YADE adapter: ``ViscElMat`` (linear law) or Hertz-Mindlin (``FrictMat``), run in batch.
+"""YADE adapter: ``ViscElMat`` (linear law) or Hertz-Mindlin (``FrictMat``: the paper's Hertz
+law approximated, or YADE's own law ``hertz-mindlin-yade`` exactly), run in batch.
 
 Takes a Scene, writes ``yade_spec.json`` (particles, mapped parameters, cadences) and runs
 ``yade -n -jT -x yade_driver.py yade_spec.json`` (``yade_driver.py`` runs in YADE's own Python
@@ -15,6 +16,7 @@ and imports nothing from bagnold); reads its frames (``engine_output/*.npz``) ba
 
 from __future__ import annotations
 
+import json
 import re
 from collections.abc import Iterator
 from pathlib import Path
@@ -31,15 +33,18 @@ from bagnold.adapters.base import (
     ContactFrame,
     Deviation,
     EngineJob,
+    ProcessOutcome,
     engine_environment,
     require_integrator_note,
     unsupported,
 )
 from bagnold.adapters.input_text import write_input_file, yade_integer, yade_spec_text
+from bagnold.rundir import RunFailure
 from bagnold.scene import ParticleState, Scene, laws
 
 DRIVER = Path(__file__).with_name("yade_driver.py")
 SPEC_FILE = "yade_spec.json"
+DRIVER_FAILURE_PREFIX = "bagnold-driver-failure "  # yade_driver.FAILURE_PREFIX
 Z_MARGIN = 3.0  # lowest centre this many largest diameters above the cell floor
 TOP_MARGIN = 10.0  # cell height above the pile, in pile heights (at least MIN_TOP d)
 MIN_TOP = 100.0
@@ -89,7 +94,23 @@ class YadeAdapter(Adapter):
             "written out are moved to step t with dt/2 (F/m + g)",
             "first order in dt: restitution 1.8e-3 above the clamped closed form at dt = 1e-4, "
             "8.5e-4 at dt = 5e-5"))
-        if c.has_friction:
+        # YADE's own law (hertz-mindlin-yade) has its damping, incremental shear, twist and
+        # Coulomb test in it: only the time discretisation of the shear remains
+        own_law = c.force_law is laws.HERTZ_MINDLIN_YADE
+        if c.has_friction and own_law:
+            out.append(Deviation(
+                "history-incremental-rotation", "hertz-mindlin-yade (frame rotation)",
+                "the stored shear force is rotated each step by first-order increments (normal "
+                "change and twist), never re-projected onto the tangent plane or rescaled; "
+                "the law turns it exactly",
+                "second order in the rotation per step: negligible at dt = 1e-4"))
+            out.append(Deviation(
+                "incremental-shear-end-of-step", "hertz-mindlin-yade (dF_e = -ks f v_t dt)",
+                "each step's shear increment takes the tangent stiffness kso sqrt(delta) at the "
+                "end of the step, with leapfrog half-step velocities",
+                "first order in dt: at most t_stick (dt/2) |v_t| kt f(delta_max) in the "
+                "tangential impulse of a collision"))
+        elif c.has_friction:
             out.append(Deviation(
                 "history-incremental-rotation", "Eq 4",
                 "the stored shear force is rotated each step by first-order increments (normal "
@@ -100,6 +121,12 @@ class YadeAdapter(Adapter):
                 "the Coulomb test compares the elastic shear force with mu |F_n| (F_n clipped "
                 "at zero), and tangential damping is dropped while the contact slides",
                 "none when tau_t = 0 (Table I) except through the clipped F_n"))
+        if own_law and not scales.uniform_sizes:
+            out.append(Deviation(
+                "hertz-unequal-sizes", "hertz-mindlin-yade (f = sqrt(delta/d_eff))",
+                "Mindlin's stiffness grows as sqrt(R_eff), the law's as 1/sqrt(d_eff): E is "
+                "set for the mobile pair's size only (the damping follows the stiffness)",
+                "contacts between other sizes scaled by d_eff/d_ref"))
         if c.force_law is laws.HERTZ:
             m = self.mapping(scene)
             out.append(Deviation(
@@ -129,7 +156,8 @@ class YadeAdapter(Adapter):
         if mpi_ranks not in (None, 1):
             raise unsupported("mpi_ranks", mpi_ranks, self.name,
                               "YADE runs on one process here; use threads")
-        if scene.contact.force_law is laws.HERTZ and scene.contact.kt_over_kn >= 2.0:
+        mindlin = scene.contact.force_law in (laws.HERTZ, laws.HERTZ_MINDLIN_YADE)
+        if mindlin and scene.contact.kt_over_kn >= 2.0:
             raise unsupported("[contact] kt_over_kn", scene.contact.kt_over_kn, self.name,
                               "Mindlin's kt/kn = 3(1 - nu)/(2 - nu) stays below 2")
 
@@ -222,6 +250,24 @@ class YadeAdapter(Adapter):
             except (OSError, ValueError, KeyError):
                 break
         return frames("series"), frames("sample"), contacts
+
+    def failure_from_output(self, outcome: ProcessOutcome, step: int, message: str
+                            ) -> RunFailure | None:
+        """The driver's ``bagnold-driver-failure <JSON>`` line (yade_driver.py), when it
+        wrote one: its fields as the RunFailure, with ``message``."""
+        try:
+            lines = outcome.log_path.read_text(errors="replace").splitlines()
+        except OSError:
+            return None
+        for line in lines:
+            if line.startswith(DRIVER_FAILURE_PREFIX):
+                try:
+                    record = json.loads(line[len(DRIVER_FAILURE_PREFIX):])
+                    return RunFailure.from_dict({**record, "message": message},
+                                                f"{outcome.log_path}: driver failure line")
+                except (json.JSONDecodeError, ValueError):
+                    return None  # a damaged line: reported as a plain engine error
+        return None
 
     def engine_timing(self, out: Path) -> float | None:
         log = out / ENGINE_LOG

@@ -9,7 +9,10 @@ output folder::
     sample_<step>.npz   the same plus contact_id1, contact_id2, contact_force (force on id1)
 
 Progress lines ``bagnold-progress <step>``; errors ``bagnold-driver-error: ...`` and exit
-status 3; at the end ``bagnold-stepping-seconds <s>`` and ``bagnold-yade-version <v>``.
+status 3, preceded, when a check stopped the run, by ``bagnold-driver-failure <JSON>``: the
+fields of the adapter's RunFailure (kind, quantity, value, limit, step; non-finite numbers as
+"nan", "inf", "-inf"), so that the adapter reads numbers, not the message; at the end
+``bagnold-stepping-seconds <s>`` and ``bagnold-yade-version <v>``.
 
 Sampling happens before NewtonIntegrator in the engine loop, so positions x_k and contact
 forces F(x_k) belong to the same step k; YADE's leapfrog velocities are half a step behind
@@ -47,10 +50,33 @@ from yade import (
     utils,
 )
 
-ERROR = {"message": None}
+ERROR = {"message": None, "failure": None}
+FAILURE_PREFIX = "bagnold-driver-failure "
+
+
+class CheckFailed(RuntimeError):
+    """A check of the recorder stopped the run (a non-finite state, a particle outside the
+    cell): the fields the adapter records (bagnold.rundir's RunFailure; ``kind`` one of its
+    FailureKind values) and the message."""
+
+    def __init__(self, kind, quantity, value, limit, step, message):
+        super().__init__(message)
+        self.record = {"kind": kind, "quantity": quantity, "value": _json_number(value),
+                       "limit": _json_number(limit), "step": int(step)}
+
+
+def _json_number(value):
+    value = float(value)
+    if value != value:
+        return "nan"
+    if value in (float("inf"), float("-inf")):
+        return "inf" if value > 0 else "-inf"
+    return value
 
 
 def fail(message):
+    if ERROR["failure"] is not None:
+        print(FAILURE_PREFIX + json.dumps(ERROR["failure"]), flush=True)
     print("bagnold-driver-error: " + message, flush=True)
     sys.stdout.flush()
     os._exit(3)
@@ -168,12 +194,22 @@ class Recorder:
         spin[mobile] += 0.5 * self.dt * ang_accel
         vel[self.fixed] = 0.0
         spin[self.fixed] = 0.0
-        if np.any(pos[mobile, 2] > self.z_limit) or np.any(pos[mobile, 2] < 0.0):
-            raise RuntimeError(f"a particle left the periodic cell's z range "
-                               f"[0, {self.z_limit:g}] at step {self.step} (the cell is "
-                               "periodic in z too)")
-        if not np.all(np.isfinite(pos)) or not np.all(np.isfinite(vel)):
-            raise RuntimeError(f"non-finite state at step {self.step}")
+        for name, values in (("position", pos), ("velocity", vel)):
+            if not np.all(np.isfinite(values)):
+                bad = values[~np.isfinite(values)][0]
+                raise CheckFailed("non-finite-state", name, bad, float("nan"), self.step,
+                               f"non-finite state at step {self.step}")
+        heights = pos[mobile, 2]
+        if np.any(heights > self.z_limit) or np.any(heights < 0.0):
+            # the farther end the particle crossed, and how far it went
+            above = float(heights.max()) - self.z_limit
+            below = -float(heights.min())
+            value, limit = ((float(heights.max()), self.z_limit) if above >= below
+                            else (float(heights.min()), 0.0))
+            raise CheckFailed("outside-domain", "position_z", value, limit, self.step,
+                           f"a particle left the periodic cell's z range "
+                           f"[0, {self.z_limit:g}] at step {self.step} (the cell is "
+                           "periodic in z too)")
         lx, ly = O.cell.size[0], O.cell.size[1]
         pos[:, 0] = np.mod(pos[:, 0], lx)
         pos[:, 1] = np.mod(pos[:, 1], ly)
@@ -224,6 +260,7 @@ def bagnold_record():
         RECORDER["instance"].record(O.iter - RECORDER["first_iteration"])
     except Exception as exc:  # stop the loop; the main script reports it
         ERROR["message"] = f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"
+        ERROR["failure"] = exc.record if isinstance(exc, CheckFailed) else None
         O.pause()
 
 
@@ -304,6 +341,7 @@ def main():
     try:
         RECORDER["instance"].record(total)
     except Exception as exc:
+        ERROR["failure"] = exc.record if isinstance(exc, CheckFailed) else None
         fail(f"{type(exc).__name__}: {exc}")
     print(f"bagnold-stepping-seconds {stepping:.6f}", flush=True)
 

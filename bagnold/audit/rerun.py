@@ -362,6 +362,28 @@ def recorded_settings(summary: dict[str, Any], manifest: dict[str, Any]
     return int(threads), mpi, int(steps), chunks, problems
 
 
+def import_rerun_problem(summary: dict[str, Any]) -> str:
+    """Why an imported run is not rerun: its source model is unknown (what of it, from
+    ``source_model.unknown`` of summary.json), or known but made by another program, whose
+    rerun bagnold does not make (a different model must never be rerun in its place)."""
+    model = summary.get("source_model")
+    if not isinstance(model, dict) or not isinstance(model.get("unknown"), dict):
+        return ("cannot rerun: the source model is unknown (the import recorded no "
+                "source_model: imported before bagnold recorded what the user ran); an "
+                "imported run records the frames of a run made elsewhere (verified only)")
+    unknown = model["unknown"]
+    if unknown:
+        listed = "; ".join(f"{key}: {why}" for key, why in sorted(unknown.items()))
+        return ("cannot rerun: the source model is unknown (" + listed + "); rerunning "
+                "bagnold's defaults in its place would test another model. Import again "
+                "with the run's input script and log (bagnold import --input IN --log LOG) "
+                "or the constants as flags (verified only)")
+    engine = summary.get("engine_version") or summary.get("engine")
+    return (f"cannot rerun: an imported run records the frames of a run made elsewhere "
+            f"({engine}); its source model is known (summary.json source_model.known), but "
+            "bagnold reruns only the runs it made (verified only)")
+
+
 def audit_run(run_dir: str | Path, verify_only: bool = False, timeout: float | None = None,
               max_steps: int | None = None) -> AuditReport:
     """Verify the manifest of ``run_dir`` and (unless ``verify_only``) rerun and compare.
@@ -398,8 +420,7 @@ def audit_run(run_dir: str | Path, verify_only: bool = False, timeout: float | N
     if report.problems:
         return report
     if any(start == "import" for _, start in chunks):
-        report.problems.append("cannot rerun: an imported run records the frames of a run "
-                               "made elsewhere, not its source model (verified only)")
+        report.problems.append(import_rerun_problem(summary))
         return report
     if steps > limit:
         report.problems.append(f"not rerun: the record has {steps} steps, beyond the audit's "

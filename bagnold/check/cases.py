@@ -10,7 +10,9 @@ from dt, the integrator's order, rounding or counting statistics, with the deriv
 |measured - expected| <= tolerance.
 
 Scenes use Table I constants from the law registry (:mod:`bagnold.scene.laws`: kn = 2e5,
-kt/kn = 2/7, mu = 0.5, tau_n = 8.375e-5 linear, 1.25e-4 Hertz, tau_t = 0) and dt = 1e-4.
+kt/kn = 2/7, mu = 0.5, tau_n = 8.375e-5 linear, 1.25e-4 Hertz, tau_t = 0; an engine's own law,
+``hertz-mindlin-yade``, its registry defaults) and dt = 1e-4. For a law that is not the
+paper's, ``paper`` is that law as registered, without the engine's deviations.
 """
 
 from __future__ import annotations
@@ -87,7 +89,9 @@ def deviation_ids(engine: Any, scene: Scene) -> set[str]:
 
 
 def run(engine: Any, scene: Scene, out: Path) -> Path:
-    engine.run_scene(scene, out)
+    """Run ``scene`` into ``out``, the check's own scratch directory (``--keep DIR`` may
+    hold the same case's run from an earlier check: it is replaced)."""
+    engine.run_scene(scene, out, overwrite=True)
     return out
 
 
@@ -209,7 +213,7 @@ def impact_cases(engine: Any, workdir: Path, law: str, impacts: tuple[Impact, ..
                + 64 * EPS * surface)
         basis = (f"2 (dt/t_c) |v| max(1-e, pi dt/t_c) + oracle step-halving error "
                  f"{law_result.error:.1e}")
-        if switches.incremental_shear:
+        if switches.incremental_shear or oracle.FIRST_ORDER_SHEAR in ids:
             v_t = imp.tangential_speed + 0.5 * math.sqrt(sum(w * w for w in imp.spin))
             extra = oracle.incremental_shear_tolerance(c, dt, imp.normal_speed, m_eff, v_t,
                                                        law_result.sticking_time)
@@ -419,10 +423,11 @@ def settled_pile(workdir: Path, law: str) -> Path:
             "contact": contact(law), "gravity": {"tilt_deg": 0.0},
             "bottom": {"kind": "rough-rcp", "thickness": 1.5},
             "fill": {"count": 150, "packing_fraction": 0.35},
-            "run": {"dt": DT, "steps": 60000, "sample_every": 60000}}), settle)
+            "run": {"dt": DT, "steps": 60000, "sample_every": 60000}}), settle,
+            overwrite=True)
         # a shorter rest after the tilt leaves a slow creep that breaks Eq 11 by ~10 %
         run_scene(pile_scene("check-pile-tilt", law, settle / "final_state.csv", STATIC_TILT,
-                             150000, 150000), tilted)
+                             150000, 150000), tilted, overwrite=True)
     return tilted / "final_state.csv"
 
 

@@ -16,6 +16,12 @@ halving (``OracleResult.error``) and goes into every tolerance. Integrator-level
 (LAMMPS/LIGGGHTS half-step velocities, YADE leapfrog) are not values of the law but errors of
 the time discretisation: they enter the tolerance (:func:`step_tolerance`), not the oracle.
 
+A registered law that is not the paper's is integrated as its registry entry states it
+(:mod:`bagnold.scene.laws`): its normal force (with the pair's m_eff: 1/2, or 1 against a
+fixed sphere) and, for a law with ``incremental_shear`` (``hertz-mindlin-yade``, YADE's own
+law), its incremental shear, twist and Coulomb test on the elastic part; an engine that runs
+such a law as written lists no deviation for them.
+
 Units d = m = g = 1; for two spheres of diameter 1, Eq 1 delta = 1 - |r12|, Eq 2
 v_n = v12 . n, Eq 3 v_t = v12 - v_n n - (w1 + w2) x r12/2, Eq 4
 du_t/dt = v_t - (u_t . v12) r12/|r12|^2, Eq 5 F_n = kn f (delta - tau_n v_n) n, Eq 6
@@ -72,6 +78,10 @@ PAPER = LawSwitches()
 # tolerance, and ids that concern output or sizes the check scenes do not have.
 INTEGRATOR_DEVIATIONS = frozenset({"half-step-velocities", "leapfrog-half-step-velocities",
                                    "integrator"})
+# An incremental shear law integrated with the stiffness at the end of each step (YADE's
+# Mindlin running the law ``hertz-mindlin-yade``): a first-order time-discretisation error,
+# also handled by the tolerance (:func:`incremental_shear_tolerance`).
+FIRST_ORDER_SHEAR = "incremental-shear-end-of-step"
 NOT_IN_IMPACTS = frozenset({"contact-output-end-of-step", "contact-output-recomputed",
                             "hertz-single-size-factor", "hertz-size-factor-two-sizes",
                             "single-effective-mass-damping", "mobile-sizes-one-type",
@@ -93,7 +103,7 @@ def switches_for(deviation_ids: set[str] | list[str], contact: Contact) -> LawSw
     known = INTEGRATOR_DEVIATIONS | NOT_IN_IMPACTS | {
         "clamped-normal-force", "hertz-damping-exponent", "hertz-incremental-shear",
         "lever-arm-radius", "history-projection", "history-incremental-rotation",
-        "coulomb-elastic-force"}
+        "coulomb-elastic-force", FIRST_ORDER_SHEAR}
     unknown = ids - known
     if unknown:
         raise ValueError(f"deviation ids {sorted(unknown)} are not modelled by the check oracle")
@@ -189,8 +199,27 @@ class _Pair:
     def __init__(self, contact: Contact, switches: LawSwitches, fixed: bool) -> None:
         self.c, self.s, self.fixed = contact, switches, fixed
         self.law = laws.get(contact.law)
+        self.m_eff = 1.0 if fixed else 0.5
+        # a law with incremental shear (YADE's Mindlin) has the twist and the Coulomb test
+        # of the elastic part in it; a switch adds them to a law without them
+        own = self.law.incremental_shear
+        self.incremental = switches.incremental_shear or own
+        self.twist = switches.history_twist or own
+        self.coulomb_elastic = switches.coulomb_elastic or own
         self.inertia = 0.1
         self.sliding = False  # whether the last force evaluation hit the Coulomb limit
+
+    def tangential_damping(self, overlap: float, kt_f: float) -> float:
+        """The coefficient of -v_t in F_t: ks f tau_s (Eq 6); for an incremental-shear law
+        the normal damping's form with (ks, tau_s) for (kn, tau_n) (laws.ForceLaw)."""
+        c = self.c
+        if not self.law.incremental_shear:
+            return kt_f * c.tau_t
+        if c.kn == 0.0:
+            return 0.0
+        per_rate = (self.law.normal_force(overlap, 1.0, c.kn, c.tau_t, self.m_eff, 1.0)
+                    - self.law.normal_force(overlap, 0.0, c.kn, c.tau_t, self.m_eff, 1.0))
+        return c.kt / c.kn * per_rate
 
     def forces(self, x: list[float], history: list[float], advance: float
                ) -> tuple[list[float], list[float], list[float], bool]:
@@ -212,17 +241,17 @@ class _Pair:
         v_t = [v12[k] - v_n * n[k] - arm * rot[k] for k in range(3)]  # Eq 3
         if s.mindlin_eta is not None:
             f_n = c.kn * f * overlap - s.mindlin_eta * overlap**0.25 * v_n
-        else:
-            f_n = self.law.normal_force(overlap, -v_n, c.kn, c.tau_n, 0.5, 1.0)  # Eq 5
+        else:  # Eq 5, or the registered law's own normal force
+            f_n = self.law.normal_force(overlap, -v_n, c.kn, c.tau_n, self.m_eff, 1.0)
         if s.clamp_normal:
             f_n = max(f_n, 0.0)
         kt_f = c.kt * f
         h = history
-        if s.history_twist and advance:
+        if self.twist and advance:
             angle = 0.5 * advance * _dot(wsum, n)
             turn = _cross(n, h)
             h = [h[k] + angle * turn[k] for k in range(3)]
-        if s.incremental_shear:  # h is the elastic shear force
+        if self.incremental:  # h is the elastic shear force
             proj = _dot(h, n)
             h = [h[k] - proj * n[k] - kt_f * v_t[k] * advance for k in range(3)]
             elastic = h
@@ -235,21 +264,22 @@ class _Pair:
                 rate = _dot(h, v12) / (dist * dist)
                 h = [h[k] + advance * (v_t[k] - rate * r[k]) for k in range(3)]
             elastic = [-kt_f * h[k] for k in range(3)]
-        damping = [-kt_f * c.tau_t * v_t[k] for k in range(3)]
+        eta_t = self.tangential_damping(overlap, kt_f)
+        damping = [-eta_t * v_t[k] for k in range(3)]
         f_t = [elastic[k] + damping[k] for k in range(3)]  # Eq 6
         limit = c.mu * abs(f_n)
-        tested = elastic if s.coulomb_elastic else f_t
+        tested = elastic if self.coulomb_elastic else f_t
         size = math.sqrt(_dot(tested, tested))
         self.sliding = size > limit
         if size > limit:  # Coulomb: truncate the stored history so that |F_t| = mu |F_n|
             scale = limit / size
-            if s.coulomb_elastic:
+            if self.coulomb_elastic:
                 f_t = [elastic[k] * scale for k in range(3)]
                 elastic = f_t
             else:
                 f_t = [f_t[k] * scale for k in range(3)]
                 elastic = [f_t[k] - damping[k] for k in range(3)]
-            if s.incremental_shear:
+            if self.incremental:
                 h = elastic
             elif kt_f > 0:
                 h = [-elastic[k] / kt_f for k in range(3)]

@@ -104,8 +104,9 @@ class BagnoldSuiteCollector(pytest.Collector):
         from bagnold.check.suite import planned_groups
 
         suite = self.config.getoption("--bagnold-suite")
+        engine = _engine(self.config).name
         return [BagnoldGroupCollector.from_parent(self, name=g.label, group=g)
-                for g in planned_groups(suite)]
+                for g in planned_groups(suite, engine)]
 
 
 def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config,

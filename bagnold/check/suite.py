@@ -2,6 +2,10 @@
 engine here) and ``full`` (adds the dense-pile cases: Coulomb bound on every contact of a
 flowing pile, missed contacts in it, Eqs 10-11 in a static pile).
 
+Impacts run with the paper's two laws on every engine, and with each engine's own law
+(:data:`ENGINE_OWN_LAWS`: ``hertz-mindlin-yade``, YADE's Hertz-Mindlin) on every engine that
+runs it: the reference engine and YADE, which is then judged against the law it really runs.
+
 Contract: :func:`run_suite` runs every case of a suite on one engine in a scratch directory
 and returns a :class:`SuiteResult` (``passed`` only when every case passed); a case that
 cannot run (engine failure) is a failed case with the reason, never an exception.
@@ -36,15 +40,38 @@ class PlannedGroup:
     case_names: tuple[str, ...]
 
 
-def planned_groups(suite: str) -> list[PlannedGroup]:
+# Laws that are an engine's own rather than the paper's, checked on each engine that runs
+# them (:func:`runs_law`) with no deviation switched on for what the law itself says.
+ENGINE_OWN_LAWS = (laws.HERTZ_MINDLIN_YADE.name,)
+
+
+def runs_law(engine: str | None, law: str) -> bool:
+    """Whether engine ``engine`` runs ``law`` as registered: the reference engine every law
+    with a C++ policy, another engine a law it has a mapping table for."""
+    from bagnold.adapters import mapping
+
+    if engine == "reference":
+        return bool(laws.get(law).cpp_policy)
+    table = mapping.ENGINE_MAPPINGS.get(engine or "")
+    return table is not None and law in table.laws
+
+
+def _impact_group(label: str, law: str) -> PlannedGroup:
+    return PlannedGroup(label, lambda e, w: cases.impact_cases(e, w, law),
+                        tuple(cases.impact_case_names(law)))
+
+
+def planned_groups(suite: str, engine: str | None = None) -> list[PlannedGroup]:
+    """The groups of ``suite`` for engine ``engine`` (its own laws' impacts included where
+    it runs them; None: the paper's laws only)."""
     if suite not in SUITES:
         raise ValueError(f"--suite {suite!r}: allowed {list(SUITES)}")
     linear, hertz = laws.LINEAR.name, laws.HERTZ.name
     fast = [
-        PlannedGroup("linear impacts", lambda e, w: cases.impact_cases(e, w, linear),
-                     tuple(cases.impact_case_names(linear))),
-        PlannedGroup("Hertz impacts", lambda e, w: cases.impact_cases(e, w, hertz),
-                     tuple(cases.impact_case_names(hertz))),
+        _impact_group("linear impacts", linear),
+        _impact_group("Hertz impacts", hertz),
+        *(_impact_group(f"{law} impacts", law) for law in ENGINE_OWN_LAWS
+          if runs_law(engine, law)),
         PlannedGroup("free clouds", lambda e, w: cases.cloud_cases(e, w),
                      cases.CLOUD_CASE_NAMES),
     ]
@@ -54,8 +81,8 @@ def planned_groups(suite: str) -> list[PlannedGroup]:
                                 cases.PILE_CASE_NAMES)]
 
 
-def groups(suite: str) -> list[Group]:
-    return [(g.label, g.run) for g in planned_groups(suite)]
+def groups(suite: str, engine: str | None = None) -> list[Group]:
+    return [(g.label, g.run) for g in planned_groups(suite, engine)]
 
 
 def run_group(engine: Any, group: PlannedGroup, folder: Path) -> list[CaseResult]:
@@ -94,7 +121,7 @@ class SuiteResult:
 def run_suite(engine: Any, suite: str = "fast", workdir: str | Path | None = None,
               progress: Callable[[str], None] | None = None) -> SuiteResult:
     """Run ``suite`` on ``engine`` (:func:`bagnold.check.engines.engine_under_test`)."""
-    chosen = planned_groups(suite)
+    chosen = planned_groups(suite, engine.name)
     executable = getattr(engine, "executable_path", lambda: None)()
     result = SuiteResult(engine.name, engine.version(), executable, suite)
     t0 = time.perf_counter()

@@ -16,6 +16,8 @@ def _cmd_import(args: argparse.Namespace) -> int:
         import_dumps,
         parse_contact_columns,
         parse_fixed_types,
+        parse_variables,
+        print_report,
     )
 
     settings = ImportSettings(
@@ -31,11 +33,27 @@ def _cmd_import(args: argparse.Namespace) -> int:
         writer=args.engine,
         diameter_tolerance=args.diameter_tolerance,
         name=args.name,
+        kn=args.kn, kt_over_kn=args.kt_over_kn, tau_n=args.tau_n,
+        tau_t_over_tau_n=args.tau_t_over_tau_n, mu=args.mu,
+        clamp_attractive=(None if args.clamp_attractive is None
+                          else args.clamp_attractive == "yes"),
+        input_file=Path(args.input) if args.input else None,
+        log_file=Path(args.log) if args.log else None,
+        variables=parse_variables(args.var or []),
+        engine_version=args.engine_version,
+        density=args.density,
+        assume_masses=args.assume_masses,
+        skip_bad_frames=args.skip_bad_frames,
+        overwrite=args.overwrite,
     )
     summary = import_dumps(args.dumps, Path(args.out), settings, contact_dumps=args.contacts)
-    keys = ("engine", "source", "particles", "mobile_particles", "frames", "snapshots",
-            "first_step", "steps", "dt", "contact_data", "spins_from", "units")
-    print(json.dumps({k: summary.get(k) for k in keys}, indent=2))
+    print_report(summary)
+    keys = ("engine", "engine_version", "source", "particles", "mobile_particles", "frames",
+            "snapshots", "first_step", "steps", "dt", "contact_data", "spins_from", "units")
+    shown = {k: summary.get(k) for k in keys}
+    shown["skipped_frames"] = len(summary["skipped_frames"])
+    shown["source_model_unknown"] = sorted(summary["source_model"]["unknown"])
+    print(json.dumps(shown, indent=2))
     print(f"run directory: {args.out}")
     if args.analyze:
         from bagnold.analysis import analyze_run_dir
@@ -90,6 +108,34 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     imp.add_argument("--diameter-tolerance", type=float, default=0.1,
                      help="accepted |mean flowing diameter - 1| (default 0.1)")
     imp.add_argument("--name", default="imported", help="scene name without a scene file")
+    imp.add_argument("--input", metavar="IN_FILE",
+                     help="the run's LAMMPS / LIGGGHTS input script: contact model, "
+                          "constants, timestep, gravity, walls are read from it")
+    imp.add_argument("--log", metavar="LOG_FILE",
+                     help="the run's log.lammps: the engine and its version, and the "
+                          "commands as they ran (variables substituted)")
+    imp.add_argument("--var", nargs=2, action="append", metavar=("NAME", "VALUE"),
+                     help="a variable lmp ran with (-var NAME VALUE), for --input")
+    imp.add_argument("--kn", type=float, help="k_n of the run (the scene's [contact] kn)")
+    imp.add_argument("--kt-over-kn", type=float, help="k_t/k_n of the run")
+    imp.add_argument("--tau-n", type=float, help="tau_n of the run")
+    imp.add_argument("--tau-t-over-tau-n", type=float, help="tau_t/tau_n of the run")
+    imp.add_argument("--mu", type=float, help="Coulomb coefficient of the run")
+    imp.add_argument("--clamp-attractive", choices=["yes", "no"],
+                     help="whether the run clamped attractive normal forces (LAMMPS "
+                          "limit_damping)")
+    imp.add_argument("--engine-version", metavar="TEXT",
+                     help="the engine's version, when no --log gives it")
+    imp.add_argument("--density", type=float,
+                     help="the engine's particle density (per volume in 3D, per area in 2D), "
+                          "when the dump has no mass column")
+    imp.add_argument("--assume-masses", action="store_true",
+                     help="take m = d^3 (d^2 for disks) unchecked when the masses are unknown")
+    imp.add_argument("--skip-bad-frames", action="store_true",
+                     help="skip malformed (and truncated) frames, listing each on stderr and in "
+                          "summary.json (default: the first one stops the import)")
+    imp.add_argument("--overwrite", action="store_true",
+                     help="replace the run already in --out, whole (default: refuse)")
     imp.add_argument("--analyze", action="store_true",
                      help="run `bagnold analyze` on the result")
     imp.set_defaults(func=_cmd_import)

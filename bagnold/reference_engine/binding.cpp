@@ -1,5 +1,9 @@
 // Python binding of the reference engine (nanobind). Thin: conversion and lifetime only;
-// validation and documentation live in the Python package (bagnold.reference_engine).
+// validation and documentation live in the Python package (bagnold.reference_engine), and
+// the core's own guards (validate_settings, restore_counters) in simulation.hpp.
+// Ownership: Engine owns its simulation through the std::unique_ptr make_simulation
+// returns; every array view keeps the Engine alive (reference_internal). Nothing of the
+// simulation is written from Python except through its validating methods.
 #include <memory>
 
 #include <nanobind/nanobind.h>
@@ -13,6 +17,7 @@ namespace nb = nanobind;
 using namespace nb::literals;
 using bagnold::EngineSettings;
 using bagnold::NamedArray;
+using bagnold::RunStatus;
 using bagnold::SimulationBase;
 
 namespace {
@@ -27,16 +32,20 @@ using IdsOut = nb::ndarray<nb::numpy, const std::int64_t, nb::shape<-1>>;
 using FlagsOut = nb::ndarray<nb::numpy, const std::uint8_t, nb::shape<-1>>;
 
 struct Engine {
-    std::unique_ptr<SimulationBase> sim;
+    const std::unique_ptr<SimulationBase> sim;
     Engine(const EngineSettings& s, const std::string& law)
         : sim(bagnold::make_simulation(s, law)) {}
     SimulationBase& get() { return *sim; }
-    bagnold::Particles& particles() { return sim->particles; }
+    const bagnold::Particles& particles() const { return sim->particles(); }
 };
 
 // Read-only views over engine memory; they keep the engine alive (reference_internal).
-Rows3Out rows(std::vector<double>& v, long n) { return Rows3Out(v.data(), {size_t(n), 3}); }
-ColumnOut column(std::vector<double>& v, long n) { return ColumnOut(v.data(), {size_t(n)}); }
+Rows3Out rows(const std::vector<double>& v, long n) {
+    return Rows3Out(v.data(), {size_t(n), 3});
+}
+ColumnOut column(const std::vector<double>& v, long n) {
+    return ColumnOut(v.data(), {size_t(n)});
+}
 
 // Checkpoint names of the integrator arrays, in set_integrator_state's argument order.
 constexpr const char* checkpoint_names[] = {"accel", "jerk", "angular_accel", "angular_jerk"};
@@ -62,12 +71,42 @@ NB_MODULE(_core, m) {
     m.doc() = "Compiled core of the bagnold reference engine (see bagnold.reference_engine).";
 
     nb::enum_<bagnold::RunOutcome>(m, "RunOutcome", nb::is_arithmetic(),
-                                   "How a run ended; `run()['code']` (0: completed).")
+                                   "Which check ended a run; `run().outcome` (0: completed).")
         .value("completed", bagnold::RunOutcome::completed)
         .value("non_finite_state", bagnold::RunOutcome::non_finite_state)
         .value("overlap_beyond_bound", bagnold::RunOutcome::overlap_beyond_bound)
         .value("particle_escaped", bagnold::RunOutcome::particle_escaped)
         .value("box_too_small", bagnold::RunOutcome::box_too_small);
+
+    nb::enum_<bagnold::CheckedQuantity>(m, "CheckedQuantity", nb::is_arithmetic(),
+                                        "The quantity a failed check measured; its name is "
+                                        "the key a RunFailure records.")
+        .value("none", bagnold::CheckedQuantity::none)
+        .value("max_overlap", bagnold::CheckedQuantity::max_overlap)
+        .value("position", bagnold::CheckedQuantity::position)
+        .value("velocity", bagnold::CheckedQuantity::velocity)
+        .value("angular_velocity", bagnold::CheckedQuantity::angular_velocity)
+        .value("z_span", bagnold::CheckedQuantity::z_span)
+        .value("lx", bagnold::CheckedQuantity::lx)
+        .value("ly", bagnold::CheckedQuantity::ly);
+
+    nb::class_<RunStatus>(m, "RunStatus",
+                          "How a run() call ended: the check that stopped it (outcome), the "
+                          "quantity it measured, the value found, the bound, the step and the "
+                          "particle id (-1: none); message is made from these fields.")
+        .def_ro("steps_done", &RunStatus::steps_done)
+        .def_ro("outcome", &RunStatus::outcome)
+        .def_ro("quantity", &RunStatus::quantity)
+        .def_ro("value", &RunStatus::value)
+        .def_ro("limit", &RunStatus::limit)
+        .def_ro("step", &RunStatus::step)
+        .def_ro("particle_id", &RunStatus::particle_id)
+        .def_prop_ro("completed", &RunStatus::completed)
+        .def_prop_ro("message", [](const RunStatus& s) { return bagnold::describe(s); })
+        .def("__repr__", [](const RunStatus& s) {
+            return "RunStatus(steps_done=" + std::to_string(s.steps_done) + ", outcome=" +
+                   std::to_string(int(s.outcome)) + ", message='" + bagnold::describe(s) + "')";
+        });
 
     nb::class_<bagnold::ContactParameters>(m, "ContactParameters")
         .def(nb::init<>())
@@ -132,43 +171,41 @@ NB_MODULE(_core, m) {
             "restore_build_reference",
             [](Engine& e, Rows3 reference) {
                 if (reference.shape(0) != size_t(e.particles().count))
-                    throw std::invalid_argument("restore_build_reference: wrong array length");
+                    throw std::invalid_argument(
+                        "restore_build_reference: " + std::to_string(reference.shape(0)) +
+                        " rows, the engine holds " + std::to_string(e.particles().count));
                 e.get().restore_build_reference(reference.data());
             },
             "reference"_a)
         .def(
             "run",
             [](Engine& e, long steps, bool record_last) {
-                bagnold::RunStatus st;
+                if (steps < 0)
+                    throw std::invalid_argument("run: steps = " + std::to_string(steps) +
+                                                ": must be >= 0");
                 const auto recording = record_last ? bagnold::ContactRecording::last_step
                                                    : bagnold::ContactRecording::off;
-                {
-                    nb::gil_scoped_release release;
-                    st = e.get().run(steps, recording);
-                }
-                nb::dict out;
-                out["steps_done"] = st.steps_done;
-                out["code"] = st.outcome;
-                out["message"] = st.message;
-                return out;
+                nb::gil_scoped_release release;
+                return e.get().run(steps, recording);
             },
             "steps"_a, "record_last"_a = false,
-            nb::sig("def run(self, steps: int, record_last: bool = False) -> dict[str, int | str]"),
-            "Advance `steps` steps. Returns {'steps_done': int, 'code': RunOutcome, 'message': "
-            "str}; with record_last, contacts() holds the contacts of the last step.")
+            "Advance `steps` steps; returns a RunStatus. With record_last, contacts() holds the "
+            "contacts of the last step.")
         .def_prop_ro("count", [](Engine& e) { return e.particles().count; })
-        .def_prop_rw(
-            "step", [](Engine& e) { return e.get().step; },
-            [](Engine& e, long v) { e.get().step = v; })
-        .def_prop_rw(
-            "time", [](Engine& e) { return e.get().time; },
-            [](Engine& e, double v) { e.get().time = v; })
-        .def_prop_rw(
-            "builds_since_sort", [](Engine& e) { return e.get().builds_since_sort; },
-            [](Engine& e, long v) { e.get().builds_since_sort = v; })
-        .def_prop_ro("builds", [](Engine& e) { return e.get().builds; })
-        .def_prop_ro("max_overlap", [](Engine& e) { return e.get().last_stats.max_overlap; })
-        .def_prop_ro("contact_count", [](Engine& e) { return e.get().last_stats.contacts; })
+        .def_prop_ro("step", [](Engine& e) { return e.get().step(); })
+        .def_prop_ro("time", [](Engine& e) { return e.get().time(); })
+        .def_prop_ro("builds_since_sort", [](Engine& e) { return e.get().builds_since_sort(); })
+        .def(
+            "restore_counters",
+            [](Engine& e, long step, double time, long builds_since_sort) {
+                e.get().restore_counters(step, time, builds_since_sort);
+            },
+            "step"_a, "time"_a, "builds_since_sort"_a,
+            "A checkpoint's step, time and list builds since the last re-sort (validated: "
+            "step >= 0, time finite and >= 0, builds_since_sort >= 0).")
+        .def_prop_ro("builds", [](Engine& e) { return e.get().builds(); })
+        .def_prop_ro("max_overlap", [](Engine& e) { return e.get().last_stats().max_overlap; })
+        .def_prop_ro("contact_count", [](Engine& e) { return e.get().last_stats().contacts; })
         .def("kinetic_energy", [](Engine& e) { return e.get().kinetic_energy(); })
         .def("rotational_energy", [](Engine& e) { return e.get().rotational_energy(); })
         .def("gravitational_energy", [](Engine& e) { return e.get().gravitational_energy(); })
@@ -206,7 +243,7 @@ NB_MODULE(_core, m) {
         .def("integrator_state",
              [](Engine& e) {
                  SimulationBase& s = e.get();
-                 const long n = s.particles.count;
+                 const long n = s.particles().count;
                  nb::dict out;
                  for (const char* name : checkpoint_names)
                      out[name] = owned(std::vector<double>(3 * size_t(n), 0.0), {size_t(n), 3});
@@ -221,13 +258,14 @@ NB_MODULE(_core, m) {
             [](Engine& e, Rows3 force, Rows3 torque, Rows3 accel, Rows3 jerk, Rows3 ang_accel,
                Rows3 ang_jerk) {
                 SimulationBase& s = e.get();
-                const size_t n = size_t(s.particles.count), n3 = 3 * n;
+                const size_t n = size_t(s.particles().count), n3 = 3 * n;
                 const Rows3* given[] = {&accel, &jerk, &ang_accel, &ang_jerk};
                 for (auto* a : {&force, &torque, &accel, &jerk, &ang_accel, &ang_jerk})
                     if (a->shape(0) != n)
-                        throw std::invalid_argument("set_integrator_state: wrong array length");
-                std::copy(force.data(), force.data() + n3, s.particles.force.begin());
-                std::copy(torque.data(), torque.data() + n3, s.particles.torque.begin());
+                        throw std::invalid_argument(
+                            "set_integrator_state: an array of " + std::to_string(a->shape(0)) +
+                            " rows, the engine holds " + std::to_string(n));
+                s.restore_forces(force.data(), torque.data());
                 for (const NamedArray& a : s.integrator_state())
                     for (int k = 0; k < 4; ++k)
                         if (std::string(a.name) == checkpoint_names[k])
@@ -237,7 +275,7 @@ NB_MODULE(_core, m) {
         .def("contacts",
              [](Engine& e) {
                  // Contacts recorded on the last step of run(record_last=True).
-                 bagnold::ContactRecords& r = e.get().recorded;
+                 const bagnold::ContactRecords& r = e.get().recorded();
                  const size_t m = r.i.size();
                  nb::dict out;
                  out["i"] = IdsOut(r.i.data(), {m});

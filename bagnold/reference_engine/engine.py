@@ -11,15 +11,19 @@ import threading
 import time
 import zipfile
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from bagnold.manifest import refuse_existing_run
 from bagnold.provenance import provenance
 from bagnold.reference_engine import _core
 from bagnold.rundir import (
+    FailureKind,
     RunDirectory,
+    RunFailure,
     RunSummary,
     SeriesWriter,
     Snapshot,
@@ -35,13 +39,44 @@ from bagnold.rundir import (
 )
 from bagnold.scene import ParticleState, Scene, build_initial_state
 from bagnold.scene.contact_physics import moment_of_inertia
+from bagnold.scene.stability import (
+    ENERGY_GUARD_FACTOR,
+    ENERGY_QUANTITY,
+    gravity_energy_bound,
+)
 
 ENGINE_NAME = "reference"
 CHECKPOINT = "checkpoint.npz"
 
 
 class BlowUpError(RuntimeError):
-    """A run became non-finite or overlapped beyond its bound; the message says where."""
+    """A run diverged: non-finite, overlapped beyond its bound, escaped or gained energy.
+    ``failure`` is the typed record (:class:`bagnold.rundir.RunFailure`); the message is its
+    message, for people."""
+
+    def __init__(self, failure: RunFailure) -> None:
+        super().__init__(failure.message)
+        self.failure = failure
+
+
+# The core's RunOutcome (core/run_status.hpp) as the run directory's FailureKind.
+FAILURE_KIND_OF_OUTCOME: dict[_core.RunOutcome, FailureKind] = {
+    _core.RunOutcome.non_finite_state: FailureKind.NON_FINITE_STATE,
+    _core.RunOutcome.overlap_beyond_bound: FailureKind.OVERLAP_BEYOND_BOUND,
+    _core.RunOutcome.particle_escaped: FailureKind.PARTICLE_ESCAPED,
+    _core.RunOutcome.box_too_small: FailureKind.BOX_TOO_SMALL,
+}
+
+
+def failure_of_status(status: _core.RunStatus, context: str = "") -> RunFailure:
+    """The RunFailure of a core run that did not complete: its fields as the core measured
+    them (the quantity by the core's name for it), ``context`` appended to the message."""
+    quantity = status.quantity.name
+    return RunFailure(
+        kind=FAILURE_KIND_OF_OUTCOME[status.outcome], message=status.message + context,
+        step=int(status.step), quantity="" if quantity == "none" else quantity,
+        value=float(status.value),  # NaN or inf for a non-finite state: what was found
+        limit=None if math.isnan(status.limit) else float(status.limit))  # NaN: no bound
 
 
 def _settings(scene: Scene, threads: int) -> _core.EngineSettings:
@@ -145,7 +180,9 @@ class ReferenceEngine:
         return self._core.neighbor_pairs()
 
     def tangential_history(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Active contacts' (i, j, u_t) with u_t the elastic tangential displacement of i."""
+        """Active contacts' (i, j, u_t) with u_t the elastic tangential displacement of i (for a
+        law with incremental shear, ``hertz-mindlin-yade``: -F_e/ks, its elastic shear force
+        over ks)."""
         return self._core.history()
 
     # ---- stepping -----------------------------------------------------------------------
@@ -156,10 +193,11 @@ class ReferenceEngine:
         if steps == 0:
             return
         status = self._core.run(int(steps), bool(record))
-        if status["code"] != 0:
+        if not status.completed:
             # the core says what diverged; the time step and its stable bound say why
-            raise BlowUpError(f"{status['message']}; [run] dt = {self.scene.run.dt:g} "
-                              f"(stable bound {self.scene.time_step_bound().describe()})")
+            raise BlowUpError(failure_of_status(
+                status, f"; [run] dt = {self.scene.run.dt:g} "
+                        f"(stable bound {self.scene.time_step_bound().describe()})"))
 
     def snapshot(self) -> Snapshot:
         """A copy of the current state with the contacts recorded on the last step."""
@@ -264,9 +302,8 @@ class ReferenceEngine:
                 np.ascontiguousarray(data["angular_accel"]),
                 np.ascontiguousarray(data["angular_jerk"]),
             )
-            engine._core.step = int(data["step"])
-            engine._core.time = float(data["time"])
-            engine._core.builds_since_sort = int(data["builds_since_sort"])
+            engine._core.restore_counters(int(data["step"]), float(data["time"]),
+                                          int(data["builds_since_sort"]))
             engine._core.restore_build_reference(
                 np.ascontiguousarray(data["build_reference"], dtype=np.float64))
             engine._core.set_history(
@@ -288,20 +325,10 @@ _CHECKPOINT_ARRAYS = (
 
 
 class EnergyGuard:
-    """Stops a run whose energy grows beyond what gravity can supply (an unstable step).
-
-    Contacts only store or dissipate energy (Eq 5-6 damping and Coulomb sliding dissipate;
-    a clamped attraction releases the elastic energy into nothing), and fixed particles do
-    no work, so K = kinetic + rotational + contact elastic energy of the mobile particles
-    obeys dK/dt <= P_gravity = g . p, with p = sum m v the momentum, |p| <= sqrt(2 M K_kin)
-    <= sqrt(2 M K) (Cauchy-Schwarz; M the mobile mass). Hence d sqrt(K)/dt <= g sqrt(M/2):
-
-        E_kin + E_rot <= K(t) <= (sqrt(K(t0)) + g (t - t0) sqrt(M/2))^2
-
-    an exact bound for the continuous system (free fall of the whole mobile mass is its
-    equality case). A stable step within the dt bound errs in energy by O((omega dt)^2/4)
-    <= 2.5 % of the contact energy; an unstable one grows geometrically. A run is stopped
-    when E_kin + E_rot exceeds :data:`ENERGY_GUARD_FACTOR` times the bound.
+    """Stops a run whose energy grows beyond what gravity can supply (an unstable step):
+    E_kin + E_rot beyond :data:`ENERGY_GUARD_FACTOR` times
+    :func:`bagnold.scene.stability.gravity_energy_bound` (the derivation is there; the
+    stability study judges every engine's runs with the same bound).
     """
 
     def __init__(self, engine: ReferenceEngine) -> None:
@@ -314,8 +341,7 @@ class EnergyGuard:
         self.k0 = c.kinetic_energy() + c.rotational_energy() + max(c.contact_energy(), 0.0)
 
     def allowed(self, time_now: float) -> float:
-        root = math.sqrt(self.k0) + self.g * (time_now - self.t0) * math.sqrt(0.5 * self.mass)
-        return root * root
+        return float(gravity_energy_bound(self.k0, self.mass, self.g, time_now - self.t0))
 
     def check(self, engine: ReferenceEngine) -> None:
         energy = engine.kinetic_energy() + engine.rotational_energy()
@@ -323,17 +349,16 @@ class EnergyGuard:
         if not energy <= ENERGY_GUARD_FACTOR * allowed:
             scene = engine.scene
             bound = scene.time_step_bound()
-            raise BlowUpError(
-                f"energy runaway at step {engine.step_count}: kinetic + rotational energy "
-                f"{energy:.4g} exceeds {ENERGY_GUARD_FACTOR:g} x {allowed:.4g}, the most that "
-                f"gravity can supply since step {self.step0} (dissipative "
-                f"contacts); the integration is unstable at [run] dt = {scene.run.dt:g} "
-                f"(stable bound {bound.describe()})")
+            raise BlowUpError(RunFailure(
+                kind=FailureKind.ENERGY_RUNAWAY, quantity=ENERGY_QUANTITY,
+                value=float(energy), limit=ENERGY_GUARD_FACTOR * allowed,
+                step=int(engine.step_count),
+                message=f"energy runaway at step {engine.step_count}: kinetic + rotational "
+                        f"energy {energy:.4g} exceeds {ENERGY_GUARD_FACTOR:g} x {allowed:.4g}, "
+                        f"the most that gravity can supply since step {self.step0} "
+                        f"(dissipative contacts); the integration is unstable at [run] dt = "
+                        f"{scene.run.dt:g} (stable bound {bound.describe()})"))
 
-
-# A factor 2 on the exact bound: 40 times the energy error of a stable step at the dt bound,
-# while an unstable step passes it within a few of its growth times.
-ENERGY_GUARD_FACTOR = 2.0
 # The guard is checked at least every this many steps (a chunk of run() never runs longer),
 # so an exploding run stops within a few thousand steps whatever the output cadence.
 GUARD_EVERY = 1000
@@ -402,17 +427,20 @@ def checkpoint_step(out_dir: Path) -> int | None:
 
 def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
               threads: int | None = None, resume: bool = False, progress: bool = False,
-              state: ParticleState | None = None, timeout: float | None = None
-              ) -> RunSummary:
+              state: ParticleState | None = None, timeout: float | None = None,
+              overwrite: bool = False) -> RunSummary:
     """Run a scene on the reference engine and write a run directory (bagnold.rundir).
 
     ``steps`` overrides ``[run] steps`` (the total step count of the run). ``state`` is the
     initial configuration (default: the scene's own, :func:`build_initial_state`). With
     ``resume``, continue bit for bit from ``out_dir/checkpoint.npz`` to that total.
     ``timeout`` (seconds of wall time) stops the run between steps, as a failure with its
-    last checkpoint kept (:class:`RunTimeout`, resumable). Returns the summary.
+    last checkpoint kept (:class:`RunTimeout`, resumable). A fresh run into a directory that
+    already holds a run is refused unless ``overwrite`` (ExistingRunError). Returns the summary.
     """
     out = Path(out_dir)
+    if not resume:
+        refuse_existing_run(out, overwrite)
     run_directory = RunDirectory(out).create()
     total = scene.run.steps if steps is None else int(steps)
     if total < 0:
@@ -452,8 +480,7 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
     bar = _Progress(total, start, engine.count, progress)
     guard = EnergyGuard(engine)
     stepping = 0.0
-    failure: str | None = None
-    interrupted = write_error = timed_out = False
+    failure: RunFailure | None = None
     step = start
     checkpoint_step = start if resume else None
     series: SeriesWriter | None = None
@@ -483,26 +510,27 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
                     engine.save_checkpoint(checkpoint)
                     checkpoint_step = step
             bar.update(step, engine.kinetic_energy())
-            if timeout is not None and time.perf_counter() - wall0 > timeout and step < total:
-                timed_out = True
-                failure = (f"ran past its timeout of {timeout:g} s at step {step} of {total} "
-                           "and was stopped")
+            elapsed = time.perf_counter() - wall0
+            if timeout is not None and elapsed > timeout and step < total:
+                failure = RunFailure(
+                    kind=FailureKind.TIMEOUT, quantity="wall_seconds", value=elapsed,
+                    limit=float(timeout), step=int(step),
+                    message=f"ran past its timeout of {timeout:g} s at step {step} of {total} "
+                            "and was stopped")
                 break
     except BlowUpError as exc:
-        failure = str(exc)
+        failure = exc.failure
     except KeyboardInterrupt:
-        interrupted = True
-        failure = f"interrupted at step {step}"
+        failure = RunFailure(kind=FailureKind.INTERRUPTED, step=int(step),
+                             message=f"interrupted at step {step}")
     except OSError as exc:  # disk full, output made read-only under the run
-        write_error = True
-        failure = f"cannot write the run directory {out}: {exc.strerror or exc}"
+        failure = _write_failure(out, exc, step)
     finally:
         try:
             if series is not None:
                 series.close()
         except OSError as exc:  # the rows that could not be flushed: the same fault
-            write_error = True
-            failure = failure or f"cannot write the run directory {out}: {exc.strerror or exc}"
+            failure = failure or _write_failure(out, exc, step)
     bar.update(step, engine.kinetic_energy(), force=True)
     done = step - start
     invocations.append({"first_step": int(start), "last_step": int(step), "start": how,
@@ -518,7 +546,8 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
         particle_steps_per_second=engine.count * done / stepping if stepping > 0 else None,
         kinetic_energy=last["kinetic_energy"], rotational_energy=last["rotational_energy"],
         max_overlap=last["max_overlap"], contacts=int(last["contacts"]), deviations=[],
-        threads=threads, completed=failure is None and step >= total, failure=failure,
+        threads=threads, completed=failure is None and step >= total,
+        failure=None if failure is None else failure.message,
         provenance=provenance(threads, scene.seed, scene.hash()),
         initial_state_hash=initial_hash, engine_parameters=None,
         invocations=invocations,
@@ -529,24 +558,32 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
         if failure is None:
             write_final_state(out, engine.snapshot())
         else:
-            run_directory.write_failure(failure, step, checkpoint=str(checkpoint),
+            run_directory.write_failure(failure, checkpoint=str(checkpoint),
                                         checkpoint_step=checkpoint_step, resume=resume_hint)
         summary.write(out)
         run_directory.finish()
     except OSError as exc:
-        failure = failure or f"cannot write the run directory {out}: {exc.strerror or exc}"
-        raise RunWriteError(f"{failure}; and the summary could not be written either "
+        failure = failure or _write_failure(out, exc, step)
+        raise RunWriteError(f"{failure.message}; and the summary could not be written either "
                             f"({exc.strerror or exc}); {resume_hint}") from None
-    if interrupted:
+    if failure is not None and failure.kind is FailureKind.INTERRUPTED:
         raise RunInterrupted(f"interrupted at step {step}; {resume_hint}"
                              + (f" (from the checkpoint at step {checkpoint_step})"
                                 if checkpoint_step is not None else ""))
     if failure is not None:
         where = (f"the last good checkpoint is {checkpoint} (step {checkpoint_step})"
                  if checkpoint_step is not None else "no checkpoint was written")
-        kind = RunWriteError if write_error else RunTimeout if timed_out else BlowUpError
-        raise kind(f"{failure}; {where}")
+        if failure.kind is FailureKind.WRITE_ERROR:
+            raise RunWriteError(f"{failure.message}; {where}")
+        if failure.kind is FailureKind.TIMEOUT:
+            raise RunTimeout(f"{failure.message}; {where}")
+        raise BlowUpError(replace(failure, message=f"{failure.message}; {where}"))
     return summary
+
+
+def _write_failure(out: Path, exc: OSError, step: int) -> RunFailure:
+    return RunFailure(kind=FailureKind.WRITE_ERROR, step=int(step),
+                      message=f"cannot write the run directory {out}: {exc.strerror or exc}")
 
 
 class RunInterrupted(RuntimeError):

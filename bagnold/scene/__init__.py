@@ -8,6 +8,7 @@ state CSV (``[init] state_file``, a run's ``final_state.csv``) is
 """
 
 from bagnold.scene.generate import ParticleState, build_initial_state
-from bagnold.scene.model import Scene, SceneError, load_scene
+from bagnold.scene.model import Scene, SceneError, SceneWarning, load_scene
 
-__all__ = ["ParticleState", "Scene", "SceneError", "build_initial_state", "load_scene"]
+__all__ = ["ParticleState", "Scene", "SceneError", "SceneWarning", "build_initial_state",
+           "load_scene"]

@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -185,6 +186,20 @@ def hertz_undamped_contact_time(kn: float, m_eff: float, impact_speed: float,
     """t_c = 3.2181 (m_eff^2/(k^2 v))^(1/5), k = kn/sqrt(d_eff) (f = sqrt(delta/d_eff))."""
     k_hertz = kn / math.sqrt(d_eff)
     return HERTZ_CONTACT_TIME_COEFFICIENT * (m_eff**2 / (k_hertz**2 * impact_speed)) ** 0.2
+
+
+def linear_elastic_energy(delta: Any, kn: float) -> Any:
+    """Energy stored in Eq 5's spring with f = 1: the integral of kn delta, kn delta^2/2
+    (``delta`` a number or an array; the C++ ``LinearLaw::normal_energy``)."""
+    return 0.5 * kn * np.square(delta)
+
+
+def hertz_elastic_energy(delta: Any, kn: float, d_eff: Any = 1.0) -> Any:
+    """Energy stored in Eq 5's spring with f = sqrt(delta/d_eff): the integral of
+    kn sqrt(delta/d_eff) delta, 2/5 kn delta^(5/2)/sqrt(d_eff) (``delta``, ``d_eff`` numbers
+    or arrays; the C++ ``HertzLaw::normal_energy``)."""
+    delta = np.asarray(delta, dtype=float)
+    return 0.4 * kn * delta**2 * np.sqrt(delta / np.asarray(d_eff, dtype=float))
 
 
 def linear_normal_force(delta: float, rate: float, kn: float, tau_n: float) -> float:

@@ -234,10 +234,16 @@ def build_initial_state(scene: Scene) -> ParticleState:
                                  scene.box.lx, scene.box.ly, z_floor, phi, rng))
     elif scene.state_file is not None:
         parts = [_state_from_file(scene)]  # a state file carries its own bottom
-        mobile = parts[0].diameters[~parts[0].fixed]
+        read = parts[0]
+        mobile = read.diameters[~read.fixed]
         if mobile.size:  # the dt bound of the particles actually read
-            scene.check_time_step(float(mobile.min()),
-                                  where=f"[init] state_file {scene.state_file!r}")
+            where = f"[init] state_file {scene.state_file!r}"
+            scene.check_time_step(float(mobile.min()), where=where)
+            speeds = np.linalg.norm(read.velocities[~read.fixed], axis=1)
+            k = int(np.argmax(speeds))
+            scene.check_step_displacement(
+                float(speeds[k]), float(mobile.min()),
+                f"{where} (id {int(read.ids[~read.fixed][k])})")
     elif scene.particles:
         p = scene.particles
         explicit = ParticleState(
@@ -253,7 +259,57 @@ def build_initial_state(scene: Scene) -> ParticleState:
     if scene.dimension == 2:
         _check_planar(state)
     check_no_overlaps(state, scene)
+    check_above_bottom(state, scene)
     return state
+
+
+def check_above_bottom(state: ParticleState, scene: Scene) -> None:
+    """Refuse a flowing particle below or inside the bottom (the fixed particles), under
+    gravity: one whose centre is below every fixed centre falls away from the bottom for
+    ever, and one with a fixed particle straight above its centre (horizontal distance below
+    that particle's radius) lies under the bottom's surface, where no flowing grain can have
+    come from above. A grain resting in a hollow of a rough bottom has its supports beside
+    and below it, never over its centre, so it passes."""
+    fixed = state.fixed
+    if scene.gravity.g == 0 or not np.any(fixed) or np.all(fixed):
+        return
+    mobile = np.nonzero(~fixed)[0]
+    base = np.nonzero(fixed)[0]
+    z = state.positions[:, 2]
+    lowest = float(z[base].min())
+    below = mobile[z[mobile] < lowest]
+    if below.size:
+        k = int(below[np.argmin(z[below])])
+        raise SceneError(
+            f"initial configuration: flowing particle id {int(state.ids[k])} at z = "
+            f"{z[k]:.6g} is below the bottom (its lowest fixed centre is at z = {lowest:.6g}); "
+            "under gravity it falls away for ever: place flowing particles above the bottom")
+    lx, ly = scene.box.lx, scene.box.ly
+    if scene.dimension == 3:
+        plane = np.column_stack([np.mod(state.positions[:, 0], lx),
+                                 np.mod(state.positions[:, 1], ly)])
+        plane[plane[:, 0] >= lx, 0] = 0.0
+        plane[plane[:, 1] >= ly, 1] = 0.0
+        box: list[float] = [lx, ly]
+    else:
+        plane = np.column_stack([np.mod(state.positions[:, 0], lx), np.zeros(state.count)])
+        plane[plane[:, 0] >= lx, 0] = 0.0
+        box = [lx, 1.0]
+    radius = 0.5 * float(state.diameters[base].max())
+    pairs = cKDTree(plane[mobile], boxsize=box).sparse_distance_matrix(
+        cKDTree(plane[base], boxsize=box), radius, output_type="ndarray")
+    if pairs.size == 0:
+        return
+    rows, cols = mobile[pairs["i"]], base[pairs["j"]]
+    covered = (pairs["v"] < 0.5 * state.diameters[cols]) & (z[cols] > z[rows])
+    if np.any(covered):
+        k = int(np.argmax(covered))
+        row, j = int(rows[k]), int(cols[k])
+        raise SceneError(
+            f"initial configuration: flowing particle id {int(state.ids[row])} at z = "
+            f"{z[row]:.6g} is inside the bottom: fixed particle id {int(state.ids[j])} lies "
+            f"straight above its centre (at z = {z[j]:.6g}); place flowing particles above "
+            "the bottom's surface")
 
 
 def read_state_file(path: str | Path) -> ParticleState:
@@ -379,6 +435,13 @@ def check_no_overlaps(state: ParticleState, scene: Scene) -> None:
                                                               state.diameters[j]))
     if np.any(bad):
         k = int(np.argmax(np.where(bad, overlap, -np.inf)))
+        if state.fixed[i[k]] != state.fixed[j[k]]:
+            flowing, base = (i[k], j[k]) if state.fixed[j[k]] else (j[k], i[k])
+            raise SceneError(
+                f"initial configuration: flowing particle id {int(state.ids[flowing])} is "
+                f"inside the bottom: it overlaps fixed particle id {int(state.ids[base])} by "
+                f"{overlap[k]:.4g} d; mobile particles may overlap by at most "
+                f"{MAX_INPUT_OVERLAP} d")
         raise SceneError(
             f"initial configuration: particles id {int(state.ids[i[k]])} and "
             f"id {int(state.ids[j[k]])} overlap by {overlap[k]:.4g} d; mobile particles may "

@@ -3,14 +3,19 @@
 Contract: a :class:`ForceLaw` is one entry: its name (the value of ``[contact] law`` and the
 string the reference engine's C++ dispatches on), the C++ policy that implements it
 (``reference_engine/core/contact_law.hpp``), its default constants (Table I for the paper's
-two laws), the Python form of its normal force (Eq 5) and its closed forms (head-on
-restitution, contact time; m_eff from :func:`contact_physics.effective_mass`). The
-``clamp_attractive`` variant, F_n -> max(0, F_n), is an option of every entry, not a law.
+two laws), the Python form of its normal force (Eq 5), the elastic energy of its spring
+(the C++ policy's ``normal_energy``) and its closed forms (head-on restitution, contact time;
+m_eff from :func:`contact_physics.effective_mass`). From these the entry derives the rest:
+the spring and damping at an overlap (:meth:`ForceLaw.linearised`) and the overlap under a
+load (:meth:`ForceLaw.overlap_under_load`). The ``clamp_attractive`` variant,
+F_n -> max(0, F_n), is an option of every entry, not a law.
 
 Everything that depends on a law asks this registry: scene validation and defaults
 (:mod:`bagnold.scene.model`), the time-step check, the adapters' mapping tables
-(:mod:`bagnold.adapters.mapping`, which refuse a law they have no table for). Adding a law is
-one C++ policy plus one :func:`register` call (``docs/laws.md`` has a worked example).
+(:mod:`bagnold.adapters.mapping`, which refuse a law they have no table for), the studies'
+energies and stiffnesses. No other module branches on a law's name (``tests/scene/
+test_laws.py`` greps the package for it). Adding a law is one C++ policy plus one
+:func:`register` call (``docs/laws.md`` has a worked example).
 
 >>> get("linear").defaults.tau_n, get("hertz").defaults.tau_n
 (8.375e-05, 0.000125)
@@ -25,6 +30,9 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
+
+from scipy.optimize import brentq
 
 from bagnold.scene import contact_physics
 
@@ -76,12 +84,23 @@ class ForceLaw:
     paper's laws do not use m_eff; laws that damp per effective mass do).
     ``stiffness_factor(x)`` is f(x) of Eqs 5-6, x = delta/d_eff (the tangential force, Eq 6,
     is ks f (-u_t - tau_s v_t) for every law).
+    ``elastic_energy(delta, kn, d_eff)`` is the energy stored in the normal spring at
+    overlap delta, the integral of ``normal_force`` at zero rate from 0 to delta (linear
+    kn delta^2/2, Hertz 2/5 kn delta^(5/2)/sqrt(d_eff)); delta and d_eff may be arrays. It is
+    the Python twin of the C++ policy's ``normal_energy`` (the engine's ``contact_energy``),
+    and what the studies count as elastic energy.
     ``closed_form`` (optional) gives the exact head-on collision
     ``(kn, tau_n, m_eff, impact_speed, d_eff, clamp_attractive) -> HeadOnCollision``; without
     it :meth:`collision` integrates the ODE (:func:`contact_physics.integrate_head_on_collision`).
     ``time_scale(kn, tau_n, m_eff, impact_speed, d_eff)`` is the collision's duration scale (the
     ODE's horizon, and at :data:`REFERENCE_IMPACT_SPEED` :meth:`contact_time`; the time-step
     check uses :attr:`normal_force` itself, :mod:`bagnold.scene.stability`).
+    ``incremental_shear`` (default False: Eqs 4 and 6) says the law's tangential force is
+    YADE's Hertz-Mindlin one instead (the C++ ``IncrementalFriction``): the elastic shear
+    force is integrated, dF_e/dt = -ks f v_t, and turned with the contact frame, including
+    about the normal with the mean spin (w1 + w2) . n / 2; the Coulomb test takes F_e
+    against mu |F_n|, and the tangential damping, the normal damping's form with (ks, tau_s)
+    for (kn, tau_n), is dropped while the contact slides.
     """
 
     name: str
@@ -90,9 +109,11 @@ class ForceLaw:
     defaults: ContactDefaults
     stiffness_factor: Callable[[float], float]
     normal_force: Callable[[float, float, float, float, float, float], float]
+    elastic_energy: Callable[[Any, float, Any], Any]
     time_scale: Callable[[float, float, float, float, float], float]
     closed_form: Callable[..., contact_physics.HeadOnCollision] | None = None
     speed_dependent_restitution: bool = False
+    incremental_shear: bool = False
 
     def collision(self, kn: float, tau_n: float, m_eff: float, impact_speed: float,
                   d_eff: float = 1.0, clamp_attractive: bool = False
@@ -125,6 +146,42 @@ class ForceLaw:
         depend on the impact speed, else at :data:`REFERENCE_IMPACT_SPEED` (shorter at faster
         impacts)."""
         return self.time_scale(kn, tau_n, m_eff, REFERENCE_IMPACT_SPEED, d_eff)
+
+    def linearised(self, kn: float, tau_n: float, m_eff: float, d_eff: float,
+                   overlap: float) -> tuple[float, float, float]:
+        """(k, eta, f) of this law's contact at overlap δ > 0: the spring dF/dδ and the
+        damping coefficient dF/dδ' of :attr:`normal_force` (central differences, exact to
+        ~1e-10 for the paper's laws: linear k = kn, eta = kn τ_n; Hertz k = 3/2 kn f,
+        eta = kn f τ_n), and f(δ/d_eff) of Eq 6. The time-step bound
+        (:mod:`bagnold.scene.stability`) and the stability study's oscillators use it."""
+        if not overlap > 0:
+            raise ValueError(f"overlap = {overlap!r}: must be > 0 (a contact linearised "
+                             "at a positive overlap)")
+
+        def force(delta: float, rate: float) -> float:
+            return self.normal_force(delta, rate, kn, tau_n, m_eff, d_eff)
+
+        h = 1e-6 * overlap
+        spring = (force(overlap + h, 0.0) - force(overlap - h, 0.0)) / (2.0 * h)
+        rate = 1e-6 * overlap / max(tau_n, 1e-300)  # a rate whose damping term is ~1e-6 δ
+        damping = (force(overlap, rate) - force(overlap, -rate)) / (2.0 * rate) if tau_n else 0.0
+        return spring, damping, self.stiffness_factor(overlap / d_eff)
+
+    def overlap_under_load(self, load: float, kn: float, m_eff: float = 0.5,
+                           d_eff: float = 1.0) -> float:
+        """The static overlap δ at which the spring of :attr:`normal_force` carries
+        ``load`` (F_n(δ, δ' = 0) = load; linear load/kn, Hertz (load/kn)^(2/3) d_eff^(1/3)),
+        by bracketing and Brent's method to 1e-14 relative."""
+        if not (math.isfinite(load) and load > 0):
+            raise ValueError(f"load = {load!r}: must be finite and > 0")
+
+        def excess(delta: float) -> float:
+            return self.normal_force(delta, 0.0, kn, 0.0, m_eff, d_eff) - load
+
+        high = load / kn  # the linear answer; a stiffening spring needs less, a softening more
+        while excess(high) <= 0.0:
+            high *= 2.0
+        return float(brentq(excess, 0.0, high, xtol=1e-300, rtol=1e-14))
 
 
 # ---- the registry ---------------------------------------------------------------------------
@@ -182,6 +239,7 @@ LINEAR = register(ForceLaw(
     stiffness_factor=lambda x: 1.0,
     normal_force=lambda delta, rate, kn, tau_n, m_eff, d_eff: contact_physics.linear_normal_force(
         delta, rate, kn, tau_n),
+    elastic_energy=lambda delta, kn, d_eff: contact_physics.linear_elastic_energy(delta, kn),
     time_scale=lambda kn, tau_n, m_eff, v, d_eff: contact_physics.linear_collision(
         kn, tau_n, m_eff).contact_time,
     closed_form=_linear_closed_form,
@@ -195,6 +253,7 @@ HERTZ = register(ForceLaw(
     stiffness_factor=math.sqrt,
     normal_force=lambda delta, rate, kn, tau_n, m_eff, d_eff: contact_physics.hertz_normal_force(
         delta, rate, kn, tau_n, d_eff),
+    elastic_energy=contact_physics.hertz_elastic_energy,
     time_scale=lambda kn, tau_n, m_eff, v, d_eff: contact_physics.hertz_undamped_contact_time(
         kn, m_eff, v, d_eff),
     closed_form=lambda kn, tau_n, m_eff, v, d_eff, clamp: contact_physics.hertz_collision(
@@ -234,9 +293,62 @@ HOOKE_MASS_DAMPED = register(ForceLaw(
     stiffness_factor=lambda x: 1.0,
     normal_force=lambda delta, rate, kn, tau_n, m_eff, d_eff: kn * (
         delta + mass_damped_relaxation_time(tau_n, m_eff) * rate),
+    # the damping is not elastic: the spring is the linear law's
+    elastic_energy=lambda delta, kn, d_eff: contact_physics.linear_elastic_energy(delta, kn),
     time_scale=lambda kn, tau_n, m_eff, v, d_eff: contact_physics.linear_collision(
         kn, mass_damped_relaxation_time(tau_n, m_eff), m_eff).contact_time,
     closed_form=_mass_damped_closed_form,
 ))
 
-_BUILT_IN = frozenset({LINEAR.name, HERTZ.name, HOOKE_MASS_DAMPED.name})
+
+# ---- a fourth law: YADE's Hertz-Mindlin, as YADE computes it ---------------------------------
+def mindlin_damping_force(delta: float, rate: float, kn: float, tau_n: float, m_eff: float,
+                          d_eff: float) -> float:
+    """The damping of ``hertz-mindlin-yade``: kn τ_n √(2 m_eff f) δ', f = √(δ/d_eff), i.e.
+    YADE's 2 β_n √(m_eff · 3/2 kn f) δ' (a fraction β_n = τ_n √(kn/3) of critical damping at
+    the tangent stiffness), growing as δ^(1/4)."""
+    return kn * tau_n * math.sqrt(2.0 * m_eff * math.sqrt(delta / d_eff)) * rate
+
+
+def mindlin_normal_force(delta: float, rate: float, kn: float, tau_n: float, m_eff: float,
+                         d_eff: float) -> float:
+    """``hertz-mindlin-yade``'s normal force: kn √(δ/d_eff) δ + kn τ_n √(2 m_eff f) δ'."""
+    return (kn * math.sqrt(delta / d_eff) * delta
+            + mindlin_damping_force(delta, rate, kn, tau_n, m_eff, d_eff))
+
+
+# τ_n of hertz-mindlin-yade whose (speed independent) restitution with the normal force
+# clamped at zero, as YADE always clamps it, is the paper's Hertz one at v_n = 0.5 for Table I
+# (0.978429271216; 0.978334 unclamped): the head-on collision depends on τ_n √(2 kn) alone
+# (bagnold.adapters.mapping.mindlin_restitution; tests/scene/test_laws.py derives this value
+# again). YADE's β_n = τ_n √(kn/3) = 0.0063646, the β_n the YADE adapter matches to the
+# paper's Hertz law for two mobile spheres.
+MINDLIN_YADE_TAU_N = 2.4650062617e-05
+MINDLIN_YADE_MATCH_SPEED = 0.5  # the impact speed of that match (mapping.HERTZ_MATCH_SPEED)
+
+# Not the paper's law: YADE's Law2_ScGeom_MindlinPhys_Mindlin with
+# Ip2_FrictMat_FrictMat_MindlinPhys (betan, betas given), in the paper's parameters so that
+# one scene runs on the reference engine and on YADE (bagnold.adapters.mapping.YADE maps it
+# exactly: E, ν from kn, ks/kn; β_n = τ_n √(kn/3), β_s = τ_s √(ks/2)). Hertz spring; damping
+# growing as δ^(1/4) and with √m_eff (m_eff the mobile mass against a fixed particle, as
+# YADE's), so the restitution is the same at every speed and for every pair of masses;
+# incremental shear (``incremental_shear``; C++ HertzMindlinYadeLaw and IncrementalFriction).
+# The law the tilt study's YADE runs are judged against.
+HERTZ_MINDLIN_YADE = register(ForceLaw(
+    name="hertz-mindlin-yade",
+    cpp_policy="HertzMindlinYadeLaw",
+    summary="YADE's Hertz-Mindlin law: Hertz spring, damping kn tau_n sqrt(2 m_eff f) ~ "
+            "delta^(1/4) (e the same at every speed), incremental shear (not the paper's law)",
+    defaults=ContactDefaults(TABLE_I_KN, TABLE_I_KT_OVER_KN, MINDLIN_YADE_TAU_N,
+                             TABLE_I_TAU_T_OVER_TAU_N, TABLE_I_MU),
+    stiffness_factor=math.sqrt,
+    normal_force=mindlin_normal_force,
+    # the damping is not elastic: the spring is the Hertz law's
+    elastic_energy=contact_physics.hertz_elastic_energy,
+    time_scale=lambda kn, tau_n, m_eff, v, d_eff: contact_physics.hertz_undamped_contact_time(
+        kn, m_eff, v, d_eff),
+    incremental_shear=True,
+))
+
+_BUILT_IN = frozenset({LINEAR.name, HERTZ.name, HOOKE_MASS_DAMPED.name,
+                       HERTZ_MINDLIN_YADE.name})

@@ -5,7 +5,10 @@ defaults and allowed ranges are documented in ``docs/scene.md``; this module is 
 place that parses and validates them. Reduced units: d = m = g = 1.
 
 Bad input raises :class:`SceneError` naming the key, the value and the allowed range.
-Nothing is silently clamped.
+Nothing is silently clamped. A scene that is valid but probably not what its author meant
+(an angle that looks like radians, g != 1 in reduced units, ...) is accepted with a
+:class:`SceneWarning` for each such setting (:meth:`Scene.suspicious`, issued by
+:meth:`Scene.from_dict`); the table of these checks is in ``docs/scene.md``.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import math
 import re
 import stat
 import tomllib
+import warnings
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -45,6 +49,35 @@ _PATH_FORBIDDEN = re.compile(r"[\x00-\x1f\x7f-\x9f\u2028\u2029]")
 
 class SceneError(ValueError):
     """A scene key is missing, unknown or out of its allowed range."""
+
+
+class SceneWarning(UserWarning):
+    """A scene setting that is accepted but probably a mistake: ``key``, ``value`` and why
+    (``reason``). :meth:`Scene.suspicious` lists them; run directories record them in
+    summary.json (``scene_warnings``) and the command line prints them on stderr."""
+
+    def __init__(self, check: str, key: str, value: Any, reason: str) -> None:
+        super().__init__(f"scene key {key} = {value!r}: {reason}")
+        if check not in SUSPICIOUS_CHECKS:
+            raise ValueError(f"SceneWarning check {check!r}: not one of {SUSPICIOUS_CHECKS}")
+        self.check, self.key, self.value, self.reason = check, key, value, reason
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"check": self.check, "key": self.key, "value": self.value,
+                "reason": self.reason, "message": str(self)}
+
+
+# Every "accepted but suspicious" check of :meth:`Scene.suspicious`, by id: the table of
+# docs/scene.md lists exactly these (tests/scene/test_guards.py holds one case for each).
+SUSPICIOUS_CHECKS = ("tilt-looks-like-radians", "gravity-not-reduced", "unused-box-key",
+                     "tangential-damping-without-effect", "diameter-not-reduced")
+
+
+# A tilt in (0, RADIAN_LIKE_TILT] degrees reads as a nearly level chute in degrees, or as a
+# chute angle of 57-90 degrees in radians: either way not what a chute run means.
+RADIAN_LIKE_TILT = math.pi / 2
+# The flowing particles' mean diameter is the unit of length (d = 1): the import's tolerance.
+DIAMETER_UNIT_TOLERANCE = 0.1
 
 
 def _fail(key: str, value: Any, allowed: str) -> None:
@@ -311,6 +344,11 @@ class Scene:
             _fail("[contact] tau_t_over_tau_n", contact.tau_t_over_tau_n, "must be >= 0")
         if contact.mu < 0:
             _fail("[contact] mu", contact.mu, "must be >= 0")
+        if contact.mu > 0 and contact.kt_over_kn == 0:
+            _fail("[contact] mu", contact.mu,
+                  "friction is asked for but kt_over_kn = 0 switches it off (no tangential "
+                  "spring, so no tangential force to cap): set mu = 0 for frictionless grains, "
+                  "or kt_over_kn > 0 (Table I: 2/7)")
 
         bot_t = _table(data, "bottom")
         _check_unknown(bot_t, "bottom", {"kind", "diameter", "thickness", "spacing"})
@@ -408,7 +446,85 @@ class Scene:
         scene._check_time_step()
         scene._check_box()
         scene._check_particle_count()
+        mobile = [p for p in particles if not p.fixed]
+        if mobile:
+            fastest = max(range(len(mobile)), key=lambda k: _speed(mobile[k]))
+            where = f"[[particles]] {particles.index(mobile[fastest])}"
+            scene.check_step_displacement(_speed(mobile[fastest]),
+                                          scene._smallest_mobile_diameter(), where)
+        for warning in scene.suspicious():
+            warnings.warn(warning, stacklevel=2)
         return scene
+
+    def suspicious(self) -> list[SceneWarning]:
+        """The settings of this scene that are accepted but probably a mistake, each with
+        its key, value and reason (the table "accepted but suspicious" of docs/scene.md)."""
+        found: list[SceneWarning] = []
+        tilt = self.gravity.tilt_deg
+        if 0 < abs(tilt) <= RADIAN_LIKE_TILT:
+            found.append(SceneWarning(
+                "tilt-looks-like-radians", "[gravity] tilt_deg", tilt,
+                f"looks like radians: {tilt:g} rad would be {math.degrees(tilt):.4g} degrees, "
+                f"while {tilt:g} degrees is a nearly level chute (below any angle of repose); "
+                "tilt_deg is in degrees"))
+        g = self.gravity.g
+        if g not in (0.0, 1.0):
+            found.append(SceneWarning(
+                "gravity-not-reduced", "[gravity] g", g,
+                "reduced units have g = 1 (d = m = g = 1; times in sqrt(d/g))"
+                + (": 9.81 is g in m/s^2, SI units" if math.isclose(g, 9.81, rel_tol=0.01)
+                   else "") + "; g != 1 rescales time and makes the Table I constants and "
+                "the dt guard's time scales mean something else (0 switches gravity off)"))
+        if self.dimension == 2 and self.box.ly != 0:
+            found.append(SceneWarning(
+                "unused-box-key", "[box] ly", self.box.ly,
+                "unused in 2D (motion in the x-z plane, no y extent): it has no effect; "
+                "leave it out"))
+        c = self.contact
+        if c.tau_t_over_tau_n > 0 and not c.has_friction:
+            found.append(SceneWarning(
+                "tangential-damping-without-effect", "[contact] tau_t_over_tau_n",
+                c.tau_t_over_tau_n,
+                "tangential damping is asked for, but there is no friction (mu = 0): no "
+                "tangential force acts, so it has no effect"))
+        elif c.tau_t_over_tau_n > 0 and c.tau_n == 0:
+            found.append(SceneWarning(
+                "tangential-damping-without-effect", "[contact] tau_t_over_tau_n",
+                c.tau_t_over_tau_n,
+                "tangential damping is asked for, but tau_n = 0 makes tau_t = tau_n "
+                "tau_t_over_tau_n = 0: it has no effect"))
+        diameters = [p.diameter for p in self.particles if not p.fixed]
+        if self.fill.count:
+            diameters += [self.fill.diameter] * self.fill.count
+        if diameters:
+            mean = math.fsum(diameters) / len(diameters)
+            if abs(mean - 1.0) > DIAMETER_UNIT_TOLERANCE:
+                key, value = (("[fill] diameter", self.fill.diameter) if self.fill.count
+                              else ("[[particles]] diameter", mean))
+                found.append(SceneWarning(
+                    "diameter-not-reduced", key, value,
+                    f"the flowing particles' mean diameter is {mean:.6g}, but reduced units "
+                    "measure lengths in it (d = 1, within "
+                    f"{DIAMETER_UNIT_TOLERANCE:g}); masses (m = d^3, d^2 for disks) and the "
+                    "Table I constants assume d = 1"))
+        return found
+
+    def check_step_displacement(self, speed: float, d_min: float, where: str) -> None:
+        """Refuse initial velocities that move a grain more than
+        :func:`bagnold.scene.stability.max_step_displacement` in one step (the CFL-like
+        bound of the dt guard; lifted only by ``[run] allow_large_dt``)."""
+        if self.run.allow_large_dt:
+            return
+        limit = stability.max_step_displacement(self.run.max_overlap, d_min)
+        moved = speed * self.run.dt
+        if moved > limit:
+            _fail("[run] dt", self.run.dt,
+                  f"the particle of {where} moves |v| dt = {moved:.4g} d in one step (|v| = "
+                  f"{speed:.4g}); a step may move a grain at most max_overlap d_min / 2 = "
+                  f"{limit:.4g} d (two grains closing 2 |v| dt per step would first touch "
+                  f"beyond [run] max_overlap = {self.run.max_overlap:g}), so dt must be <= "
+                  f"{limit / speed:.4g} for this speed; lower the velocity or dt, or set "
+                  "[run] allow_large_dt = true only to study instability")
 
     def _check_particle_count(self) -> None:
         """The engine indexes particles with 32-bit integers (its neighbour list): refuse a
@@ -544,6 +660,10 @@ class Scene:
 
     def with_tilt(self, tilt_deg: float) -> Scene:
         return replace(self, gravity=replace(self.gravity, tilt_deg=tilt_deg))
+
+
+def _speed(p: ExplicitParticle) -> float:
+    return math.hypot(p.vx, p.vy, p.vz)
 
 
 def _file_sha256(path: Path) -> str:

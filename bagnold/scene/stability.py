@@ -16,7 +16,8 @@ damped oscillator x'' = -ω² x - c x' with
                  equal disks.
 
 Each law's k_n(δ) and damping coefficient are taken from its registry entry
-(:mod:`bagnold.scene.laws`, ``normal_force``), so a registered law gets its own bound.
+(:mod:`bagnold.scene.laws`, ``ForceLaw.linearised`` of its ``normal_force``), so a registered
+law gets its own bound.
 The stiffest and most damped contact is the pair of the two smallest mobile particles
 (smallest m_eff = m_min/2; d_eff = d_min for Hertz) at the largest overlap a run tolerates,
 δ_max = min([run] max_overlap, d_min) (Hertz only; the linear law's ω and c do not depend on
@@ -49,6 +50,19 @@ So, per integrator I with limits (Ω_I, C_I):
 Only the scales present count (no tangential spring when μ = 0 or ks = 0, no damping when
 τ = 0). A critically damped linear contact (c_n = 2 ω_n) is therefore bounded by its damping
 rate, not by its (infinite) contact time.
+
+**The per-step displacement (CFL-like) bound.** The bound above resolves a contact once it
+has begun; it says nothing about how far a grain travels in one step. Two grains approaching
+head-on at speed v each close 2 v dt per step, and a contact is first seen at an overlap of
+up to that much; a run stops at the first overlap beyond ``[run] max_overlap`` (δ/d). So a
+step may move a grain at most
+
+    v dt <= max_overlap d_min / 2                (:func:`max_step_displacement`)
+
+(0.05 d at the default max_overlap = 0.1): beyond it the first contact of a grain at that
+speed may already be past the bound, or (many diameters per step) the grain passes through
+its neighbours without ever touching them. It is checked on the initial velocities (explicit
+particles, a state file), joins the dt guard, and is lifted only by ``[run] allow_large_dt``.
 """
 
 from __future__ import annotations
@@ -79,24 +93,6 @@ class TimeStepBound:
         return f"dt <= {self.dt_max:.4g}, set by the {self.limiting}"
 
 
-def _linearised_contact(law: str, kn: float, tau_n: float, m_eff: float, d_eff: float,
-                        overlap: float) -> tuple[float, float, float]:
-    """(k_n, eta_n, f) of a registered law at overlap δ: the spring dF/dδ and the damping
-    coefficient dF/dδ' of its normal force (central differences of the registry's
-    ``normal_force``, exact to ~1e-10 for the paper's laws: linear k = kn, eta = kn τ_n;
-    Hertz k = 3/2 kn f, eta = kn f τ_n), and f(δ/d_eff) of Eq 6."""
-    entry = laws.get(law)
-
-    def force(delta: float, rate: float) -> float:
-        return entry.normal_force(delta, rate, kn, tau_n, m_eff, d_eff)
-
-    h = 1e-6 * overlap
-    spring = (force(overlap + h, 0.0) - force(overlap - h, 0.0)) / (2.0 * h)
-    rate = 1e-6 * overlap / max(tau_n, 1e-300)  # a rate whose damping term is ~1e-6 δ
-    damping = (force(overlap, rate) - force(overlap, -rate)) / (2.0 * rate) if tau_n else 0.0
-    return spring, damping, entry.stiffness_factor(overlap / d_eff)
-
-
 def time_step_bound(*, law: str, kn: float, ks: float, tau_n: float, tau_s: float,
                     has_friction: bool, d_min: float, dimension: int, inertia: str,
                     integrator: str, max_overlap: float) -> TimeStepBound:
@@ -106,7 +102,7 @@ def time_step_bound(*, law: str, kn: float, ks: float, tau_n: float, tau_s: floa
     moment = contact_physics.moment_of_inertia(m, d_min, inertia)
     m_t = 1.0 / (2.0 / m + 2.0 * (0.5 * d_min) ** 2 / moment)
     overlap = min(max_overlap, d_min)
-    spring, eta, f = _linearised_contact(law, kn, tau_n, m_eff, d_min, overlap)
+    spring, eta, f = laws.get(law).linearised(kn, tau_n, m_eff, d_min, overlap)
     omega_limit, damping_limit = STABILITY_LIMITS[integrator]
     scales: list[tuple[float, str]] = []
     omega_n = math.sqrt(spring / m_eff)
@@ -153,3 +149,40 @@ def spectral_radius(integrator: str, omega: float, damping: float, dt: float) ->
             da = -omega**2 * xp - damping * vp - ap
             matrix[:, k] = [xp + h * h / 12 * da, vp + 5 * h / 12 * da, ap + da, b + da / h]
     return float(np.max(np.abs(np.linalg.eigvals(matrix))))
+
+
+# ---- the energy a run may gain: the run-time guard's bound ---------------------------------
+# A run is stopped when E_kin + E_rot exceeds this factor times gravity_energy_bound: 40 times
+# the energy error of a stable step at the dt bound, while an unstable step passes it within
+# a few of its growth times. The reference engine's EnergyGuard stops runs with it, and the
+# stability study judges any engine's run directory with it.
+ENERGY_GUARD_FACTOR = 2.0
+# The name under which the guard's measured quantity, E_kin + E_rot, is recorded (RunFailure
+# quantity; the stability study's outcome).
+ENERGY_QUANTITY = "kinetic_and_rotational_energy"
+
+
+def gravity_energy_bound(k0: float, mobile_mass: float, g: float,
+                         elapsed: float | np.ndarray) -> float | np.ndarray:
+    """The most kinetic + rotational energy a dissipative packing can hold ``elapsed`` time
+    units after it held K0 (kinetic + rotational + stored elastic energy of the mobile
+    particles), gravity g acting on mobile mass M:
+
+        E_kin + E_rot <= K(t) <= (sqrt(K0) + g t sqrt(M/2))^2
+
+    Contacts only store or dissipate energy (Eqs 5-6: damping and Coulomb sliding
+    dissipate; a clamped attraction releases the elastic energy into nothing), and fixed
+    particles do no work, so dK/dt <= P_gravity = g . p, with p = sum m v the momentum,
+    |p| <= sqrt(2 M K_kin) <= sqrt(2 M K) (Cauchy-Schwarz). Hence d sqrt(K)/dt <=
+    g sqrt(M/2): an exact bound for the continuous system (free fall of the whole mobile
+    mass is its equality case). A stable step within the dt bound errs in energy by
+    O((omega dt)^2/4) <= 2.5 % of the contact energy; an unstable one grows geometrically.
+    ``elapsed`` may be an array (one bound per time)."""
+    root = math.sqrt(k0) + g * np.asarray(elapsed, dtype=float) * math.sqrt(0.5 * mobile_mass)
+    bound = root * root
+    return float(bound) if np.ndim(bound) == 0 else bound
+
+
+def max_step_displacement(max_overlap: float, d_min: float) -> float:
+    """The most a grain may move in one step: max_overlap d_min / 2 (module docstring)."""
+    return 0.5 * max_overlap * d_min

@@ -3,6 +3,7 @@ errors), dump reading, contact search against brute force, discovery of engines.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from pathlib import Path
@@ -19,6 +20,7 @@ from bagnold.adapters import (
 from bagnold.adapters.base import (
     AtomFrame,
     ParticleTable,
+    ProcessOutcome,
     minimum_image,
     overlapping_pairs,
     run_engine_process,
@@ -31,6 +33,7 @@ from bagnold.adapters.lammps import (
     read_dump_blocks,
     to_engine_axes,
 )
+from bagnold.rundir import FailureKind
 from bagnold.scene import Scene, build_initial_state
 
 
@@ -160,3 +163,53 @@ def test_minimum_image_folds_x_and_y_not_z():
     scene = _scene()
     d = minimum_image(np.array([[3.9, -3.4, 10.0]]), scene)
     assert np.allclose(d, [[-0.1, 0.1, 10.0]])
+
+
+# ---- typed failures from an engine's process and output -----------------------------------
+def _outcome(tmp_path: Path, *, returncode: int | None = 0, timed_out: bool = False,
+             errors: tuple[str, ...] = (), log: str = "") -> ProcessOutcome:
+    (tmp_path / "engine.log").write_text(log)
+    return ProcessOutcome(returncode, 12.5, timed_out, list(errors), tmp_path / "engine.log")
+
+
+def test_each_way_an_engine_stops_is_a_kind_with_its_numbers(tmp_path: Path):
+    adapter = LammpsAdapter()
+    cases = [
+        (dict(timed_out=True, returncode=None), 60.0, None,
+         (FailureKind.TIMEOUT, "wall_seconds", 12.5, 60.0)),
+        (dict(returncode=139), None, None, (FailureKind.ENGINE_EXIT_STATUS, "exit_status",
+                                            139.0, 0.0)),
+        (dict(errors=("ERROR: Unknown command: foo",), returncode=1), None, None,
+         (FailureKind.ENGINE_ERROR, "", None, None)),
+        (dict(errors=("ERROR: Lost atoms: original 121 current 103 (src/thermo.cpp:488)",),
+              returncode=1), None, None, (FailureKind.PARTICLES_LOST, "particles", 18.0, 0.0)),
+        (dict(), None, "engine output at step 40 has 3 particles, the scene 4",
+         (FailureKind.UNREADABLE_OUTPUT, "", None, None)),
+        (dict(), None, None, (FailureKind.STOPPED_EARLY, "steps", 40.0, 100.0)),
+    ]
+    for outcome_args, timeout, read_error, (kind, quantity, value, limit) in cases:
+        failure = adapter._failure(_outcome(tmp_path, **outcome_args), timeout, 40, 100,
+                                   read_error)
+        assert failure is not None, kind
+        assert (failure.kind, failure.quantity, failure.value, failure.limit,
+                failure.step) == (kind, quantity, value, limit, 40), kind
+        assert failure.message  # for people
+    assert adapter._failure(_outcome(tmp_path), None, 100, 100, None) is None
+
+
+def test_the_yade_drivers_record_line_is_read_as_its_fields(tmp_path: Path):
+    from bagnold.adapters.yade import DRIVER_FAILURE_PREFIX, YadeAdapter
+
+    record = ('{"kind": "non-finite-state", "quantity": "velocity", "value": "nan", '
+              '"limit": "nan", "step": 77}')
+    log = f"bagnold-progress 70\n{DRIVER_FAILURE_PREFIX}{record}\nbagnold-driver-error: x\n"
+    failure = YadeAdapter()._failure(
+        _outcome(tmp_path, returncode=3, errors=("bagnold-driver-error: x",), log=log),
+        None, 70, 100, None)
+    assert (failure.kind, failure.quantity, failure.step) == (FailureKind.NON_FINITE_STATE,
+                                                              "velocity", 77)
+    assert math.isnan(failure.value) and failure.diverged
+    # a damaged record line is a plain engine error, not a crash
+    broken = _outcome(tmp_path, returncode=3, errors=("bagnold-driver-error: x",),
+                      log=f"{DRIVER_FAILURE_PREFIX}{{not json\n")
+    assert YadeAdapter()._failure(broken, None, 70, 100, None).kind is FailureKind.ENGINE_ERROR

@@ -404,3 +404,63 @@ def test_contact_force_and_branch_read_back(engine, tmp_path):
     # normal force ~ 150: damping evaluated with velocities half a step apart differs by
     # kn tau_n |dv_n| ~ 16.75 * a dt, a ~ 300
     assert np.abs(f_got - f_ref).max() <= 16.75 * 300 * DT + 1e-3 * np.linalg.norm(f_ref)
+
+
+# ---- YADE's own law: the reference engine runs it too ----------------------------------------
+def _exit_vectors(state: dict[str, np.ndarray], rows: list[int]) -> np.ndarray:
+    """Velocities and spins x d/2 of ``rows``, as oracle.OracleResult.surface_vector."""
+    v = np.column_stack([state["vx"], state["vy"], state["vz"]])[rows]
+    w = np.column_stack([state["wx"], state["wy"], state["wz"]])[rows]
+    return np.concatenate([v.ravel(), 0.5 * w.ravel()])
+
+
+def _restitution(vector: np.ndarray, imp) -> float:
+    """-v_n after / v_n before from an exit vector (body 2's v_x is 0 when fixed)."""
+    v2x = 0.0 if imp.fixed_partner else vector[3]
+    return float((v2x - vector[0]) / imp.normal_speed)
+
+
+def test_yade_and_reference_run_hertz_mindlin_yade_alike(tmp_path):
+    """The law ``hertz-mindlin-yade`` on one scene (the check's eight impacts: head on at
+    v_n = 0.1, 0.5, 2 and on a fixed sphere; oblique sticking and sliding with spin, mobile
+    and fixed partner), clamped as YADE always is: YADE's restitutions and exit velocities
+    are the reference engine's within the check's tolerances (the time step's, and for the
+    oblique ones the oracle's error and YADE's first-order shear increment,
+    oracle.incremental_shear_tolerance), with no deviation of the damping or the shear
+    listed."""
+    from bagnold.check import cases, oracle
+
+    require_executable("yade")
+    law = laws.HERTZ_MINDLIN_YADE.name
+    scene = cases.impact_scene(law, contact_changes={"clamp_attractive": True})
+    ids = {d["id"] for d in get_adapter("yade").deviations(scene)}
+    assert ids == {"leapfrog-half-step-velocities", "history-incremental-rotation",
+                   oracle.FIRST_ORDER_SHEAR}
+    state = {}
+    for engine in ("reference", "yade"):
+        get_adapter(engine).run_scene(scene, tmp_path / engine)
+        state[engine] = cases.final_state(tmp_path / engine)
+    c = scene.contact
+    clamped = oracle.LawSwitches(clamp_normal=True)
+    for k, imp in enumerate(cases.IMPACTS):
+        ref, yade = (_exit_vectors(state[name], [2 * k, 2 * k + 1])
+                     for name in ("reference", "yade"))
+        m_eff = 1.0 if imp.fixed_partner else 0.5
+        t_c = oracle.contact_duration(c, imp.normal_speed, m_eff)
+        e = oracle.head_on_restitution(c, clamped, imp.normal_speed, m_eff)
+        if imp.head_on:  # the check's head-on tolerance, on e
+            e_ref, e_yade = (_restitution(v, imp) for v in (ref, yade))
+            tol = oracle.step_tolerance(DT, t_c, e, 1.0)
+            assert abs(e_ref - e) <= tol, (imp.label, e_ref, e)
+            diff = abs(e_yade - e_ref)
+        else:  # the check's oblique tolerance, on every exit velocity and spin x d/2
+            spin = 0.5 * math.sqrt(sum(w * w for w in imp.spin))
+            surface = math.hypot(imp.normal_speed, imp.tangential_speed) + spin
+            result = oracle.impact(c, clamped, imp.normal_speed, imp.tangential_speed,
+                                   imp.spin, imp.fixed_partner, cases.GAP)
+            tol = (oracle.step_tolerance(DT, t_c, e, surface) + result.error
+                   + oracle.incremental_shear_tolerance(c, DT, imp.normal_speed, m_eff,
+                                                        imp.tangential_speed + spin,
+                                                        result.sticking_time))
+            diff = float(np.abs(yade - ref).max())
+        assert diff <= tol, (imp.label, diff, tol)

@@ -33,7 +33,9 @@ def variants(law: str) -> list[Scene]:
     out = []
     for extra, dimension, base in (({}, 3, 1.0),
                                    ({"tau_t_over_tau_n": 0.5, "clamp_attractive": True}, 3, 1.0),
-                                   ({"kt_over_kn": 0.0}, 3, 1.0),
+                                   # frictionless: no tangential spring, so mu = 0 too
+                                   # (mu > 0 with kt = 0 is refused by the Scene)
+                                   ({"kt_over_kn": 0.0, "mu": 0.0}, 3, 1.0),
                                    ({"tau_t_over_tau_n": 0.5}, 2, 2.0)):
         out.append(Scene.from_dict({
             "dimension": dimension, "box": {"lx": 8.0, "ly": 8.0},
@@ -237,6 +239,55 @@ def yade_matched_restitution(p: dict, c: Contact, s: mapping.ParticleScales) -> 
         c.kn, c.tau_n, m, p["match_speed"], s.effective_diameter)
 
 
+# YADE's own law (hertz-mindlin-yade): its damping is YADE's at every overlap and pair,
+# c = 2 beta sqrt(mbar k_tangent), against the registry's normal force (and, for the shear,
+# the same form with kt, tau_t: laws.ForceLaw.incremental_shear)
+def law_damping(c: Contact, tau: float, overlap: float, m_eff: float, d_eff: float) -> float:
+    law = c.force_law
+    return (law.normal_force(overlap, SPEED, c.kn, tau, m_eff, d_eff)
+            - law.normal_force(overlap, 0.0, c.kn, tau, m_eff, d_eff))
+
+
+def yade_own_betan(name: str, mbar: Callable[[mapping.ParticleScales], float]) -> Oracle:
+    def check(p: dict, c: Contact, s: mapping.ParticleScales) -> None:
+        d_eff = s.effective_diameter
+        kno, _ = mindlin_stiffnesses(p, d_eff)
+        for x in OVERLAPS:
+            # YADE: cn = 2 beta_n sqrt(mbar kn_tangent), kn_tangent = 3/2 kno sqrt(delta)
+            yade = 2.0 * p[name] * math.sqrt(mbar(s) * 1.5 * kno * math.sqrt(x)) * SPEED
+            assert yade == pytest.approx(law_damping(c, c.tau_n, x, mbar(s), d_eff),
+                                         rel=ROUNDING)
+    return check
+
+
+def yade_own_betas(name: str, mbar: Callable[[mapping.ParticleScales], float]) -> Oracle:
+    def check(p: dict, c: Contact, s: mapping.ParticleScales) -> None:
+        d_eff = s.effective_diameter
+        _, kso = mindlin_stiffnesses(p, d_eff)
+        for x in OVERLAPS:
+            # YADE: cs = 2 beta_s sqrt(mbar ks_tangent), ks_tangent = kso sqrt(delta)
+            yade = 2.0 * p[name] * math.sqrt(mbar(s) * kso * math.sqrt(x)) * SPEED
+            law = (c.kt / c.kn * law_damping(c, c.tau_t, x, mbar(s), d_eff)
+                   if c.has_friction else 0.0)
+            assert yade == pytest.approx(law, rel=ROUNDING, abs=0.0)
+    return check
+
+
+def by_law(default: Oracle, **own: Oracle) -> Oracle:
+    """The oracle of the scene's law: ``own`` keyed by law name (- for _), else default."""
+    def check(p: dict, c: Contact, s: mapping.ParticleScales) -> None:
+        own.get(c.law.replace("-", "_"), default)(p, c, s)
+    return check
+
+
+def mobile_mass(s: mapping.ParticleScales) -> float:
+    return s.effective_mass
+
+
+def frozen_mass(s: mapping.ParticleScales) -> float:
+    return s.frozen_partner_mass
+
+
 def kn_of(c: Contact) -> float:
     return c.kn
 
@@ -276,10 +327,16 @@ ORACLES: dict[tuple[str, str], Oracle] = {
     ("yade", "frictionAngle"): friction_oracle("frictionAngle", math.tan),
     ("yade", "young"): yade_young,
     ("yade", "poisson"): yade_poisson,
-    ("yade", "betan_mobile"): yade_betan_mobile,
-    ("yade", "betan_fixed"): yade_betan_fixed,
-    ("yade", "betas_mobile"): yade_betas("betas_mobile", lambda s: s.effective_mass),
-    ("yade", "betas_fixed"): yade_betas("betas_fixed", lambda s: s.frozen_partner_mass),
+    ("yade", "betan_mobile"): by_law(yade_betan_mobile, hertz_mindlin_yade=yade_own_betan(
+        "betan_mobile", mobile_mass)),
+    ("yade", "betan_fixed"): by_law(yade_betan_fixed, hertz_mindlin_yade=yade_own_betan(
+        "betan_fixed", frozen_mass)),
+    ("yade", "betas_mobile"): by_law(yade_betas("betas_mobile", mobile_mass),
+                                     hertz_mindlin_yade=yade_own_betas("betas_mobile",
+                                                                       mobile_mass)),
+    ("yade", "betas_fixed"): by_law(yade_betas("betas_fixed", frozen_mass),
+                                    hertz_mindlin_yade=yade_own_betas("betas_fixed",
+                                                                      frozen_mass)),
     ("yade", "match_speed"): yade_match_speed,
     ("yade", "matched_restitution"): yade_matched_restitution,
 }
@@ -319,3 +376,15 @@ def test_an_oracle_can_fail() -> None:
     params["gamma_n"] = scene.contact.kn * scene.contact.tau_n
     with pytest.raises(AssertionError):
         ORACLES[("lammps", "gamma_n")](params, scene.contact, scales)
+
+
+def test_yade_own_law_oracle_can_fail() -> None:
+    """For hertz-mindlin-yade one beta_n serves every pair (YADE's mbar is the law's m_eff):
+    the paper-Hertz table's reduced betan_fixed, which keeps Eq 5's mass-free damping, is
+    caught by the own law's oracle."""
+    scene = variants(laws.HERTZ_MINDLIN_YADE.name)[0]
+    scales = mapping.particle_scales(scene)
+    params = mapping.YADE.evaluate(scene.contact, scales)
+    params["betan_fixed"] *= math.sqrt(scales.effective_mass / scales.frozen_partner_mass)
+    with pytest.raises(AssertionError):
+        ORACLES[("yade", "betan_fixed")](params, scene.contact, scales)

@@ -15,7 +15,15 @@ from bagnold.adapters import EngineRunError, get_adapter
 from bagnold.adapters.lammps import LammpsAdapter
 from bagnold.adapters.liggghts import LiggghtsAdapter
 from bagnold.adapters.yade import YadeAdapter
-from bagnold.rundir import Snapshot, list_snapshots, read_series, read_state_csv, read_summary
+from bagnold.rundir import (
+    FailureKind,
+    Snapshot,
+    list_snapshots,
+    read_failure,
+    read_series,
+    read_state_csv,
+    read_summary,
+)
 from bagnold.scene import Scene, laws
 from tests.engines import require_executable
 
@@ -148,6 +156,7 @@ def test_engine_error_is_reported_and_output_kept(engine, broken, tmp_path):
     assert (tmp_path / "engine.log").stat().st_size > 0
     failure = json.loads((tmp_path / "failure.json").read_text())
     assert "log" in failure and failure["message"]
+    assert failure["kind"] == "engine-error" and not read_failure(tmp_path).diverged
     summary = read_summary(tmp_path)
     assert summary["completed"] is False and summary["failure"]
 
@@ -155,11 +164,46 @@ def test_engine_error_is_reported_and_output_kept(engine, broken, tmp_path):
 def test_timeout_stops_the_engine_and_keeps_what_it_wrote(tmp_path):
     require_executable("lammps")
     scene = small_pile(steps=10_000_000).with_run(series_every=1000, sample_every=100000)
-    with pytest.raises(EngineRunError, match="timeout"):
+    with pytest.raises(EngineRunError, match="timeout") as info:
         get_adapter("lammps").run_scene(scene, tmp_path, timeout=3.0)
+    failure = read_failure(tmp_path)
+    assert failure == info.value.failure and failure.kind is FailureKind.TIMEOUT
+    assert (failure.quantity, failure.limit) == ("wall_seconds", 3.0) and failure.value >= 3.0
     summary = read_summary(tmp_path)
     assert summary["completed"] is False and 0 <= summary["steps"] < 10_000_000
     assert (tmp_path / "engine.log").exists() and (tmp_path / "series.csv").exists()
+
+
+def test_lost_atoms_are_a_typed_divergence(tmp_path):
+    # two spheres head on at 200 times the scene's dt bound: LAMMPS loses both atoms
+    # ("ERROR: Lost atoms: original 2 current 0"), which its adapter records as numbers
+    require_executable("lammps")
+    from bagnold.studies.stability import collision_scene
+
+    scene = collision_scene(laws.LINEAR.name, "velocity-verlet", 2e5, 3.0, 0.02)
+    with pytest.raises(EngineRunError, match="Lost atoms") as info:
+        get_adapter("lammps").run_scene(scene, tmp_path)
+    failure = read_failure(tmp_path)
+    assert failure == info.value.failure and failure.diverged
+    assert (failure.kind, failure.quantity, failure.value, failure.limit) == (
+        FailureKind.PARTICLES_LOST, "particles", 2.0, 0.0)
+
+
+def test_yade_reports_a_particle_outside_its_cell_as_numbers(tmp_path):
+    # a sphere thrown up at 30 sqrt(g d) leaves YADE's cell (periodic in z too, made about
+    # 100 d tall here): the driver's record line gives kind, height, the cell's top, the step
+    require_executable("yade")
+    scene = Scene.from_dict({
+        "dimension": 3, "box": {"lx": 10.0, "ly": 10.0}, "contact": {"mu": 0.0},
+        "particles": [{"x": 5.0, "y": 5.0, "z": 5.0, "vz": 30.0},
+                      {"x": 2.0, "y": 2.0, "z": 1.0, "fixed": True}],
+        "run": {"dt": 5e-4, "steps": 40000, "series_every": 100, "sample_every": 40000}})
+    with pytest.raises(EngineRunError, match="z range") as info:
+        get_adapter("yade").run_scene(scene, tmp_path)
+    failure = read_failure(tmp_path)
+    assert failure == info.value.failure and not failure.diverged
+    assert (failure.kind, failure.quantity) == (FailureKind.OUTSIDE_DOMAIN, "position_z")
+    assert failure.value > failure.limit > 50.0 and 0 < failure.step < 40000
 
 
 @pytest.mark.parametrize("engine", ["lammps", "liggghts"])

@@ -71,14 +71,16 @@ def test_wrong_damping_fails_with_expected_measured_tolerance(tmp_path):
 
 def test_reports_table_junit_json(reference_fast, tmp_path):
     text = table(reference_fast)
-    assert "hertz head-on v_n=2" in text and "of 20 cases passed" in text
+    # 8 impacts for each of linear, Hertz and YADE's own law (hertz-mindlin-yade), 4 clouds
+    assert "hertz head-on v_n=2" in text and "of 28 cases passed" in text
+    assert "hertz-mindlin-yade oblique sticking, spin" in text
     write_junit(reference_fast, tmp_path / "j.xml")
     root = ET.parse(tmp_path / "j.xml").getroot()
-    assert root.tag == "testsuite" and len(root.findall("testcase")) == 20
+    assert root.tag == "testsuite" and len(root.findall("testcase")) == 28
     assert root.get("failures") == "0"
     write_json(reference_fast, tmp_path / "r.json")
     data = json.loads((tmp_path / "r.json").read_text())
-    assert data["passed"] and len(data["cases"]) == 20
+    assert data["passed"] and len(data["cases"]) == 28
 
 
 def test_junit_failure_carries_expected_measured_tolerance(tmp_path):
@@ -117,6 +119,39 @@ def test_yade_hertz_deviation_is_shown_not_failed(tmp_path):
     r = results[0]
     assert r.passed, r.message()
     assert abs(r.expected - 0.97843) < 1e-5 and r.deviation_from_paper > 5e-3
+
+
+def test_own_law_group_is_planned_for_the_engines_that_run_it():
+    """YADE's own law is checked on the reference engine and on YADE (the only engine with a
+    mapping table for it), not on LAMMPS or LIGGGHTS, which would refuse it."""
+    from bagnold.check.suite import planned_groups, runs_law
+
+    own = laws.HERTZ_MINDLIN_YADE.name
+    label = f"{own} impacts"
+    for engine, expected in (("reference", True), ("yade", True), ("lammps", False),
+                             ("liggghts", False), (None, False)):
+        assert runs_law(engine, own) is expected
+        assert (label in [g.label for g in planned_groups("fast", engine)]) is expected
+    assert all(runs_law(e, law) for e in ("reference", "yade", "lammps", "liggghts")
+               for law in (laws.LINEAR.name, laws.HERTZ.name))
+
+
+@pytest.mark.engines
+def test_yade_is_judged_against_the_law_it_really_runs(tmp_path):
+    """With its own law (hertz-mindlin-yade) YADE passes every impact case with no damping or
+    shear switch: the oracle integrates the law as registered, clamped as YADE always is; the
+    restitution it expects is the law's 0.97843 at every speed, the one YADE's Hertz mapping
+    matches at v_n = 0.5 only."""
+    require("yade")
+    engine = engine_under_test("yade")
+    law = laws.HERTZ_MINDLIN_YADE.name
+    results = cases.impact_cases(engine, tmp_path, law)
+    assert all(r.passed for r in results), [r.message() for r in results]
+    for r in results:
+        assert set(r.details["switches"]) <= {"clamp_normal", "history_projection",
+                                              "history_twist"}, r.details["switches"]
+    head_on = [r for r in results if "head-on" in r.name]
+    assert len(head_on) == 4 and all(abs(r.expected - 0.97843) < 1e-5 for r in head_on)
 
 
 def broken_lammps_wrapper(tmp_path: Path) -> Path:
@@ -188,7 +223,7 @@ def run_pytest(args: list[str], cwd: Path) -> tuple[int, str]:
 @pytest.mark.slow
 def test_pytest_plugin_runs_the_suite_in_a_project(tmp_path):
     code, out = run_pytest(["--bagnold-engine", "reference"], tmp_path)
-    assert code == 0 and "21 passed" in out, out
+    assert code == 0 and "29 passed" in out, out
     code, out = run_pytest([], tmp_path)
     assert code == 0 and "1 passed" in out, out  # without the option nothing is added
 
@@ -213,8 +248,8 @@ def test_pytest_plugin_collects_without_running(tmp_path):
               if line.startswith("bagnold_check/reference::")]
     from bagnold.check.suite import planned_groups
 
-    planned = sum(len(g.case_names) for g in planned_groups("full"))
-    assert code == 0 and len(listed) == planned == 24, out
+    planned = sum(len(g.case_names) for g in planned_groups("full", "reference"))
+    assert code == 0 and len(listed) == planned == 32, out
     assert f"{planned + 1} tests collected" in out, out  # and the project's own test
     # nothing ran: a run of one impact group alone takes longer than the whole collection
     assert elapsed < 30, elapsed
@@ -241,7 +276,7 @@ def test_planned_case_names_are_the_names_the_cases_report(tmp_path):
     from bagnold.check.suite import planned_groups, run_group
 
     engine = engine_under_test("reference")
-    for group in planned_groups("fast"):
+    for group in planned_groups("fast", engine.name):
         results = run_group(engine, group, tmp_path / group.label.replace(" ", "-"))
         assert [r.name for r in results] == list(group.case_names)
         assert all(r.error is None for r in results), [r.error for r in results]

@@ -116,3 +116,85 @@ def test_yade_tolerance_separates_its_law_from_the_papers(vn, vt):
                                                 vt + 0.5 * math.hypot(*spin),
                                                 law.sticking_time))
     assert abs(law.surface_vector() - paper.surface_vector()).max() > tol
+
+
+# ---- YADE's own law, hertz-mindlin-yade --------------------------------------------------------
+MINDLIN = Contact(law=laws.HERTZ_MINDLIN_YADE.name, **laws.HERTZ_MINDLIN_YADE.defaults.as_dict())
+YADE_HERTZ_IDS = {"clamped-normal-force", "hertz-damping-exponent", "hertz-incremental-shear",
+                  "history-incremental-rotation", "coulomb-elastic-force"}
+CLAMPED = oracle.LawSwitches(clamp_normal=True)
+
+
+@pytest.mark.parametrize("fixed", [False, True])
+@pytest.mark.parametrize("speed", [0.1, 0.5, 2.0])
+def test_mindlin_yade_head_on_is_the_registered_laws_ode(speed, fixed):
+    """The oracle integrates the registered law with the pair's m_eff (1 against a fixed
+    sphere): its head-on restitution is the registry's ODE, the same at every speed and for
+    both pairs, clamped or not."""
+    m_eff = 1.0 if fixed else 0.5
+    for switches in (oracle.PAPER, CLAMPED):
+        result = oracle.impact(MINDLIN, switches, speed, 0.0, (0.0, 0.0, 0.0), fixed)
+        ode = oracle.head_on_restitution(MINDLIN, switches, speed, m_eff)
+        # the error estimate is in velocities, e = (v2 - v1)/v_n: 2 error/v_n. The damping's
+        # delta^(1/4) at the touch makes the midpoint rule order 5/4 there, so the fine
+        # run's own error is 1/(2^(5/4) - 1) = 0.72 of the step-halving difference
+        assert abs(result.restitution - ode) <= 2 * result.error / speed + 1e-9
+        assert abs(ode - oracle.head_on_restitution(MINDLIN, switches, 0.5, 0.5)) < 1e-9
+
+
+@pytest.mark.parametrize("vn,vt", [(0.5, 0.0), (0.5, 0.2), (0.2, 1.0)])
+def test_mindlin_yade_is_what_the_yade_hertz_switches_describe(vn, vt):
+    """Between two mobile spheres the law is the paper's Hertz with YADE's deviations
+    switched on (its tau_n gives the switches' eta): the same exit state to the oracle's
+    error. Against a fixed sphere it is not (YADE's own beta_n acts on the mobile mass, the
+    Hertz mapping reduces it to keep Eq 5's mass-free damping)."""
+    yade_hertz = oracle.switches_for(YADE_HERTZ_IDS, HERTZ)
+    spin = (0.2, 0.0, 0.3) if vt else (0.0, 0.0, 0.0)
+    own = oracle.impact(MINDLIN, CLAMPED, vn, vt, spin, False, 0.002)
+    described = oracle.impact(HERTZ, yade_hertz, vn, vt, spin, False, 0.002)
+    assert abs(own.surface_vector() - described.surface_vector()).max() <= (
+        3 * (own.error + described.error) + 1e-9)
+    own_fixed = oracle.impact(MINDLIN, CLAMPED, vn, vt, spin, True, 0.002)
+    described_fixed = oracle.impact(HERTZ, yade_hertz, vn, vt, spin, True, 0.002)
+    gap = abs(own_fixed.surface_vector() - described_fixed.surface_vector()).max()
+    assert gap > 10 * (own_fixed.error + described_fixed.error)
+
+
+@pytest.mark.parametrize("fixed", [False, True])
+def test_mindlin_yade_shear_is_incremental_beyond_the_check_tolerance(fixed):
+    """The law's shear (incremental, twist, Coulomb on the elastic part) is part of the law:
+    an engine that ran Eqs 4 and 6 with the law's normal force would leave a sticking impact
+    with an exit state further from the oracle than the check's tolerance allows."""
+    vn, vt, spin = 0.5, 0.2, (0.2, 0.0, 0.3)
+    own = oracle.impact(MINDLIN, oracle.PAPER, vn, vt, spin, fixed, 0.002)
+    eta = laws.HERTZ_MINDLIN_YADE.defaults.tau_n * MINDLIN.kn * math.sqrt(2 * (1.0 if fixed
+                                                                              else 0.5))
+    total_shear = oracle.impact(HERTZ, oracle.LawSwitches(mindlin_eta=eta), vn, vt, spin, fixed,
+                                0.002)
+    m_eff = 1.0 if fixed else 0.5
+    t_c = oracle.contact_duration(MINDLIN, vn, m_eff)
+    e = oracle.head_on_restitution(MINDLIN, oracle.PAPER, vn, m_eff)
+    surface = math.hypot(vn, vt) + 0.5 * math.hypot(*spin)
+    tol = oracle.step_tolerance(1e-4, t_c, e, surface) + own.error
+    # the same normal force (checked head on), a different shear law
+    head_on = [oracle.impact(c, s, vn, 0.0, (0.0, 0.0, 0.0), fixed) for c, s in
+               ((MINDLIN, oracle.PAPER), (HERTZ, oracle.LawSwitches(mindlin_eta=eta)))]
+    # (to the two integrations' errors, velocities: 2 error/v_n in e, see above)
+    assert abs(head_on[0].restitution - head_on[1].restitution) <= 2 * (
+        head_on[0].error + head_on[1].error) / vn
+    assert abs(own.surface_vector() - total_shear.surface_vector()).max() > 10 * tol
+
+
+def test_yade_own_law_deviations_switch_no_law_term():
+    """YADE running its own law lists what remains (clamp, first-order frame rotation and
+    shear increment): no damping switch, no incremental-shear switch."""
+    ids = {"clamped-normal-force", "leapfrog-half-step-velocities",
+           "history-incremental-rotation", oracle.FIRST_ORDER_SHEAR}
+    switches = oracle.switches_for(ids, MINDLIN)
+    assert switches.mindlin_eta is None and not switches.incremental_shear
+    assert switches.clamp_normal and not switches.coulomb_elastic
+    # the twist switch adds nothing to a law that twists
+    spin = (1.0, 0.0, 0.3)
+    with_switches = oracle.impact(MINDLIN, switches, 0.5, 0.2, spin, False, 0.002)
+    plain = oracle.impact(MINDLIN, CLAMPED, 0.5, 0.2, spin, False, 0.002)
+    assert abs(with_switches.surface_vector() - plain.surface_vector()).max() <= 10 * plain.error

@@ -18,7 +18,9 @@ from bagnold.interop.importer import parse_contact_columns, parse_fixed_types
 from bagnold.rundir import read_series, read_snapshots, read_summary
 
 BOX = ((0.0, 6.0), (0.0, 5.0), (-1.0, 9.0))
-SETTINGS = ImportSettings(fixed_types=(2,), tilt_deg=24.0, dt=1e-4, law="hertz")
+# the masses are not what these tests are about: m = d^3 is taken (the mass checks below)
+SETTINGS = ImportSettings(fixed_types=(2,), tilt_deg=24.0, dt=1e-4, law="hertz",
+                          assume_masses=True)
 
 
 def pile(seed: int = 0, n_mobile: int = 12, n_fixed: int = 4) -> dict[str, np.ndarray]:
@@ -187,7 +189,8 @@ def test_2d_dump_in_the_lammps_xy_plane(tmp_path: Path) -> None:
     engine["spin"] = np.column_stack([np.zeros((p["id"].size, 2)), p["spin"][:, 1]])
     box = ((0.0, 6.0), (-1.0, 9.0), (-0.5, 0.5))
     dump = write(tmp_path / "2d.dump", dump_text(0, engine, STANDARD, box=box, flags="pp fm pp"))
-    settings = ImportSettings(fixed_types=(2,), tilt_deg=20.0, dt=1e-4, law="linear")
+    settings = ImportSettings(fixed_types=(2,), tilt_deg=20.0, dt=1e-4, law="linear",
+                              assume_masses=True)
     summary = import_dumps([dump], tmp_path / "run", settings)
     assert summary["dimension"] == 2 and summary["dump_plane"] == "xy"
     (snap,) = read_snapshots(tmp_path / "run")
@@ -292,7 +295,7 @@ def test_cli_import_and_bad_input_without_traceback(tmp_path: Path) -> None:
                               capture_output=True, text=True, timeout=120)
 
     ok = bagnold("import", "a.dump", "--fixed-types", "2", "--tilt", "24", "--dt", "1e-4",
-                 "--law", "hertz", "--out", "run")
+                 "--law", "hertz", "--assume-masses", "--out", "run")
     assert ok.returncode == 0, ok.stderr
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["source"] == "import"
     bad = bagnold("import", "a.dump", "--fixed-types", "2", "--out", "run2")

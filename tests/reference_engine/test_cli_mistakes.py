@@ -409,3 +409,24 @@ def test_ctrl_c_inside_a_write_is_delivered_after_it() -> None:
         assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+def test_analyze_prints_a_short_summary_with_the_warning_first(
+        finished: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from bagnold.cli import main
+
+    assert main(["analyze", str(finished)]) == 0
+    out = capsys.readouterr().out
+    lines = out.splitlines()
+    assert len(lines) < 25
+    bulk = json.loads((finished / "bulk.json").read_text())
+    if bulk["steady_state"]["regime"] != "steady":
+        assert lines[0].startswith("WARNING: not in steady state")
+    else:
+        assert lines[0].startswith("steady state: yes")
+    assert any(line.startswith("bulk phi") for line in lines)
+    assert any(line.startswith("Eq 10 slice by slice") for line in lines)
+    assert any(line.startswith("Eq 11 slice by slice") for line in lines)
+    assert main(["analyze", str(finished), "--json"]) == 0
+    record = json.loads(capsys.readouterr().out)
+    assert record["steady_state"]["regime"] == bulk["steady_state"]["regime"]

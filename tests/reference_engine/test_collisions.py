@@ -139,3 +139,96 @@ def test_unequal_diameters_follow_stated_generalisation() -> None:
                                               abs=(dt / oracle.contact_time) ** 2)
     assert m1 * v1 + m2 * v2 == pytest.approx(-m2 * speed, rel=1e-12)
     assert math.isfinite(v1)
+
+
+# ---- YADE's own law, hertz-mindlin-yade (not the paper's) ----------------------------------
+MINDLIN = {"law": laws.HERTZ_MINDLIN_YADE.name, **laws.HERTZ_MINDLIN_YADE.defaults.as_dict()}
+TAU_MINDLIN = laws.HERTZ_MINDLIN_YADE.defaults.tau_n
+
+
+@pytest.mark.parametrize("speed", [0.1, 0.5, 2.0])
+def test_mindlin_yade_restitution_against_ode_oracle(speed: float) -> None:
+    law = laws.HERTZ_MINDLIN_YADE
+    oracle = law.collision(KN, TAU_MINDLIN, 0.5, speed)
+    for dt in (1e-4, 5e-5):
+        e, _ = head_on(MINDLIN, speed, dt)
+        # as for Hertz: the step that straddles the separation carries a damping impulse of
+        # order kn tau_n sqrt(2 m_eff f) v dt with f <= sqrt(v dt / d), i.e. |de| <~
+        # kn tau_n sqrt(2 m_eff)/m_eff (v dt)^(1/4) dt, on top of the smooth error (dt/t_c)^2
+        bound = (KN * TAU_MINDLIN * math.sqrt(2 * 0.5) / 0.5 * (speed * dt) ** 0.25 * dt
+                 + (dt / oracle.contact_time) ** 2)
+        assert abs(e - oracle.restitution) <= bound, (dt, e, oracle.restitution, bound)
+
+
+def _oblique(contact: dict, vn: float, vt: float, spin: tuple[float, float, float],
+             fixed: bool, dt: float = 1e-4) -> np.ndarray:
+    """Body 1 at x = 5 hitting body 2 (mobile, or fixed) 0.002 away along x; exit state as
+    oracle.OracleResult.surface_vector."""
+    from bagnold.check import cases
+
+    imp = cases.Impact("x", vn, vt, spin, fixed)
+    scene = cases.impact_scene(contact["law"], (imp,), dt=dt)
+    engine = ReferenceEngine(scene)
+    engine.step(scene.run.steps)
+    a, b = row_of(engine, 0), row_of(engine, 1)
+    v, w = engine.velocities, engine.angular_velocities
+    return np.concatenate([v[a], v[b], 0.5 * w[a], 0.5 * w[b]])
+
+
+@pytest.mark.parametrize("fixed", [False, True])
+@pytest.mark.parametrize("vn,vt", [(0.5, 0.2), (0.2, 1.0)])
+def test_mindlin_yade_oblique_impact_against_the_oracle(vn: float, vt: float,
+                                                        fixed: bool) -> None:
+    """Oblique impacts with spin (sticking at v_t/v_n = 0.4, sliding at 5), mobile and fixed
+    partner: the engine's exit state is the ODE oracle's for the law (incremental shear,
+    twist, Coulomb on the elastic part) within the check's step tolerance and the oracle's
+    error; the paper's Hertz law with the same normal force but Eqs 4 and 6 would be off by
+    more than that where the contact sticks."""
+    from bagnold.check import cases, oracle
+    from bagnold.scene.model import Contact
+
+    spin = cases.SPIN
+    contact = Contact(**MINDLIN)
+    law = oracle.impact(contact, oracle.PAPER, vn, vt, spin, fixed, cases.GAP)
+    measured = _oblique(MINDLIN, vn, vt, spin, fixed)
+    m_eff = 1.0 if fixed else 0.5
+    t_c = oracle.contact_duration(contact, vn, m_eff)
+    e = oracle.head_on_restitution(contact, oracle.PAPER, vn, m_eff)
+    surface = math.hypot(vn, vt) + 0.5 * math.hypot(*spin)
+    tol = oracle.step_tolerance(1e-4, t_c, e, surface) + law.error
+    vector = np.concatenate([law.velocities.ravel(), 0.5 * law.spins.ravel()])
+    assert np.abs(measured - vector).max() <= tol
+    if law.sticking_time > 0.5 * law.contact_time:
+        hertz = Contact(law=laws.HERTZ.name, **laws.HERTZ.defaults.as_dict())
+        eta = KN * TAU_MINDLIN * math.sqrt(2 * m_eff)
+        total = oracle.impact(hertz, oracle.LawSwitches(mindlin_eta=eta), vn, vt, spin, fixed,
+                              cases.GAP)
+        other = np.concatenate([total.velocities.ravel(), 0.5 * total.spins.ravel()])
+        assert np.abs(measured - other).max() > 10 * tol
+
+
+def test_mindlin_yade_history_is_the_elastic_shear_force_over_ks() -> None:
+    """Mid-contact in a sticking impact: the stored vector w is -F_t/ks (tau_t = 0, so F_t
+    is the elastic force), and the engine's contact energy is the Hertz spring's plus
+    |F_t|^2/(2 ks f), the energy of a spring of the current tangent stiffness ks f."""
+    from bagnold.check import cases
+
+    imp = cases.Impact("x", 0.5, 0.2, cases.SPIN)
+    scene = cases.impact_scene(MINDLIN["law"], (imp,))
+    engine = ReferenceEngine(scene)
+    steps_to_touch = int(cases.GAP / 0.5 / scene.run.dt)
+    engine.step(steps_to_touch + 60, record=True)  # a contact lasts ~210 steps
+    rec = engine.contacts()
+    i, j, w = engine.tangential_history()
+    assert len(rec["i"]) == len(i) == 1
+    force, branch, overlap = rec["force"][0], rec["branch"][0], float(rec["overlap"][0])
+    n = branch / np.linalg.norm(branch)
+    f_t = force - (force @ n) * n
+    sign = 1.0 if (rec["i"][0], rec["j"][0]) == (i[0], j[0]) else -1.0
+    ks = scene.contact.kt
+    assert np.linalg.norm(f_t) > 1.0  # loaded, sticking (|F_t| < mu |F_n| ~ 50)
+    assert np.allclose(sign * f_t, -ks * w[0], rtol=1e-12, atol=1e-12 * np.linalg.norm(f_t))
+    f = math.sqrt(overlap)
+    expected = (laws.HERTZ_MINDLIN_YADE.elastic_energy(overlap, KN, 1.0)
+                + np.linalg.norm(f_t) ** 2 / (2 * ks * f))
+    assert engine._core.contact_energy() == pytest.approx(expected, rel=1e-9)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,14 @@ import pandas as pd
 import pytest
 
 from bagnold.reference_engine import BlowUpError, run_scene
-from bagnold.rundir import SERIES_COLUMNS
+from bagnold.rundir import (
+    DIVERGENCES,
+    SERIES_COLUMNS,
+    FailureKind,
+    RunDirectory,
+    RunFailure,
+    read_failure,
+)
 from bagnold.scene import Scene, stability
 from bagnold.studies import stability as study
 
@@ -27,16 +35,17 @@ def _series(path: Path, rows: list[dict[str, float]]) -> None:
 
 
 def _run_dir(tmp_path: Path, name: str, energies: list[float], overlaps: list[float] | None = None,
-             failure: str | None = None) -> Path:
+             failure: RunFailure | None = None) -> Path:
     run_dir = tmp_path / name
     run_dir.mkdir()
     overlaps = overlaps or [0.001] * len(energies)
     _series(run_dir, [{"step": 10 * k, "time": 0.01 * k, "kinetic_energy": e,
                        "max_overlap": o} for k, (e, o) in enumerate(zip(energies, overlaps))])
     (run_dir / "summary.json").write_text(json.dumps(
-        {"steps": 10 * (len(energies) - 1), "completed": failure is None, "failure": failure}))
+        {"steps": 10 * (len(energies) - 1), "completed": failure is None,
+         "failure": None if failure is None else failure.message}))
     if failure:
-        (run_dir / "failure.json").write_text(json.dumps({"message": failure, "step": 10}))
+        RunDirectory(run_dir).write_failure(failure)
     return run_dir
 
 
@@ -54,21 +63,51 @@ def test_a_non_finite_series_value_is_a_blow_up_that_corrupted_the_output(tmp_pa
     assert got.diverged_quantity == "series.csv:kinetic_energy" and got.step == 10
 
 
-def test_engine_stops_are_read_with_their_step_and_value(tmp_path: Path) -> None:
-    cases = {
-        "energy": ("energy runaway at step 3000: kinetic + rotational energy 1.5e+09 exceeds "
-                   "2 x 40, the most", "kinetic_energy", 1.5e9, 3000, "energy guard"),
-        "overlap": ("maximum overlap 0.132428 exceeds the bound 0.100000 at step 8; [run] dt",
-                    "max_overlap", 0.132428, 8, "overlap bound"),
-        "lost": ("engine lammps reported an error: ERROR: Lost atoms: original 121 current 103 "
-                 "at step 400", "lost atoms", 18.0, 400, "engine (lost atoms)"),
-    }
-    for name, (message, quantity, value, step, stopper) in cases.items():
-        got = study.classify_run_dir(_run_dir(tmp_path, name, [1.0, 1.0], failure=message),
-                                     max_overlap=0.1)
-        assert (got.outcome, got.diverged_quantity, got.step, got.stopped_by) == (
-            study.BLOW_UP, quantity, step, stopper), name
-        assert got.diverged_value == pytest.approx(value)
+# Engine stops as the engines record them: (failure, expected quantity, value, step, stopper).
+ENGINE_STOPS = {
+    "energy": (RunFailure(FailureKind.ENERGY_RUNAWAY, "energy runaway at step 3000: ...", 3000,
+                          stability.ENERGY_QUANTITY, 1.5e9, 80.0),
+               stability.ENERGY_QUANTITY, 1.5e9, 3000, "energy guard"),
+    "overlap": (RunFailure(FailureKind.OVERLAP_BEYOND_BOUND, "maximum overlap 0.132428 ...", 8,
+                           "max_overlap", 0.132428, 0.1),
+                "max_overlap", 0.132428, 8, "overlap bound"),
+    "non-finite overlap": (RunFailure(FailureKind.NON_FINITE_STATE, "maximum overlap nan ...",
+                                      12, "max_overlap", math.nan, 0.1),
+                           "max_overlap", math.nan, 12, "non-finite check"),
+    "escaped": (RunFailure(FailureKind.PARTICLE_ESCAPED, "a particle escaped ...", 40,
+                           "z_span", 3e15, 1.4e15), "z_span", 3e15, 40, "escape check"),
+    "lost": (RunFailure(FailureKind.PARTICLES_LOST, "engine lammps reported an error: ...",
+                        400, "particles", 18.0, 0.0),
+             "particles", 18.0, 400, "engine (lost atoms)"),
+}
+
+
+@pytest.mark.parametrize("name", sorted(ENGINE_STOPS))
+def test_engine_stops_are_read_from_the_records_fields(tmp_path: Path, name: str) -> None:
+    failure, quantity, value, step, stopper = ENGINE_STOPS[name]
+    got = study.classify_run_dir(_run_dir(tmp_path, "run", [1.0, 1.0], failure=failure),
+                                 max_overlap=0.1)
+    assert (got.outcome, got.diverged_quantity, got.step, got.stopped_by) == (
+        study.BLOW_UP, quantity, step, stopper)
+    assert got.diverged_value == pytest.approx(value, nan_ok=True)
+
+
+@pytest.mark.parametrize("name", sorted(ENGINE_STOPS))
+def test_rewording_a_message_does_not_change_the_classification(tmp_path: Path,
+                                                                 name: str) -> None:
+    # The same record with its message replaced, by nothing, by another language's text, or
+    # by another kind's words: the classifier reads the fields only.
+    failure = ENGINE_STOPS[name][0]
+    first = study.classify_run_dir(_run_dir(tmp_path, "as-written", [1.0, 1.0], failure=failure),
+                                   max_overlap=0.1).to_dict()
+    first.pop("detail")  # the message itself, quoted for people
+    for k, text in enumerate(("", "Überlauf der Energie", "cannot write the run directory: full",
+                              "maximum overlap 9 exceeds the bound 0.1 at step 1")):
+        reworded = replace(failure, message=text)
+        got = study.classify_run_dir(_run_dir(tmp_path, f"reworded{k}", [1.0, 1.0],
+                                              failure=reworded), max_overlap=0.1).to_dict()
+        got.pop("detail")
+        assert got == pytest.approx(first, nan_ok=True), text
 
 
 def test_growth_the_engine_did_not_stop_is_a_blow_up_with_no_stopper(tmp_path: Path) -> None:
@@ -77,7 +116,7 @@ def test_growth_the_engine_did_not_stop_is_a_blow_up_with_no_stopper(tmp_path: P
     got = study.classify_run_dir(run, max_overlap=0.1,
                                  energy_limit=lambda t: np.full_like(t, 2.0))
     assert (got.outcome, got.diverged_quantity, got.step, got.stopped_by) == (
-        study.BLOW_UP, "kinetic_energy", 20, "")
+        study.BLOW_UP, stability.ENERGY_QUANTITY, 20, "")
     deep = _run_dir(tmp_path, "deep", [1.0, 1.0], overlaps=[0.01, 0.2])
     got = study.classify_run_dir(deep, max_overlap=0.1)
     assert (got.diverged_quantity, got.diverged_value) == ("max_overlap", 0.2)
@@ -89,8 +128,24 @@ def test_growth_the_engine_did_not_stop_is_a_blow_up_with_no_stopper(tmp_path: P
                                   final_energy_limit=1.02).outcome == study.STABLE
 
 
-def test_an_engine_error_that_is_not_a_blow_up_is_failed(tmp_path: Path) -> None:
-    run = _run_dir(tmp_path, "broken", [1.0], failure="cannot write the run directory: full")
+@pytest.mark.parametrize("kind", sorted(set(FailureKind) - DIVERGENCES, key=lambda k: k.value))
+def test_a_stop_that_is_not_a_divergence_is_failed(tmp_path: Path, kind: FailureKind) -> None:
+    # whatever its message says: here one a regex classifier would have called a blow-up
+    failure = RunFailure(kind, "energy runaway at step 10: kinetic + rotational energy 5 "
+                               "exceeds", 10)
+    got = study.classify_run_dir(_run_dir(tmp_path, "broken", [1.0], failure=failure),
+                                 max_overlap=0.1)
+    assert got.outcome == study.FAILED and got.detail.startswith(kind.value)
+
+
+def test_a_failure_json_of_an_older_version_is_read_as_unrecorded(tmp_path: Path) -> None:
+    # main 9fb74bd wrote message and step only: the run failed, and nothing is parsed
+    run = _run_dir(tmp_path, "old", [1.0, 1.0])
+    (run / "failure.json").write_text(json.dumps({
+        "message": "maximum overlap 0.132428 exceeds the bound 0.100000 at step 8", "step": 8,
+        "checkpoint": "checkpoint.npz", "checkpoint_step": None, "resume": "start again"}))
+    record = RunDirectory(run).read_failure()
+    assert record is not None and (record.kind, record.step) == (FailureKind.UNRECORDED, 8)
     assert study.classify_run_dir(run, max_overlap=0.1).outcome == study.FAILED
 
 
@@ -170,6 +225,19 @@ def test_guard_stops_an_unstable_contact_within_the_steps_its_growth_rate_allows
     got = study.classify_run_dir(tmp_path, max_overlap=max_overlap)
     assert (got.outcome, got.stopped_by, got.nan_written) == (study.BLOW_UP, "overlap bound",
                                                               False)
+    # the record the core produced: its numbers, through the binding, into failure.json
+    record = read_failure(tmp_path)
+    raised = info.value.failure  # the same record; its message adds where to resume
+    assert replace(record, message="") == replace(raised, message="")
+    assert raised.message.startswith(record.message)
+    assert (record.kind, record.quantity, record.limit) == (
+        FailureKind.OVERLAP_BEYOND_BOUND, "max_overlap", max_overlap)
+    assert record.value > max_overlap and record.step == failure["step"]
+    # a reworded message: the same outcome
+    failure["message"] = "the overlap grew too deep"
+    (tmp_path / "failure.json").write_text(json.dumps(failure))
+    assert study.classify_run_dir(tmp_path, max_overlap=max_overlap).to_dict() == {
+        **got.to_dict(), "detail": "the overlap grew too deep"}
 
 
 def test_the_same_contact_inside_the_limit_runs_to_the_end(tmp_path: Path) -> None:
@@ -226,3 +294,49 @@ def test_smoke_preset_end_to_end(tmp_path: Path) -> None:
     meta = json.loads((again / "study.json").read_text())
     assert meta["jobs_skipped"] >= 1
     assert pd.read_csv(again / "results.csv")["outcome"].tolist() == results["outcome"].tolist()
+
+
+# ---- energy accounting: the law's and the scene's own formulas ---------------------------------
+def test_snapshot_energy_is_the_engines_energy_for_unequal_hertz_spheres() -> None:
+    # d = 1 on d = 2 (d_eff = 4/3), spinning and moving: the study's energies from the
+    # snapshot alone equal the core's (the law's elastic energy, the scene's inertia)
+    from bagnold.reference_engine import ReferenceEngine
+    from bagnold.scene import SceneWarning
+
+    with pytest.warns(SceneWarning):
+        scene = Scene.from_dict({
+            "dimension": 3, "box": {"lx": 20.0, "ly": 20.0}, "gravity": {"tilt_deg": 20.0},
+            "contact": {"law": "hertz", "mu": 0.0},
+            "particles": [{"x": 5.0, "y": 5.0, "z": 5.0, "diameter": 1.0, "vx": 0.3,
+                           "wy": 2.0},
+                          {"x": 6.49, "y": 5.0, "z": 5.0, "diameter": 2.0, "wz": -1.0}]})
+    engine = ReferenceEngine(scene)
+    got = study.snapshot_energy(engine.snapshot(), scene)
+    core = engine._core
+    assert got["elastic"] == pytest.approx(core.contact_energy(), rel=1e-12)
+    assert got["rotational"] == pytest.approx(core.rotational_energy(), rel=1e-12)
+    assert got["kinetic"] == pytest.approx(core.kinetic_energy(), rel=1e-12)
+    assert got["gravitational"] == pytest.approx(core.gravitational_energy(), rel=1e-12)
+
+
+def test_snapshot_energy_uses_the_scenes_inertia_for_disks() -> None:
+    # 2D disks: I = m d^2/8, not a sphere's m d^2/10
+    from bagnold.reference_engine import ReferenceEngine
+
+    scene = Scene.from_dict({
+        "dimension": 2, "box": {"lx": 20.0}, "inertia": "disk", "gravity": {"g": 0.0},
+        "contact": {"law": "linear", "mu": 0.0},
+        "particles": [{"x": 5.0, "y": 0.0, "z": 5.0, "wy": 3.0}]})
+    engine = ReferenceEngine(scene)
+    got = study.snapshot_energy(engine.snapshot(), scene)
+    assert got["rotational"] == pytest.approx(0.5 * (1.0 / 8.0) * 9.0, rel=1e-14)
+    assert got["rotational"] == pytest.approx(engine.rotational_energy(), rel=1e-14)
+
+
+def test_the_study_judges_energy_with_the_engines_guard_bound() -> None:
+    from bagnold.reference_engine.engine import ENERGY_GUARD_FACTOR
+
+    limit = study.gravity_energy_limit(4.0, 10.0, 1.0)
+    t = np.array([2.0, 3.0, 5.0])
+    expected = ENERGY_GUARD_FACTOR * (2.0 + (t - 2.0) * math.sqrt(5.0)) ** 2
+    assert np.allclose(limit(t), expected, rtol=1e-14)

@@ -13,6 +13,9 @@
 // A force law is a policy struct that gives f(x) and the elastic energy of its normal
 // spring: LinearLaw f(x) = 1, HertzLaw f(x) = sqrt(x). Every law the engine is compiled for
 // is listed once, in force_laws.hpp (docs/reference_engine.md, "Adding a force law").
+// Two laws that are not the paper's are built in as well: HookeMassDampedLaw (LIGGGHTS-style
+// damping) and HertzMindlinYadeLaw (YADE's Hertz-Mindlin law, which also replaces Eqs 4 and
+// 6 by its incremental shear; documented at the struct).
 //
 // Unequal diameters (our generalisation, reduces to the paper for d1 = d2 = d):
 //   d_eff = 2 d1 d2 / (d1 + d2) (= 4 R_eff, so Hertz keeps F ~ sqrt(R_eff) delta^{3/2});
@@ -48,9 +51,15 @@ struct ContactParameters {
 //   normal_energy(kn, overlap, inv_deff)  the integral of kn f delta d(delta), for the
 //                                     energy checks.
 // and is listed in force_laws.hpp. A law whose damping depends on the pair's masses adds
-//   damping_scale(reduced_mass)       the factor on tau_n for a pair of reduced mass m_eff;
+//   damping_scale(reduced_mass, f)    the factor on tau_n for a pair of reduced mass m_eff
+//                                     at the contact's f (this law's factor);
 // only then does the pair loop compute m_eff = 1/(1/m1 + 1/m2) (a law without it pays
-// nothing: `uses_reduced_mass` below is false and the loop never forms it).
+// nothing: `uses_reduced_mass` below is false and the loop never forms it; m_eff is the
+// mobile particle's mass against a fixed one, whose inverse mass is 0). A law whose
+// tangential force is not Eqs 4 and 6 but an incremental shear law adds
+//   static constexpr bool incremental_shear = true
+// and the engine runs it with the IncrementalFriction policy of tangential.hpp instead of
+// ElasticFriction (simulation.cpp; `has_incremental_shear` below).
 
 // f(x) = 1: damped linear springs.
 struct LinearLaw {
@@ -82,15 +91,63 @@ struct HookeMassDampedLaw {
     static double normal_energy(double kn, double overlap, double /*inv_deff*/) {
         return 0.5 * kn * overlap * overlap;
     }
-    static double damping_scale(double reduced_mass) { return std::sqrt(2.0 * reduced_mass); }
+    static double damping_scale(double reduced_mass, double /*factor*/) {
+        return std::sqrt(2.0 * reduced_mass);
+    }
+};
+
+// YADE's Hertz-Mindlin law (Law2_ScGeom_MindlinPhys_Mindlin with
+// Ip2_FrictMat_FrictMat_MindlinPhys, its linear-damping branch: betan, betas given), written
+// in the paper's parameters so that one scene runs on both engines. Not the paper's law: it
+// replaces Eq 5's damping and Eqs 4 and 6 (the tangential part is IncrementalFriction,
+// tangential.hpp). With f = sqrt(delta/d_eff), m_eff = 1/(1/m1 + 1/m2) (the mobile mass
+// against a fixed particle, as YADE's mbar):
+//
+//   F_n   = kn f delta - kn tau_n sqrt(2 m_eff f) v_n                     (replaces Eq 5)
+//   dF_e/dt = -ks f v_t  (+ the rotations of the contact frame),           (replaces Eq 4)
+//   F_t   = F_e - ks tau_s sqrt(2 m_eff f) v_t   while |F_e| <= mu |F_n|,   (replaces Eq 6)
+//   F_t   = F_e = mu |F_n| F_e/|F_e|             while sliding (damping dropped).
+//
+// Units: kn, ks in mg/d; tau_n, tau_s in sqrt(d/g) (Mindlin's damping times, not the
+// paper's relaxation times: at m_eff = 1/2 and f = 1 the damping is kn tau_n v_n); mu
+// dimensionless; m_eff in m; F_e (the elastic shear force) in mg.
+// The damping coefficients are YADE's fractions of critical damping,
+//   c_n = 2 beta_n sqrt(m_eff k_n'), k_n' = dF_n/d(delta) = 3/2 kn f, beta_n = tau_n sqrt(kn/3)
+//   c_s = 2 beta_s sqrt(m_eff k_s'), k_s' = ks f,                      beta_s = tau_s sqrt(ks/2)
+// so both grow as delta^(1/4) (the paper's as delta^(1/2)) and the head-on restitution
+// depends on tau_n sqrt(kn) alone: not on the impact speed, the masses or d_eff. The
+// shear stiffness is YADE's tangent one, kso sqrt(delta) = ks f; the stored elastic force
+// keeps the stiffness it was loaded with when delta changes (the paper's F_t = -ks f u_t
+// does not). YADE's E, nu from kn, ks/kn: bagnold/adapters/mapping.py (ks/kn = 2/7 gives
+// nu = 17/19). Discrete update: IncrementalFriction (tangential.hpp); F_n as Eq 5 is, at
+// the force time with the integrator's velocities (the damping_scale below).
+struct HertzMindlinYadeLaw {
+    static constexpr const char* name = "hertz-mindlin-yade";
+    static constexpr bool incremental_shear = true;
+    static double factor(double overlap, double inv_deff) { return std::sqrt(overlap * inv_deff); }
+    // the Hertz spring's energy, (2/5) kn delta^2 sqrt(delta/d); the damping is not elastic
+    static double normal_energy(double kn, double overlap, double inv_deff) {
+        return 0.4 * kn * overlap * overlap * std::sqrt(overlap * inv_deff);
+    }
+    // kn f tau_n sqrt(2 m_eff / f) = kn tau_n sqrt(2 m_eff f)
+    static double damping_scale(double reduced_mass, double factor) {
+        return std::sqrt(2.0 * reduced_mass / factor);
+    }
 };
 
 // Whether a law's damping depends on the pair's reduced mass (it has damping_scale).
 template <class Law, class = void>
 struct uses_reduced_mass : std::false_type {};
 template <class Law>
-struct uses_reduced_mass<Law, std::void_t<decltype(Law::damping_scale(1.0))>>
+struct uses_reduced_mass<Law, std::void_t<decltype(Law::damping_scale(1.0, 1.0))>>
     : std::true_type {};
+
+// Whether a law's tangential force is incremental (it says incremental_shear = true).
+template <class Law, class = void>
+struct has_incremental_shear : std::false_type {};
+template <class Law>
+struct has_incremental_shear<Law, std::void_t<decltype(Law::incremental_shear)>>
+    : std::bool_constant<Law::incremental_shear> {};
 
 // Contact geometry, computed once per pair and handed to the force evaluation.
 template <int D>
@@ -123,7 +180,8 @@ inline Vec<D> tangential_velocity(const ContactGeometry<D>& g, const PairVelocit
 // `step_avg` the step-averaged velocities (used for the Eq 4 increment); `reduced_mass` is
 // m_eff of the pair, read only by a law that `uses_reduced_mass`. Returns the total
 // force on particle 1; the policy updates the tangential displacement in place and stores
-// the tangential force (for the torques) in `tangential_force`.
+// the tangential force (for the torques) in `tangential_force`. The policy is handed the
+// law's damping_scale (1 without one); only IncrementalFriction applies it to tau_s.
 template <int D, class Law, class Tangential>
 inline Vec<D> contact_force(const ContactParameters& c, double dt, const ContactGeometry<D>& g,
                             const PairVelocities<D>& now, const PairVelocities<D>& step_avg,
@@ -133,12 +191,16 @@ inline Vec<D> contact_force(const ContactParameters& c, double dt, const Contact
     const Vec<D> v12 = now.v1 - now.v2;
     const double normal_velocity = dot(v12, g.normal);                        // Eq 2
     double tau_n = c.tau_n;
-    if constexpr (uses_reduced_mass<Law>::value) tau_n *= Law::damping_scale(reduced_mass);
+    double damping_scale = 1.0;
+    if constexpr (uses_reduced_mass<Law>::value) {
+        damping_scale = Law::damping_scale(reduced_mass, f);
+        tau_n *= damping_scale;
+    }
     double normal_magnitude = c.kn * f * (g.overlap - tau_n * normal_velocity);  // Eq 5
     if (c.clamp_attractive) normal_magnitude = std::max(normal_magnitude, 0.0);
     Vec<D> total = g.normal * normal_magnitude;
-    Tangential::add_force(c, dt, f, normal_magnitude, g, now, step_avg, tangential_displacement,
-                          tangential_force, total);
+    Tangential::add_force(c, dt, f, damping_scale, normal_magnitude, g, now, step_avg,
+                          tangential_displacement, tangential_force, total);
     return total;
 }
 

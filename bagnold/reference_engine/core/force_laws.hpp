@@ -15,7 +15,7 @@ namespace bagnold {
 template <class... Laws>
 struct LawList {};
 
-using ForceLaws = LawList<LinearLaw, HertzLaw, HookeMassDampedLaw>;
+using ForceLaws = LawList<LinearLaw, HertzLaw, HookeMassDampedLaw, HertzMindlinYadeLaw>;
 
 // Calls visit(Law{}) for the law of the list whose name is `name`; false if none is.
 template <class... Laws, class Visit>

@@ -146,7 +146,7 @@ public:
     }
 
     // Elastic energy stored in the contacts: normal springs and, with history, the
-    // tangential spring (ks f/2) |u_t|^2.
+    // tangential spring (Tangential::spring_energy: (ks f/2) |u_t|^2 for Eqs 4, 6).
     static double contact_energy(const Particles& p, const NeighborList<D>& list,
                                  const ContactHistory<D>& history, const ContactParameters& c,
                                  const PeriodicBox& box) {
@@ -166,7 +166,7 @@ public:
                 e += Law::normal_energy(c.kn, overlap, inv_deff);
                 if constexpr (has_history) {
                     const double f = Law::factor(overlap, inv_deff);
-                    e += 0.5 * c.ks * f * norm2(history.displacement[k]);
+                    e += Tangential::spring_energy(c.ks, f, history.displacement[k]);
                 }
             }
         }

@@ -35,12 +35,10 @@
 #include <vector>
 
 #include "particles.hpp"
+#include "run_status.hpp"
 #include "vec.hpp"
 
 namespace bagnold {
-
-// Why a state could not be binned (none: it could).
-enum class BinningFailure { none, non_finite_position, particle_escaped, box_too_small };
 
 struct PeriodicBox {
     double lx, ly;  // ly unused in 2D
@@ -52,23 +50,18 @@ public:
     std::vector<long> particle_cell;  // cell of each row
     long ncx = 1, ncy = 1, ncz = 1;
 
-    struct Result {
-        BinningFailure failure = BinningFailure::none;
-        std::string message;
-    };
-
-    // Wraps p.position into the box and bins it; on failure the positions may be partly
-    // wrapped (a harmless change of image) and nothing else is touched.
-    Result bin(Particles& p, const PeriodicBox& box, double skin, long step) {
+    // Wraps p.position into the box and bins it; on failure (a status that is not
+    // completed, run_status.hpp) the positions may be partly wrapped (a harmless change of
+    // image) and nothing else is touched.
+    RunStatus bin(Particles& p, const PeriodicBox& box, double skin, long step) {
         const long n = p.count;
         const double lx = box.lx, ly = box.ly;
         double zmin = std::numeric_limits<double>::infinity(), zmax = -zmin, rmax = 0.0;
         for (long i = 0; i < n; ++i) {
             double* x = &p.position[3 * i];
-            if (!std::isfinite(x[0]) || !std::isfinite(x[1]) || !std::isfinite(x[2]))
-                return {BinningFailure::non_finite_position,
-                        "non-finite position of particle id " + std::to_string(p.ids[i]) +
-                            " at step " + std::to_string(step)};
+            for (int k = 0; k < 3; ++k)
+                if (!std::isfinite(x[k]))
+                    return non_finite_failure(CheckedQuantity::position, x[k], p.ids[i], step);
             x[0] -= lx * std::floor(x[0] / lx);
             if (x[0] >= lx) x[0] = 0.0;
             if constexpr (D == 3) {
@@ -81,18 +74,16 @@ public:
         }
         if (n == 0) zmin = zmax = 0.0;
         const double cell = 2.0 * rmax + skin;
-        if (lx < 2.0 * cell || (D == 3 && ly < 2.0 * cell))
-            return {BinningFailure::box_too_small,
-                    "box too small: lx = " + std::to_string(lx) +
-                        (D == 3 ? ", ly = " + std::to_string(ly) : std::string()) +
-                        " must be at least 2 (d_max + skin) = " + std::to_string(2.0 * cell)};
+        if (lx < 2.0 * cell)
+            return box_failure(CheckedQuantity::lx, lx, 2.0 * cell, step);
+        if (D == 3 && ly < 2.0 * cell)
+            return box_failure(CheckedQuantity::ly, ly, 2.0 * cell, step);
         ncx = std::max(1L, static_cast<long>(std::floor(lx / cell)));
         ncy = D == 3 ? std::max(1L, static_cast<long>(std::floor(ly / cell))) : 1;
         const double zspan = zmax - zmin;
-        if (zspan / cell > 1125899906842624.0)  // 2^50
-            return {BinningFailure::particle_escaped,
-                    "a particle escaped: the pile spans z = " + std::to_string(zmin) + " to " +
-                        std::to_string(zmax) + " at step " + std::to_string(step)};
+        constexpr double most_cells = 1125899906842624.0;  // 2^50
+        if (zspan / cell > most_cells)
+            return escape_failure(zspan, most_cells * cell, step);
         ncz = static_cast<long>(std::floor(zspan / cell)) + 1;
         const bool sparse = ncz > 2 * n + 16;
         std::vector<long> layers;  // occupied z layers, sorted (sparse grids only)

@@ -9,25 +9,33 @@ namespace bagnold {
 namespace {
 
 template <int D, class Law, class Tangential>
-SimulationBase* make_with_tangential(const EngineSettings& s) {
+std::unique_ptr<SimulationBase> make_with_tangential(const EngineSettings& s) {
     if (s.integrator == Integrator::gear3)
-        return new Simulation<D, Law, Tangential, GearFourValue>(s);
-    return new Simulation<D, Law, Tangential, VelocityVerlet>(s);
+        return std::make_unique<Simulation<D, Law, Tangential, GearFourValue>>(s);
+    return std::make_unique<Simulation<D, Law, Tangential, VelocityVerlet>>(s);
 }
 
-// The tangential policy follows from the constants: no force without both mu and ks, the
-// damping term of Eq 6 only with tau_s.
+// The tangential policy follows from the constants and the law: no force without both mu
+// and ks, the damping term of Eq 6 only with tau_s; Eqs 4 and 6 (ElasticFriction), or the
+// law's incremental shear (IncrementalFriction, a law with incremental_shear).
 template <int D, class Law>
-SimulationBase* make_with_law(const EngineSettings& s) {
+std::unique_ptr<SimulationBase> make_with_law(const EngineSettings& s) {
     const ContactParameters& c = s.contact;
     if (c.mu == 0.0 || c.ks == 0.0) return make_with_tangential<D, Law, Frictionless>(s);
-    if (c.tau_s == 0.0) return make_with_tangential<D, Law, ElasticFriction<false>>(s);
-    return make_with_tangential<D, Law, ElasticFriction<true>>(s);
+    if constexpr (has_incremental_shear<Law>::value) {
+        if (c.tau_s == 0.0)
+            return make_with_tangential<D, Law, IncrementalFriction<Law, false>>(s);
+        return make_with_tangential<D, Law, IncrementalFriction<Law, true>>(s);
+    } else {
+        if (c.tau_s == 0.0) return make_with_tangential<D, Law, ElasticFriction<false>>(s);
+        return make_with_tangential<D, Law, ElasticFriction<true>>(s);
+    }
 }
 
 template <int D>
-SimulationBase* make_with_dimension(const EngineSettings& s, const std::string& law) {
-    SimulationBase* made = nullptr;
+std::unique_ptr<SimulationBase> make_with_dimension(const EngineSettings& s,
+                                                    const std::string& law) {
+    std::unique_ptr<SimulationBase> made;
     const bool known = visit_law_named(ForceLaws{}, law, [&](auto law_policy) {
         made = make_with_law<D, decltype(law_policy)>(s);
     });
@@ -44,7 +52,9 @@ std::vector<std::string> names_of(LawList<Laws...>) {
 
 }  // namespace
 
-SimulationBase* make_simulation(const EngineSettings& settings, const std::string& law) {
+std::unique_ptr<SimulationBase> make_simulation(const EngineSettings& settings,
+                                                const std::string& law) {
+    validate_settings(settings);  // before dispatching on the dimension it holds
     if (settings.dimension == 3) return make_with_dimension<3>(settings, law);
     if (settings.dimension == 2) return make_with_dimension<2>(settings, law);
     throw std::invalid_argument("dimension " + std::to_string(settings.dimension) +

@@ -6,6 +6,7 @@
 //   integrators.hpp      VelocityVerlet, GearFourValue (each with its own state)
 //   force_loop.hpp       body force (Eq 7) and the pair loop
 //   contact_law.hpp, tangential.hpp, force_laws.hpp   the contact law (Eqs 1-6)
+//   run_status.hpp       how a run ended, as numbers (RunStatus), and its message
 //
 // Simulation<D, Law, Tangential, Integrator> is chosen once per scene (simulation.cpp
 // lists every instantiation); SimulationBase is the interface the binding holds, so the
@@ -16,14 +17,24 @@
 // every sort_every builds the rows re-sorted, history carried over); forces are evaluated
 // there with the integrator's velocities; the integrator completes the step. After each
 // step the largest overlap is checked against max_overlap_bound, after the run the state
-// is checked to be finite.
+// is checked to be finite; a failed check ends run() with a RunStatus saying which check,
+// the value, the bound and the step.
+//
+// Ownership and state: make_simulation returns a std::unique_ptr (the binding's Engine holds
+// it). The settings are fixed at construction (validate_settings refuses a bad one, naming
+// the key, the value and the allowed range); the counters a checkpoint restores (step, time,
+// builds since the last re-sort) are set through restore_counters, which validates them;
+// everything else is read through const accessors.
 #pragma once
 
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <cstdio>
+#include <memory>
 #include <stdexcept>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "contact_history.hpp"
@@ -32,6 +43,7 @@
 #include "integrators.hpp"
 #include "neighbor_list.hpp"
 #include "particles.hpp"
+#include "run_status.hpp"
 #include "tangential.hpp"
 #include "vec.hpp"
 
@@ -52,20 +64,38 @@ struct EngineSettings {
     ContactParameters contact;
 };
 
-// How a run ended; the values are those the binding reports as `code`.
-enum class RunOutcome : int {
-    completed = 0,
-    non_finite_state = 1,      // a position, velocity or spin (or an overlap) is not finite
-    overlap_beyond_bound = 2,  // max overlap > max_overlap_bound
-    particle_escaped = 3,      // the pile spans too many cells in z
-    box_too_small = 4,         // the periodic box is shorter than two neighbour cells
-};
-
-struct RunStatus {
-    long steps_done = 0;
-    RunOutcome outcome = RunOutcome::completed;
-    std::string message;
-};
+// Throws std::invalid_argument naming the key, its value and the allowed range when a
+// setting is outside what the engine can run (the Python scene validates the same keys
+// first; this is the core's own guard, so no caller can hand it a nonsensical state).
+inline void validate_settings(const EngineSettings& s) {
+    auto refuse = [](const std::string& key, double value, const std::string& allowed) {
+        char text[32];
+        std::snprintf(text, sizeof text, "%.15g", value);  // 1e-09 stays 1e-09
+        throw std::invalid_argument("engine setting " + key + " = " + text + ": must be " +
+                                    allowed);
+    };
+    auto positive = [&](const std::string& key, double value) {
+        if (!(std::isfinite(value) && value > 0.0)) refuse(key, value, "finite and > 0");
+    };
+    auto non_negative = [&](const std::string& key, double value) {
+        if (!(std::isfinite(value) && value >= 0.0)) refuse(key, value, "finite and >= 0");
+    };
+    if (s.dimension != 2 && s.dimension != 3) refuse("dimension", s.dimension, "2 or 3");
+    positive("lx", s.lx);
+    if (s.dimension == 3) positive("ly", s.ly);
+    if (!std::isfinite(s.gravity_x)) refuse("gravity_x", s.gravity_x, "finite");
+    if (!std::isfinite(s.gravity_z)) refuse("gravity_z", s.gravity_z, "finite");
+    positive("dt", s.dt);
+    positive("skin", s.skin);
+    if (s.threads < 1) refuse("threads", s.threads, ">= 1");
+    positive("max_overlap_bound", s.max_overlap_bound);
+    if (s.sort_every < 0) refuse("sort_every", s.sort_every, ">= 0 (0: never re-sort)");
+    non_negative("contact.kn", s.contact.kn);
+    non_negative("contact.ks", s.contact.ks);
+    non_negative("contact.tau_n", s.contact.tau_n);
+    non_negative("contact.tau_s", s.contact.tau_s);
+    non_negative("contact.mu", s.contact.mu);
+}
 
 // Whether run() keeps the contacts of its last step (for snapshots).
 enum class ContactRecording { off, last_step };
@@ -74,29 +104,60 @@ enum class ContactRecording { off, last_step };
 class SimulationBase {
 public:
     explicit SimulationBase(const EngineSettings& s)
-        : settings(s), builds_since_sort(std::max(0, s.sort_every - 1)) {}
+        : settings_((validate_settings(s), s)), builds_since_sort_(std::max(0, s.sort_every - 1)) {}
     virtual ~SimulationBase() = default;
+    SimulationBase(const SimulationBase&) = delete;
+    SimulationBase& operator=(const SimulationBase&) = delete;
 
-    EngineSettings settings;
-    Particles particles;
-    long step = 0;
-    double time = 0.0;
-    long builds = 0;             // neighbour-list builds so far
-    long builds_since_sort = 0;  // counted builds since the last spatial re-sort
-    StepStats last_stats;
-    ContactRecords recorded;  // contacts of the last step of run(..., last_step)
+    const EngineSettings& settings() const { return settings_; }
+    const Particles& particles() const { return particles_; }
+    long step() const { return step_; }
+    double time() const { return time_; }
+    long builds() const { return builds_; }                        // list builds so far
+    long builds_since_sort() const { return builds_since_sort_; }  // since the last re-sort
+    const StepStats& last_stats() const { return last_stats_; }
+    // contacts of the last step of run(..., last_step)
+    const ContactRecords& recorded() const { return recorded_; }
+
+    // The counters of a checkpointed run, so that a resumed one continues bit for bit:
+    // step >= 0, time finite and >= 0, builds_since_sort >= 0.
+    void restore_counters(long step, double time, long builds_since_sort) {
+        if (step < 0)
+            throw std::invalid_argument("restore_counters: step = " + std::to_string(step) +
+                                        ": must be >= 0");
+        if (!(std::isfinite(time) && time >= 0.0)) {
+            char text[32];
+            std::snprintf(text, sizeof text, "%.15g", time);
+            throw std::invalid_argument("restore_counters: time = " + std::string(text) +
+                                        ": must be finite and >= 0");
+        }
+        // no upper bound: with sort_every = 0, or one particle, the count only grows
+        if (builds_since_sort < 0)
+            throw std::invalid_argument("restore_counters: builds_since_sort = " +
+                                        std::to_string(builds_since_sort) + ": must be >= 0");
+        step_ = step;
+        time_ = time;
+        builds_since_sort_ = builds_since_sort;
+    }
+
+    // Forces and torques of a checkpoint, which the integrator's next half kick reads.
+    void restore_forces(const double* force, const double* torque) {
+        const long n3 = 3 * particles_.count;
+        std::copy(force, force + n3, particles_.force.begin());
+        std::copy(torque, torque + n3, particles_.torque.begin());
+    }
 
     void set_particles(const double* pos, const double* vel, const double* om, const double* diam,
                        const double* m, const double* inertia, const std::uint8_t* fix,
                        const std::int64_t* id, long n) {
-        particles.assign(settings.dimension, pos, vel, om, diam, m, inertia, fix, id, n);
+        particles_.assign(settings_.dimension, pos, vel, om, diam, m, inertia, fix, id, n);
         particles_changed();
     }
 
-    double kinetic_energy() const { return particles.kinetic_energy(); }
-    double rotational_energy() const { return particles.rotational_energy(); }
+    double kinetic_energy() const { return particles_.kinetic_energy(); }
+    double rotational_energy() const { return particles_.rotational_energy(); }
     double gravitational_energy() const {
-        return particles.gravitational_energy(settings.gravity_x, settings.gravity_z);
+        return particles_.gravitational_energy(settings_.gravity_x, settings_.gravity_z);
     }
 
     virtual RunStatus run(long steps, ContactRecording recording) = 0;
@@ -125,6 +186,15 @@ public:
 
 protected:
     virtual void particles_changed() = 0;
+
+    const EngineSettings settings_;
+    Particles particles_;
+    long step_ = 0;
+    double time_ = 0.0;
+    long builds_ = 0;
+    long builds_since_sort_ = 0;
+    StepStats last_stats_;
+    ContactRecords recorded_;
 };
 
 // When rebuild_neighbor_list builds.
@@ -153,16 +223,16 @@ public:
         evaluate_forces<false>();
         const std::vector<Vec<D>> saved_history = history_.displacement;
         integrator_.start(
-            particles, settings.dt, last_stats.contacts,
+            particles_, settings_.dt, last_stats_.contacts,
             [&] {
                 evaluate_forces<false>();
-                return last_stats.contacts;
+                return last_stats_.contacts;
             },
             [&] {
                 history_.displacement = saved_history;
                 evaluate_forces<false>();
             });
-        history_dt_ = settings.dt;
+        history_dt_ = settings_.dt;
     }
 
     void rebuild() override {
@@ -174,71 +244,74 @@ public:
     }
 
     void restore_build_reference(const double* reference) override {
-        const std::vector<double> current = particles.position;
-        particles.position.assign(reference, reference + 3 * particles.count);
+        const std::vector<double> current = particles_.position;
+        particles_.position.assign(reference, reference + 3 * particles_.count);
         // wraps nothing: the reference is wrapped
         extra_build();
-        particles.position = current;
-        neighbors_.set_build_position(reference, particles.count);
+        particles_.position = current;
+        neighbors_.set_build_position(reference, particles_.count);
     }
 
     RunStatus run(long steps, ContactRecording recording) override {
         RunStatus status;
-        history_dt_ = settings.dt;
+        history_dt_ = settings_.dt;
         const int nthreads = threads();
         for (long s = 0; s < steps; ++s) {
             const bool record = recording == ContactRecording::last_step && s == steps - 1;
             const double moved2 = integrator_.advance_to_force_time(
-                particles, settings.dt,
-                neighbors_.displacement_origin(particles.position.data()), nthreads);
-            neighbors_.note_displacement(moved2, settings.skin);
-            const BuildResult built = rebuild_neighbor_list(
+                particles_, settings_.dt,
+                neighbors_.displacement_origin(particles_.position.data()), nthreads);
+            neighbors_.note_displacement(moved2, settings_.skin);
+            const RunStatus built = rebuild_neighbor_list(
                 RebuildTrigger::when_moved_beyond_half_skin, SortCounting::counts);
-            if (built.outcome != RunOutcome::completed) {
-                status.outcome = built.outcome;
-                status.message = built.message;
+            if (!built.completed()) {
+                status = built;
+                status.steps_done = s;
                 return status;
             }
             if (record)
                 evaluate_forces<true>();
             else
                 evaluate_forces<false>();
-            integrator_.complete_step(particles, settings.dt, nthreads);
-            ++step;
-            time += settings.dt;
+            integrator_.complete_step(particles_, settings_.dt, nthreads);
+            ++step_;
+            time_ += settings_.dt;
             status.steps_done = s + 1;
-            if (!(last_stats.max_overlap <= settings.max_overlap_bound)) {
-                status.outcome = std::isfinite(last_stats.max_overlap)
-                                     ? RunOutcome::overlap_beyond_bound
-                                     : RunOutcome::non_finite_state;
-                status.message = "maximum overlap " + std::to_string(last_stats.max_overlap) +
-                                 " exceeds the bound " +
-                                 std::to_string(settings.max_overlap_bound) + " at step " +
-                                 std::to_string(step);
+            if (!(last_stats_.max_overlap <= settings_.max_overlap_bound)) {
+                const long done = status.steps_done;
+                status = overlap_failure(last_stats_.max_overlap, settings_.max_overlap_bound,
+                                         step_);
+                status.steps_done = done;
                 return status;
             }
         }
-        const Particles& p = particles;
+        const Particles& p = particles_;
         for (long k = 0; k < 3 * p.count; ++k) {
-            if (!std::isfinite(p.position[k]) || !std::isfinite(p.velocity[k]) ||
-                !std::isfinite(p.omega[k])) {
-                status.outcome = RunOutcome::non_finite_state;
-                status.message = "non-finite state of particle id " +
-                                 std::to_string(p.ids[k / 3]) + " at step " + std::to_string(step);
-                return status;
+            // the first non-finite component, position before velocity before spin
+            const std::pair<CheckedQuantity, double> components[] = {
+                {CheckedQuantity::position, p.position[k]},
+                {CheckedQuantity::velocity, p.velocity[k]},
+                {CheckedQuantity::angular_velocity, p.omega[k]}};
+            for (const auto& [quantity, value] : components) {
+                if (!std::isfinite(value)) {
+                    const long done = status.steps_done;
+                    status = non_finite_failure(quantity, value, p.ids[k / 3], step_);
+                    status.steps_done = done;
+                    return status;
+                }
             }
         }
         return status;
     }
 
     double contact_energy() const override {
-        return Forces::contact_energy(particles, neighbors_, history_, settings.contact, box());
+        return Forces::contact_energy(particles_, neighbors_, history_, settings_.contact, box());
     }
 
     long neighbor_entries() const override { return neighbors_.entries(); }
 
     void neighbor_pairs(std::int64_t* i_out, std::int64_t* j_out) const override {
-        for (long i = 0; i < particles.count; ++i)
+        for (long i = 0; i < particles_.count; ++i)
             for (long k = neighbors_.offsets[i]; k < neighbors_.offsets[i + 1]; ++k) {
                 i_out[k] = i;
                 j_out[k] = neighbors_.partner[k];
@@ -274,10 +347,10 @@ public:
 
 protected:
     void particles_changed() override {
-        neighbors_.clear(particles.count);
+        neighbors_.clear(particles_.count);
         history_.clear();
         forces_.release_buffers();
-        integrator_.resize(particles.count);
+        integrator_.resize(particles_.count);
     }
 
 private:
@@ -289,13 +362,8 @@ private:
     Forces forces_;
     double history_dt_ = 0.0;  // dt of the Eq 4 increment; 0 outside time steps
 
-    struct BuildResult {
-        RunOutcome outcome = RunOutcome::completed;
-        std::string message;
-    };
-
-    static void throw_on_failure(const BuildResult& r) {
-        if (r.outcome != RunOutcome::completed) throw std::runtime_error(r.message);
+    static void throw_on_failure(const RunStatus& r) {
+        if (!r.completed()) throw std::runtime_error(describe(r));
     }
 
     // A build outside a time step (see rebuild()).
@@ -306,49 +374,41 @@ private:
 
     int threads() const {
 #ifdef _OPENMP
-        return std::max(1, settings.threads);
+        return std::max(1, settings_.threads);
 #else
         return 1;
 #endif
     }
 
-    PeriodicBox box() const { return {settings.lx, settings.ly}; }
+    PeriodicBox box() const { return {settings_.lx, settings_.ly}; }
 
     template <bool Record>
     void evaluate_forces() {
-        const ForceInputs in{settings.contact, box(), settings.gravity_x, settings.gravity_z,
-                             history_dt_, integrator_.force_velocities(particles), threads()};
-        last_stats =
-            forces_.template compute<Record>(particles, neighbors_, history_, in, recorded);
+        const ForceInputs in{settings_.contact, box(), settings_.gravity_x, settings_.gravity_z,
+                             history_dt_, integrator_.force_velocities(particles_), threads()};
+        last_stats_ =
+            forces_.template compute<Record>(particles_, neighbors_, history_, in, recorded_);
     }
 
     // Bins, maybe re-sorts, builds the list and carries the contact history over.
-    BuildResult rebuild_neighbor_list(RebuildTrigger trigger, SortCounting counting) {
+    RunStatus rebuild_neighbor_list(RebuildTrigger trigger, SortCounting counting) {
         if (trigger == RebuildTrigger::when_moved_beyond_half_skin && !neighbors_.needs_rebuild())
             return {};
         CellGrid<D> grid;
-        const auto binned = grid.bin(particles, box(), settings.skin, step);
-        switch (binned.failure) {
-            case BinningFailure::none: break;
-            case BinningFailure::non_finite_position:
-                return {RunOutcome::non_finite_state, binned.message};
-            case BinningFailure::particle_escaped:
-                return {RunOutcome::particle_escaped, binned.message};
-            case BinningFailure::box_too_small:
-                return {RunOutcome::box_too_small, binned.message};
-        }
+        const RunStatus binned = grid.bin(particles_, box(), settings_.skin, step_);
+        if (!binned.completed()) return binned;
         std::vector<typename ContactHistory<D>::Record> records;
         if constexpr (has_history) records = history_.records(neighbors_);
 
-        const long n = particles.count;
+        const long n = particles_.count;
         const bool counted = counting == SortCounting::counts;
-        if (counted) ++builds_since_sort;
-        if (counted && settings.sort_every > 0 && builds_since_sort >= settings.sort_every &&
+        if (counted) ++builds_since_sort_;
+        if (counted && settings_.sort_every > 0 && builds_since_sort_ >= settings_.sort_every &&
             n > 1) {
-            builds_since_sort = 0;
+            builds_since_sort_ = 0;
             const std::vector<long> order = grid.spatial_order();
             if (!order.empty()) {
-                particles.permute(order);
+                particles_.permute(order);
                 integrator_.permute(order);
                 grid.permute(order);
                 std::vector<long> new_index(n);
@@ -356,8 +416,8 @@ private:
                 ContactHistory<D>::renumber(records, new_index);
             }
         }
-        ++builds;
-        neighbors_.build(grid, particles, box(), settings.skin, threads());
+        ++builds_;
+        neighbors_.build(grid, particles_, box(), settings_.skin, threads());
         if constexpr (has_history) history_.carry_over(std::move(records), neighbors_);
         return {};
     }
@@ -365,7 +425,8 @@ private:
 
 // Creates the instantiation for a scene: dimension x law x tangential model x integrator
 // (simulation.cpp). `law` is the scene's contact.law, one of the names in force_laws.hpp.
-SimulationBase* make_simulation(const EngineSettings& settings, const std::string& law);
+std::unique_ptr<SimulationBase> make_simulation(const EngineSettings& settings,
+                                                const std::string& law);
 
 // The names of the force laws the engine is compiled for (force_laws.hpp).
 std::vector<std::string> force_law_names();
