@@ -68,6 +68,9 @@ def _fig2(table: pd.DataFrame, fits: dict[str, Any], system: str, paper: dict[st
                         ms=4)
         for regime, sub in group.groupby("regime"):
             steady = regime == "steady"
+            if not steady and points is not rows:
+                # the ensemble averages steady realisations only: show each run's own value
+                sub = rows[(rows["engine"] == engine) & rows["tilt_deg"].isin(sub["tilt_deg"])]
             style = {"color": colour, "marker": REGIME_MARKERS.get(str(regime), "x"),
                      "ls": "none", "capsize": 2, "mfc": colour if steady else "white"}
             ax_phi.errorbar(sub["tilt_deg"], sub["phi"], yerr=sub["phi_err"],

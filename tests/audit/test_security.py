@@ -300,12 +300,18 @@ def _alive(pid: int) -> bool:
     return not (status.exists() and "State:\tZ" in status.read_text())
 
 
-@pytest.mark.skipif(sys.platform != "linux", reason="process groups and /proc: Linux")
-def test_check_stops_a_hanging_engine_and_leaves_no_orphan(tmp_path):
+def hanging_engine(tmp_path: Path) -> tuple[Path, Path]:
+    """(executable, the file it writes its pid into)."""
     pidfile = tmp_path / "engine.pid"
     exe = tmp_path / "hang.sh"
     exe.write_text(HANGING_ENGINE.format(pidfile=pidfile))
     exe.chmod(0o755)
+    return exe, pidfile
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="process groups and /proc: Linux")
+def test_check_stops_a_hanging_engine_and_leaves_no_orphan(tmp_path):
+    exe, pidfile = hanging_engine(tmp_path)
     t0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-m", "bagnold", "check", "--engine", "lammps",
                            "--executable", str(exe), "--timeout", "2", "--quiet"],
@@ -319,10 +325,7 @@ def test_check_stops_a_hanging_engine_and_leaves_no_orphan(tmp_path):
 
 @pytest.mark.skipif(sys.platform != "linux", reason="PR_SET_PDEATHSIG: Linux")
 def test_an_engine_does_not_outlive_a_killed_bagnold(tmp_path):
-    pidfile = tmp_path / "engine.pid"
-    exe = tmp_path / "hang.sh"
-    exe.write_text(HANGING_ENGINE.format(pidfile=pidfile))
-    exe.chmod(0o755)
+    exe, pidfile = hanging_engine(tmp_path)
     bagnold = subprocess.Popen([sys.executable, "-m", "bagnold", "check", "--engine", "lammps",
                                 "--executable", str(exe), "--quiet"],
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -37,23 +37,9 @@ from bagnold.studies.runner import (
     run_jobs,
     study_lock,
 )
+from tests.studies.test_runner import _scene  # the runner tests' tiny 2D pile
 
 STATE_COLUMNS = ("x", "z", "vx", "vz", "wy")
-
-
-def _scene(tilt: float, state_file: Path | None, name: str) -> Scene:
-    data: dict[str, Any] = {
-        "name": name, "dimension": 2, "seed": 3, "box": {"lx": 20.0},
-        "gravity": {"tilt_deg": tilt},
-        "contact": {"law": "linear", "tau_n": 8.375e-5},
-        "run": {"dt": 1e-4, "steps": 1, "sample_every": 2000, "series_every": 500,
-                "checkpoint_every": 2000},
-    }
-    if state_file is None:
-        data |= {"bottom": {"kind": "regular-array", "diameter": 2.0}, "fill": {"count": 150}}
-    else:
-        data["init"] = {"state_file": str(state_file)}
-    return Scene.from_dict(data)
 
 
 def chain(root: Path, steps: int = 8000, chunk: int = 4000) -> list[Job]:
