@@ -102,15 +102,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from bagnold.adapters import get_adapter
 
     adapter = get_adapter(args.engine or "reference")
-    found = warn_scene(scene)
-    try:
-        summary = adapter.run_scene(scene, out, steps=args.steps, threads=args.threads,
-                                    progress=not args.quiet, mpi_ranks=args.mpi,
-                                    resume=bool(args.resume), overwrite=args.overwrite)
-    except RuntimeError:  # the run started and failed: its summary.json is this run's
-        record_scene_warnings(out, found)
-        raise
-    record_scene_warnings(out, found)
+    warn_scene(scene)  # on stderr; every engine records them in summary.json itself
+    summary = adapter.run_scene(scene, out, steps=args.steps, threads=args.threads,
+                                progress=not args.quiet, mpi_ranks=args.mpi,
+                                resume=bool(args.resume), overwrite=args.overwrite)
     keys = ("engine", "engine_version", "particles", "steps", "dt", "wall_seconds",
             "particle_steps_per_second", "kinetic_energy", "max_overlap")
     print(json.dumps({k: summary.get(k) for k in keys}, indent=2))
@@ -124,22 +119,6 @@ def warn_scene(scene: Scene) -> list[SceneWarning]:
     for warning in found:
         print(f"bagnold: warning: {warning}", file=sys.stderr)
     return found
-
-
-def record_scene_warnings(out: Path, found: list[SceneWarning]) -> None:
-    """Add ``scene_warnings`` to the run's summary.json (and its manifest, written last):
-    what was accepted but suspicious stays with the run, not only on a terminal."""
-    if not found:
-        return
-    from bagnold.rundir import RunDirectory, read_summary, write_summary
-
-    try:
-        summary = read_summary(out)
-    except (FileNotFoundError, ValueError):
-        return  # nothing was written (refused before the run)
-    summary["scene_warnings"] = [w.to_dict() for w in found]
-    write_summary(out, summary)
-    RunDirectory(out).finish()
 
 
 def _recorded_engine(run_dir: Path) -> str:

@@ -466,6 +466,9 @@ class RunSummary:
     engine_input: str | None = None
     engine_seconds: float | None = None
     invocations: list[dict[str, Any]] = field(default_factory=list)
+    # the scene's accepted-but-suspicious settings (Scene.suspicious, docs/scene.md), each
+    # {check, key, value, reason}: they stay with the run, not only on a terminal
+    scene_warnings: list[dict[str, Any]] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

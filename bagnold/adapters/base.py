@@ -563,7 +563,7 @@ class Adapter(ABC):
             initial_state_hash=initial_hash, mpi_ranks=mpi_ranks or 1,
             engine_parameters=self.mapping(scene), engine_command=" ".join(job.command),
             engine_input=job.input_file.name, engine_seconds=outcome.wall_seconds,
-            invocations=invocations,
+            invocations=invocations, scene_warnings=[w.to_dict() for w in scene.suspicious()],
         )
         if failure is None and final is not None:
             write_final_state(out, final)

@@ -550,7 +550,7 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
         failure=None if failure is None else failure.message,
         provenance=provenance(threads, scene.seed, scene.hash()),
         initial_state_hash=initial_hash, engine_parameters=None,
-        invocations=invocations,
+        invocations=invocations, scene_warnings=[w.to_dict() for w in scene.suspicious()],
     )
     resume_hint = (f"resume with: bagnold run --resume {out}" if checkpoint_step is not None
                    else "no checkpoint was written yet; start again")

@@ -218,6 +218,26 @@ def test_bagnold_run_prints_the_warning_and_records_it_in_summary_json(tmp_path:
     assert audit.returncode == 0, audit.stdout + audit.stderr  # the manifest covers it
 
 
+def test_run_scene_from_python_records_the_warning_in_summary_json(tmp_path: Path) -> None:
+    import warnings
+
+    from bagnold.reference_engine import run_scene
+    from bagnold.scene import SceneWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SceneWarning)
+        scene = Scene.from_dict({
+            "name": "radians", "dimension": 2, "box": {"lx": 20.0},
+            "gravity": {"tilt_deg": 0.4}, "bottom": {"kind": "regular-array", "diameter": 2.0},
+            "fill": {"count": 10}, "run": {"steps": 20, "sample_every": 10}})
+    run_scene(scene, tmp_path / "run")
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert [w["check"] for w in summary["scene_warnings"]] == ["tilt-looks-like-radians"]
+    clean = scene.with_tilt(22.0)
+    run_scene(clean, tmp_path / "clean")
+    assert json.loads((tmp_path / "clean" / "summary.json").read_text())["scene_warnings"] == []
+
+
 def test_bagnold_import_prints_the_warning_and_records_it(tmp_path: Path) -> None:
     from tests.interop.test_importer import STANDARD, dump_text, pile
 
