@@ -224,6 +224,18 @@ def _fail(frame: DumpFrame, reason: str, line: int | None = None) -> DumpFrameEr
                           frame.line if line is None else line, reason)
 
 
+def _is_repeat(raw: DumpFrame, last: int, report: Any) -> bool | None:
+    """Whether a frame at or before the last step read is a repeat of it (True: the same step,
+    to skip), a step back in time (None: reported as a bad frame, to skip), or new (False)."""
+    if raw.step > last:
+        return False
+    if raw.step < last:
+        report.bad(_fail(raw, f"step {raw.step} comes after step {last}; frames must go "
+                              "forward in time"))
+        return None
+    return True
+
+
 # ----------------------------------------------------------------------------- dump reading
 
 
@@ -327,12 +339,9 @@ def _atom_frames(paths: Sequence[Path], report: _Report) -> Iterator[_Frame]:
         skipped_before = len(report.skipped)
         for raw in read_dump(path, wanted=_atom_columns, on_bad=report.bad, kind="ATOMS"):
             seen += 1
-            if raw.step <= last:
-                if raw.step < last:
-                    report.bad(_fail(raw, f"step {raw.step} comes after step {last}; frames "
-                                          "must go forward in time"))
-                else:
-                    report.duplicate_frames += 1
+            repeat = _is_repeat(raw, last, report)
+            if repeat is not False:
+                report.duplicate_frames += bool(repeat)
                 continue
             try:
                 frame = _parse_frame(raw, report)
@@ -689,12 +698,9 @@ def _contact_frames(paths: Sequence[Path], settings: ImportSettings, plane: str,
 
         for raw in read_dump(path, wanted=wanted, on_bad=report.bad, kind="ENTRIES"):
             found = True
-            if raw.step <= last:
-                if raw.step < last:
-                    report.bad(_fail(raw, f"step {raw.step} comes after step {last}; frames "
-                                          "must go forward in time"))
-                else:
-                    report.duplicate_contact_frames += 1
+            repeat = _is_repeat(raw, last, report)
+            if repeat is not False:
+                report.duplicate_contact_frames += bool(repeat)
                 continue
             last = raw.step
             roles = [r for r in _contact_roles(raw.columns, settings, str(path)) if r != "-"]
