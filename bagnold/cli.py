@@ -306,7 +306,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     study = sub.add_parser("study", help="run a study and write its report")
     study.add_argument("name", nargs="?", default="chute", choices=sorted(STUDIES))
-    study.add_argument("--preset", default="smoke", choices=["smoke", "quick", "paper"])
+    study.add_argument("--preset", default="smoke",
+                       choices=["smoke", "quick", "deep", "paper"])
     study.add_argument("--out", default="out")
     study.add_argument("--engines", nargs="*", default=None,
                        help="engines besides the reference (default: the preset's, if "

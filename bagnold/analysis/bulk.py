@@ -44,6 +44,7 @@ from bagnold.analysis.fits import (
     normal_stress_anomaly,
     transverse_stress_deficit,
 )
+from bagnold.analysis.ordering import Layering, assess_layering
 from bagnold.analysis.profiles import (
     DepthProfiles,
     GaussianKernel,
@@ -650,6 +651,9 @@ class RunAnalysis:
     # kinetic-only stress; bulk.json says so rather than reporting it as the full stress.
     stress_contributions: Mapping[str, Any] = field(
         default_factory=lambda: {"kinetic": True, "contact": True, "reason": ""})
+    # Whether the window's pile has ordered into layers (:mod:`bagnold.analysis.ordering`):
+    # a sliding crystal is not the paper's disordered flow.
+    layering: Layering | None = None
 
     def to_dict(self) -> dict[str, Any]:
         p = self.profiles
@@ -672,6 +676,7 @@ class RunAnalysis:
             "coarse_graining": dict(p.options),
             "bulk": self.bulk.to_dict(),
             "stress_contributions": dict(self.stress_contributions),
+            "layering": None if self.layering is None else self.layering.to_dict(),
             "warnings": list(self.warnings),
         }
 
@@ -683,6 +688,9 @@ class RunAnalysis:
             "regime": str(self.steady_state.regime),
             "steady": self.steady_state.reached,
             "flowing": self.steady_state.flowing,
+            "layered": None if self.layering is None else self.layering.layered,
+            "layering_power": None if self.layering is None else self.layering.max_power,
+            "layering_reason": None if self.layering is None else self.layering.reason,
             **self.bulk.to_row(),
         }
 
@@ -889,9 +897,12 @@ def analyze_run_dir(
     warnings.extend(bulk.warnings)
     if steady.reached:
         steady = _window_tests(steady, profiles, bulk.region, window, policy, warnings)
+    layering = assess_layering(window)
+    if layering.layered:
+        warnings.append(f"layered: {layering.reason}")
     result = RunAnalysis(run_dir, steady, profiles, bulk,
                          (profiles.time_first, profiles.time_last), tuple(warnings),
-                         stress_contributions=stress_contributions)
+                         stress_contributions=stress_contributions, layering=layering)
     if write:
         profiles_path = profiles.to_csv(run_dir / PROFILES_FILE)
         bulk_path = run_dir / BULK_FILE

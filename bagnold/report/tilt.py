@@ -33,7 +33,8 @@ from bagnold.report.common import (  # noqa: E402
     write_report,
 )
 
-REGIME_MARKERS = {"steady": "o", "transient": "^", "accelerating": ">", "stopped": "s"}
+REGIME_MARKERS = {"steady": "o", "transient": "^", "accelerating": ">", "stopped": "s",
+                  "layered": "D"}
 VERDICT_STYLE = {"reproduced": "#1a7f37", "not reproduced": "#b42318",
                  "inconclusive": "#9a6700"}
 

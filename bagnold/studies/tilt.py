@@ -50,6 +50,7 @@ import numpy as np
 import pandas as pd
 
 from bagnold.analysis.bulk import FIG3_SURFACE_LAYERS
+from bagnold.analysis.failure import FailureFront, failure_front
 from bagnold.analysis.statistics import (
     DEFAULTS,
     Ensemble,
@@ -148,6 +149,29 @@ PRESETS: dict[str, dict[str, SystemPreset]] = {
         "2d-linear": SystemPreset(2, laws.LINEAR.name, 40.0, 0.0, 1000, 20.0, 300000,
                                   _angles(19.0, 15.5, 0.5), _angles(17.0, 23.0, -1.0),
                                   200000, 400000, 1200000, ("reference",)),
+    },
+    # The paper's regime at the smallest cost the physics allows (measured here, see
+    # docs/studies.md "The deep preset"): 35 layers in 3D, 60 in 2D, R = 3.
+    # * Cross-section: 12.4 x 6.2 (2/3 of the paper's 18.6 x 9.3). On the quick preset's
+    #   8.3 x 4.7 a 39-layer pile ordered into close-packed layers (S_z/N 0.22-0.86,
+    #   bagnold.analysis.ordering) within ~330 t0 at 22 degrees and kept accelerating, also
+    #   after the tilt was lowered to 21; on 12.4 x 6.2 it stayed disordered (S_z/N <= 0.02).
+    # * Run lengths: from rest at 22 degrees mean v_x approaches its plateau as
+    #   exp(-t / tau) with tau ~ 175 t0 at 35-39 layers (tau grows as H^(3/2)), so the start
+    #   runs 600 t0 and every angle at least 300 t0 (a half-degree step relaxes in ~1.2 tau),
+    #   up to 600 t0; the paper ran 500-2000 t0 to reach steady state.
+    # * dt = 4e-4 in 3D (the accuracy study's recommendation, phi bound 0.0015), 1e-4 in 2D.
+    # It does not fit the 90-minute budget of a 2-core machine: `bagnold study tilt --preset
+    # deep --plan --workers 2` prints its core-hours; run it with --workers N or --dask.
+    "deep": {
+        "3d-hertz": SystemPreset(3, laws.HERTZ.name, 12.4, 6.2, 3084, 22.0, 1_500_000,
+                                 _angles(22.0, 19.5, 0.5), (), 250_000, 750_000, 1_500_000,
+                                 ("reference", "lammps"), dt=4e-4, sample_every=5000,
+                                 series_every=2500, realisations=3, fan_out=2),
+        "2d-linear": SystemPreset(2, laws.LINEAR.name, 30.0, 0.0, 1860, 22.0, 6_000_000,
+                                  _angles(21.0, 17.0, 0.5), _angles(18.0, 26.0, -1.0),
+                                  1_000_000, 3_000_000, 6_000_000, ("reference",),
+                                  sample_every=20000, series_every=10000, realisations=3),
     },
     "paper": {
         "3d-hertz": SystemPreset(3, laws.HERTZ.name, 18.6, 9.3, 8000, 26.0, 5_000_000,
@@ -301,7 +325,9 @@ RESULT_COLUMNS = (
     "fig3_coefficient", "fig3_coefficient_err", "fig3_offset", "fig3_offset_err",
     "fig3_coefficient_no_offset", "fig3_coefficient_no_offset_err", "steps",
     "wall_seconds", "particle_steps_per_second", "engine_version", "deviations", "run_dir",
-    "reason", "failure_onset_height", "failure_onset_fraction",
+    "reason", "failure_onset_height", "failure_onset_height_err", "failure_onset_fraction",
+    "failure_onset_time", "failure_onset_band_top", "failure_front_speed",
+    "failure_front_speed_err", "failure_reason",
 )
 
 
@@ -311,7 +337,7 @@ RESULT_COLUMNS = (
 # three below the slowest flow. The steady-state detector's own rest criterion (0.01) is
 # kept for the runner; the study adds this one, and says so in the row's reason.
 CREEP_VELOCITY = 0.05
-PREPARATION = ("preparation: pours the pile and starts it flowing above theta_max; never "
+PREPARATION = ("preparation: pours the pile and starts it flowing; never "
                "fitted or judged")
 
 
@@ -324,6 +350,10 @@ def results_table(results: Sequence[JobResult]) -> pd.DataFrame:
             regime = "stopped"
             reason = (f"creeping, counted as stopped: mean v_x {mean_vx:.3g} < "
                       f"{CREEP_VELOCITY} sqrt(g d) (the detector found a steady creep)")
+        if r.row.get("layered") and regime not in ("stopped", None):
+            # a sliding crystal is not the paper's disordered flow (bagnold.analysis.ordering)
+            reason = f"{regime} but layered, never fitted: {r.row.get('layering_reason')}"
+            regime = "layered"
         if r.labels.get("sweep") == "start":
             reason = f"{PREPARATION}; {reason}" if reason else PREPARATION
         row = {**r.labels, "status": r.status, "regime": regime, "steps": r.steps,
@@ -334,9 +364,18 @@ def results_table(results: Sequence[JobResult]) -> pd.DataFrame:
             if key not in ("tilt_deg", "dimension", "run_dir", "regime", "steps"):
                 row[key] = value
         if r.status == "done" and r.labels.get("sweep") == "up" and r.regime != "stopped":
-            onset = failure_onset(Path(r.run_dir))
-            if onset is not None:
-                row["failure_onset_height"], row["failure_onset_fraction"] = onset
+            front = failure_onset(Path(r.run_dir))
+            if front is not None and front.failed:
+                speed = front.front_speed
+                row.update({
+                    "failure_onset_height": front.onset_height,
+                    "failure_onset_height_err": front.onset_height_error,
+                    "failure_onset_fraction": front.onset_fraction,
+                    "failure_onset_band_top": front.onset_band_top,
+                    "failure_onset_time": front.onset_time,
+                    "failure_front_speed": math.nan if speed is None else speed.value,
+                    "failure_front_speed_err": math.nan if speed is None else speed.error,
+                    "failure_reason": front.reason})
         rows.append(row)
     table = pd.DataFrame(rows)
     for column in RESULT_COLUMNS:
@@ -426,30 +465,14 @@ def ensemble_of(row: pd.Series, quantity: str = "phi") -> Ensemble | None:
     return Ensemble.single_run(Estimate(float(value), float(error)))
 
 
-def failure_onset(run_dir: Path, threshold: float = 0.05) -> tuple[float, float] | None:
-    """Where a static pile starts to fail: the height (above the bottom, in d) of the layer
-    whose mean |v_x| first exceeds ``threshold`` sqrt(g d), and that height as a fraction of
-    the pile's height. None when no layer moves or there are no snapshots."""
+def failure_onset(run_dir: Path) -> FailureFront | None:
+    """Where a static pile starts to fail and how fast the failure climbs
+    (:func:`bagnold.analysis.failure.failure_front` on the run's snapshots); None without
+    snapshots."""
     from bagnold.rundir import read_snapshots
 
     snaps = read_snapshots(run_dir)
-    for snap in snaps:
-        mobile = ~snap.fixed
-        z = snap.positions[mobile, 2]
-        vx = snap.velocities[mobile, 0]
-        if not z.size:
-            return None
-        z0, z1 = float(snap.positions[snap.fixed, 2].max()) if snap.fixed.any() else z.min(), \
-            float(z.max())
-        edges = np.arange(z0, z1 + 1.0, 1.0)
-        layer = np.clip(np.digitize(z, edges) - 1, 0, len(edges) - 2)
-        speeds = np.array([np.abs(vx[layer == k].mean()) if np.any(layer == k) else 0.0
-                           for k in range(len(edges) - 1)])
-        moving = np.flatnonzero(speeds > threshold)
-        if moving.size:
-            height = float(edges[moving[0]] + 0.5 - z0)
-            return height, height / max(z1 - z0, 1e-12)
-    return None
+    return failure_front(snaps) if snaps else None
 
 
 # ---- fits and claims ------------------------------------------------------------------------
@@ -970,14 +993,33 @@ def _hysteresis_claims(table: pd.DataFrame) -> list[dict[str, Any]]:
                 f"flowing pile kept flowing down to {lowest_flowing:g}°")
             continue
         restart = float(restarted["tilt_deg"].min())
-        onset = restarted.sort_values("tilt_deg").iloc[0].get("failure_onset_fraction")
-        onset_text = f"{onset:.2f}" if onset is not None and math.isfinite(onset) else "—"
+        first = restarted.sort_values("tilt_deg").iloc[0]
+
+        def number(key: str, first: pd.Series = first) -> float:
+            value = first.get(key)
+            return float(value) if value is not None and pd.notna(value) else math.nan
+
+        height, height_err = number("failure_onset_height"), number("failure_onset_height_err")
+        onset = number("failure_onset_fraction")
+        speed, speed_err = number("failure_front_speed"), number("failure_front_speed_err")
+        pile = height / onset if math.isfinite(onset) and onset > 0 else math.nan
+        if math.isfinite(height):
+            err = f" ± {height_err:.2g}" if math.isfinite(height_err) else ""
+            onset_text = f"{height:.3g}{err} d above the bed ({onset:.2f} of the pile's height)"
+        else:
+            onset_text = "— (not measured: no layer was seen to shear)"
+        climb = (f"; the dilation front climbed at {speed:.3g} ± {speed_err:.2g} d/√(d/g)"
+                 if math.isfinite(speed) else "; the front's climb was not measured")
         hysteretic = bool(len(still)) and float(still["tilt_deg"].max()) >= lowest_flowing
-        bottom = onset is not None and math.isfinite(onset) and onset < 0.34
+        # "initial failure always occurs at the bottom": the sheared band of the onset
+        # snapshot, error included, lies in the lowest third of the pile
+        band_top = number("failure_onset_band_top")
+        bottom = (math.isfinite(band_top) and math.isfinite(pile)
+                  and band_top + (height_err if math.isfinite(height_err) else 0.0) < pile / 3)
         add(engine, system, "reproduced" if hysteretic and bottom else "not reproduced",
             f"{which}restarted at {restart:g}° (static up to "
             f"{float(still['tilt_deg'].max()) if len(still) else math.nan:g}°, flowing down "
-            f"to {lowest_flowing:g}°); failure began at {onset_text} of the pile's height")
+            f"to {lowest_flowing:g}°); failure began {onset_text}{climb}")
     return out
 
 
