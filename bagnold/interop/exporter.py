@@ -11,18 +11,28 @@ Contract: :func:`export_run` reads a run directory (:mod:`bagnold.rundir`) and w
     import`` and OVITO read them as a LAMMPS 2D dump. Positions outside the box are written
     as unwrapped ``xu yu zu``.
 ``extxyz``
-    ``snapshots.extxyz``: extended XYZ (OVITO, ASE), one frame per snapshot with
-    ``Lattice``, ``pbc``, ``Time``, ``Step`` and ``species pos velo omega diameter mass fixed``,
-    in the paper's axes (x down the chute, z up).
+    ``snapshots.extxyz``: extended XYZ that ``ase.io.read(path, index=":")`` and OVITO read,
+    one frame per snapshot, in the paper's axes (x down the chute, z up), particles in id
+    order. Columns ``species pos velo omega diameter mass fixed id radius type``: ``species``
+    is a stand-in element that readers require, not chemistry (``H`` flowing, ``He`` fixed;
+    ``type`` 1 and 2 say the same), ``radius`` is diameter / 2. Comment line: ``Lattice``
+    (the box: L_x, L_y and the z extent of :func:`_box_z`; a 2D run's y is a unit slab
+    around y = 0), ``Origin``, ``pbc`` (``"T T F"`` in 3D, ``"T F F"`` in 2D), ``Time``
+    (:func:`exact_times`), ``Step``, ``dimension``, ``tilt_deg``, ``gravity``.
 ``vtk``
     ``snapshot_<step>.vtu`` per snapshot (vertex cells, point data velocity, omega, diameter,
-    radius, mass, fixed, id) written by ``meshio``, and ``snapshots.pvd``, the ParaView time
-    series that opens them all. Steps are zero-padded to one width (10 digits, more when a
-    step has more), so that file names sort as the steps do.
+    radius, mass, fixed, id, type) written by ``meshio``, with VTK field data
+    (:data:`FRAME_FIELDS`: ``box_origin``, ``box_lengths``, ``periodic`` per axis as 1 or 0,
+    ``dimension``, ``tilt_deg``, ``gravity``, ``step``, ``TimeValue``); ``box.vtu``, the box
+    outline (8 corners, 12 line cells, field data :data:`BOX_FIELDS`); and ``snapshots.pvd``,
+    the ParaView time series of the frames, its ``timestep`` values those of
+    :func:`exact_times`. Steps are zero-padded to one width
+    (10 digits, more when a step has more), so that file names sort as the steps do.
 
 and, whatever the format, the depth profiles of ``bagnold analyze`` (``profiles.csv``) as
 ``profiles.csv`` and ``profiles.parquet`` (``pyarrow``) when the run has been analysed.
-Values are copied exactly (17 significant digits in text); nothing is recomputed.
+Values are copied exactly (17 significant digits in text); nothing is recomputed but
+``radius`` (diameter / 2) and the time (:func:`exact_times`).
 Snapshots are exported in step order (numeric, whatever their file names). An export into a
 folder that holds an earlier export first removes the earlier VTU frames of its own naming
 (``snapshot_<digits>.vtu``), so that no stale frame of another run stays beside the new ones;
@@ -32,8 +42,11 @@ its place is refused, never written through).
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 from typing import Any
 from xml.sax.saxutils import quoteattr
@@ -44,9 +57,11 @@ from bagnold.adapters.lammps import to_engine_axes
 from bagnold.rundir import (
     SNAPSHOT_DIR,
     Snapshot,
+    UnsafePathError,
     list_snapshots,
     member_path,
     open_new_file,
+    read_summary,
     remove_member,
     replace_atomically,
 )
@@ -56,6 +71,12 @@ MOBILE_TYPE, FIXED_TYPE = 1, 2
 PROFILES_FILE = "profiles.csv"
 _FLOAT = "%.17g"
 VTU_FRAME = re.compile(r"snapshot_\d+\.vtu")
+BOX_FILE = "box.vtu"
+# extended XYZ needs element symbols: stand-ins, documented in docs/interop.md
+SPECIES = {MOBILE_TYPE: "H", FIXED_TYPE: "He"}
+BOX_FIELDS = ("box_origin", "box_lengths", "periodic", "dimension", "tilt_deg", "gravity")
+FRAME_FIELDS = (*BOX_FIELDS, "step", "TimeValue")
+TIME_AGREEMENT = 1e-6  # relative: step * dt replaces a recorded time only as close as this
 
 
 class ExportError(ValueError):
@@ -67,6 +88,76 @@ def _box_z(snapshots: Sequence[Snapshot]) -> tuple[float, float]:
     low = min(float((s.positions[:, 2] - s.diameters / 2).min()) for s in snapshots)
     high = max(float((s.positions[:, 2] + s.diameters / 2).max()) for s in snapshots)
     return low - 1.0, high + 1.0
+
+
+@dataclass(frozen=True)
+class ExportBox:
+    """The box an export draws: ``origin + [0, lengths]`` per axis, ``periodic`` per axis.
+
+    3D: x and y periodic (L_x, L_y), z free. 2D (positions ``(x, 0, z)``, z up): x periodic,
+    y a unit slab around 0, z free. The free z extent is :func:`_box_z`.
+    """
+
+    origin: tuple[float, float, float]
+    lengths: tuple[float, float, float]
+    periodic: tuple[bool, bool, bool]
+
+    @classmethod
+    def of(cls, snap: Snapshot, z_bounds: tuple[float, float]) -> ExportBox:
+        z_low, z_high = z_bounds
+        lx, ly = (float(v) for v in snap.box)
+        if snap.dimension == 3:
+            return cls((0.0, 0.0, z_low), (lx, ly, z_high - z_low), (True, True, False))
+        return cls((0.0, -0.5, z_low), (lx, 1.0, z_high - z_low), (True, False, False))
+
+    def corners(self) -> np.ndarray:
+        """The 8 corners, corner ``k`` at ``origin + lengths * bits(k)`` (x the lowest bit)."""
+        bits = np.array([[(k >> a) & 1 for a in range(3)] for k in range(8)], dtype=np.float64)
+        return np.asarray(self.origin) + bits * np.asarray(self.lengths)
+
+    def edges(self) -> np.ndarray:
+        """The 12 edges as pairs of :meth:`corners` indices."""
+        return np.array([(k, k | (1 << a)) for a in range(3) for k in range(8)
+                         if not k & (1 << a)], dtype=np.int64)
+
+
+def _summary_dt(run_dir: Path) -> float | None:
+    """``summary.json``'s dt when it is a positive finite number; None when there is none.
+
+    A link or FIFO in its place is refused (:class:`UnsafePathError`), never read.
+    """
+    try:
+        dt = read_summary(run_dir).get("dt")
+    except UnsafePathError:
+        raise
+    except (FileNotFoundError, ValueError):
+        return None
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)):
+        return None
+    return float(dt) if math.isfinite(dt) and dt > 0 else None
+
+
+def exact_time(step: int, dt: float) -> float:
+    """``step * dt`` rounded once: the float nearest the product of ``step`` and the decimal
+    that ``repr(dt)`` writes (``5000 * 1e-4`` is 0.5, ``3 * 0.1`` is 0.3)."""
+    return float(Fraction(int(step)) * Fraction(repr(float(dt))))
+
+
+def exact_times(snapshots: Sequence[Snapshot], dt: float | None) -> list[float]:
+    """Each snapshot's time as :func:`exact_time` of its step and the run's dt, where that
+    agrees with the recorded time to :data:`TIME_AGREEMENT` (relative; an engine that
+    accumulates ``t += dt`` records 0.49999999999996125 for 0.5); otherwise, or without a
+    dt, the recorded time as it is."""
+    times = []
+    for snap in snapshots:
+        recorded = float(snap.time)
+        if dt is None:
+            times.append(recorded)
+            continue
+        exact = exact_time(snap.step, dt)
+        close = abs(exact - recorded) <= TIME_AGREEMENT * max(abs(exact), dt)
+        times.append(exact if close else recorded)
+    return times
 
 
 def _write_text(path: Path, write: Callable[[Any], None]) -> None:
@@ -119,30 +210,37 @@ def _lammps_frames(snapshots: Sequence[Snapshot], handle: Any) -> None:
                          f"{int(snap.fixed[k])}\n")
 
 
-def _extxyz(snapshots: Sequence[Snapshot], path: Path) -> None:
-    _write_text(path, lambda handle: _extxyz_frames(snapshots, handle))
+def _extxyz(snapshots: Sequence[Snapshot], times: Sequence[float], path: Path) -> None:
+    _write_text(path, lambda handle: _extxyz_frames(snapshots, times, handle))
 
 
-def _extxyz_frames(snapshots: Sequence[Snapshot], handle: Any) -> None:
-    z_low, z_high = _box_z(snapshots)
-    for snap in snapshots:
-        lx, ly = snap.box
-        ly_cell = ly if snap.dimension == 3 else 1.0
-        lattice = f"{lx!r} 0 0 0 {ly_cell!r} 0 0 0 {z_high - z_low!r}"
-        pbc = "T T F" if snap.dimension == 3 else "T F F"
+def _floats(values: Any) -> str:
+    return " ".join(repr(float(v)) for v in np.ravel(values))
+
+
+def _extxyz_frames(snapshots: Sequence[Snapshot], times: Sequence[float], handle: Any
+                   ) -> None:
+    z_bounds = _box_z(snapshots)
+    for snap, time in zip(snapshots, times):
+        box = ExportBox.of(snap, z_bounds)
+        lattice = _floats(np.diag(box.lengths))
+        pbc = " ".join("T" if p else "F" for p in box.periodic)
         handle.write(f"{snap.particle_count}\n")
         handle.write(
-            f'Lattice="{lattice}" Origin="0 0 {z_low!r}" pbc="{pbc}" Time={snap.time!r} '
-            f"Step={snap.step} tilt_deg={snap.tilt_deg!r} gravity={snap.gravity!r} "
+            f'Lattice="{lattice}" Origin="{_floats(box.origin)}" pbc="{pbc}" Time={time!r} '
+            f"Step={int(snap.step)} dimension={int(snap.dimension)} "
+            f"tilt_deg={float(snap.tilt_deg)!r} gravity={float(snap.gravity)!r} "
             f"Properties=species:S:1:pos:R:3:velo:R:3:omega:R:3:diameter:R:1:mass:R:1:"
-            f"fixed:I:1:id:I:1\n")
+            f"fixed:I:1:id:I:1:radius:R:1:type:I:1\n")
         order = np.argsort(snap.ids, kind="stable")
         for k in order:
-            species = "Fixed" if snap.fixed[k] else "Grain"
+            kind = FIXED_TYPE if snap.fixed[k] else MOBILE_TYPE
             numbers = " ".join(_FLOAT % v for v in (*snap.positions[k], *snap.velocities[k],
                                                      *snap.angular_velocities[k],
                                                      snap.diameters[k], snap.masses[k]))
-            handle.write(f"{species} {numbers} {int(snap.fixed[k])} {int(snap.ids[k])}\n")
+            radius = _FLOAT % (0.5 * float(snap.diameters[k]))
+            handle.write(f"{SPECIES[kind]} {numbers} {int(snap.fixed[k])} {int(snap.ids[k])} "
+                         f"{radius} {kind}\n")
 
 
 def vtu_name(step: int, width: int = 10) -> str:
@@ -150,16 +248,61 @@ def vtu_name(step: int, width: int = 10) -> str:
     return f"snapshot_{step:0{width}d}.vtu"
 
 
-def _vtk(snapshots: Sequence[Snapshot], out: Path) -> list[Path]:
+def _box_fields(snap: Snapshot, box: ExportBox) -> dict[str, np.ndarray]:
+    """The field data :data:`BOX_FIELDS` of a frame and of the box outline."""
+    return {
+        "box_origin": np.asarray(box.origin, dtype=np.float64),
+        "box_lengths": np.asarray(box.lengths, dtype=np.float64),
+        "periodic": np.asarray(box.periodic, dtype=np.int32),
+        "dimension": np.asarray([snap.dimension], dtype=np.int32),
+        "tilt_deg": np.asarray([snap.tilt_deg], dtype=np.float64),
+        "gravity": np.asarray([snap.gravity], dtype=np.float64),
+    }
+
+
+def _field_data_xml(fields: dict[str, np.ndarray]) -> str:
+    """A VTK XML ``<FieldData>`` element, ASCII (floats as ``repr``: read back exactly)."""
+    arrays = []
+    for name, values in fields.items():
+        if values.dtype.kind == "f":
+            kind, text = "Float64", _floats(values)
+        else:
+            kind, text = ("Int64" if values.dtype.itemsize == 8 else "Int32",
+                          " ".join(str(int(v)) for v in values))
+        arrays.append(f'<DataArray type="{kind}" Name={quoteattr(name)} '
+                      f'NumberOfTuples="{values.size}" format="ascii">{text}</DataArray>')
+    return "<FieldData>\n" + "\n".join(arrays) + "\n</FieldData>\n"
+
+
+def _write_vtu(path: Path, mesh: Any, fields: dict[str, np.ndarray]) -> None:
+    """``mesh`` as VTU through meshio (which writes no field data), then ``fields`` as the
+    grid's ``<FieldData>``; atomic, through :func:`open_new_file`."""
+    import meshio
+
+    def write(tmp: Path) -> None:
+        meshio.write(tmp, mesh, file_format="vtu")
+        text = tmp.read_text()
+        grid = "<UnstructuredGrid>\n"
+        if text.count(grid) != 1:
+            raise ExportError(f"meshio wrote {path.name} without one {grid.strip()} element")
+        text = text.replace(grid, grid + _field_data_xml(fields))
+        with open_new_file(tmp) as handle:
+            handle.write(text)
+
+    replace_atomically(path, write)
+
+
+def _vtk(snapshots: Sequence[Snapshot], times: Sequence[float], out: Path) -> list[Path]:
     import meshio
 
     for old in sorted(out.glob("snapshot_*.vtu")):  # an earlier export's frames
         if VTU_FRAME.fullmatch(old.name):
             remove_member(out, old.name)
     width = max([10] + [len(str(snap.step)) for snap in snapshots])
+    z_bounds = _box_z(snapshots)
     written = []
     entries = []
-    for snap in snapshots:
+    for snap, time in zip(snapshots, times):
         n = snap.particle_count
         mesh = meshio.Mesh(
             points=np.asarray(snap.positions, dtype=np.float64),
@@ -172,20 +315,28 @@ def _vtk(snapshots: Sequence[Snapshot], out: Path) -> list[Path]:
                 "mass": np.asarray(snap.masses, dtype=np.float64),
                 "fixed": snap.fixed.astype(np.int32),
                 "id": np.asarray(snap.ids, dtype=np.int64),
+                "type": np.where(snap.fixed, FIXED_TYPE, MOBILE_TYPE).astype(np.int32),
             },
         )
+        fields = {**_box_fields(snap, ExportBox.of(snap, z_bounds)),
+                  "step": np.asarray([snap.step], dtype=np.int64),
+                  "TimeValue": np.asarray([time], dtype=np.float64)}
         name = vtu_name(snap.step, width)
         path = member_path(out, name)
-        replace_atomically(path, lambda tmp, mesh=mesh: meshio.write(tmp, mesh,
-                                                                    file_format="vtu"))
+        _write_vtu(path, mesh, fields)
         written.append(path)
-        entries.append(f'    <DataSet timestep="{snap.time!r}" group="" part="0" '
-                       f"file={quoteattr(name)}/>")
+        entries.append(f"    <DataSet timestep={quoteattr(repr(float(time)))} group=\"\" "
+                       f'part="0" file={quoteattr(name)}/>')
+    last = snapshots[-1]
+    box = ExportBox.of(last, z_bounds)
+    outline = meshio.Mesh(points=box.corners(), cells=[("line", box.edges())])
+    box_path = member_path(out, BOX_FILE)
+    _write_vtu(box_path, outline, _box_fields(last, box))
     pvd = member_path(out, "snapshots.pvd")
     _write_text(pvd, lambda handle: handle.write(
         '<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n'
         "  <Collection>\n" + "\n".join(entries) + "\n  </Collection>\n</VTKFile>\n"))
-    return [pvd, *written]
+    return [pvd, box_path, *written]
 
 
 def _profiles(run_dir: Path, out: Path) -> list[Path]:
@@ -229,9 +380,9 @@ def export_run(run_dir: str | Path, fmt: str, out_dir: str | Path | None = None
         _lammps_dump(snapshots, files[0])
     elif fmt == "extxyz":
         files = [member_path(out, "snapshots.extxyz")]
-        _extxyz(snapshots, files[0])
+        _extxyz(snapshots, exact_times(snapshots, _summary_dt(run_dir)), files[0])
     else:
-        files = _vtk(snapshots, out)
+        files = _vtk(snapshots, exact_times(snapshots, _summary_dt(run_dir)), out)
     profiles = _profiles(run_dir, out)
     return {"files": [str(f) for f in files + profiles], "snapshots": len(snapshots),
             "profiles": bool(profiles)}

@@ -47,7 +47,7 @@ def test_vtu_names_sort_as_the_steps_and_the_pvd_lists_them_in_order(tmp_path: P
     pytest.importorskip("meshio")
     run = fake_run(tmp_path / "run", STEPS)
     export_run(run, "vtk", tmp_path / "vtk")
-    names = sorted(p.name for p in (tmp_path / "vtk").glob("*.vtu"))
+    names = sorted(p.name for p in (tmp_path / "vtk").glob("snapshot_*.vtu"))
     assert names == [f"snapshot_{s:011d}.vtu" for s in STEPS]
     pvd = (tmp_path / "vtk" / "snapshots.pvd").read_text()
     assert re.findall(r'file="([^"]+)"', pvd) == names
@@ -61,7 +61,8 @@ def test_export_into_a_used_folder_leaves_no_stale_frame(tmp_path: Path) -> None
     export_run(first, "vtk", out)
     (out / "notes.txt").write_text("mine")  # not the exporter's: kept
     export_run(second, "vtk", out)
-    assert sorted(p.name for p in out.glob("*.vtu")) == ["snapshot_0000000000.vtu",
+    assert sorted(p.name for p in out.glob("*.vtu")) == ["box.vtu",  # the box outline
+                                                         "snapshot_0000000000.vtu",
                                                          "snapshot_0000000050.vtu"]
     assert (out / "snapshots.pvd").read_text().count("<DataSet") == 2
     assert (out / "notes.txt").read_text() == "mine"

@@ -89,14 +89,17 @@ def test_extxyz_frames_hold_the_snapshots(run_dir: Path, tmp_path: Path) -> None
     assert len(frames) == len(original)
     for (header, table, species), snap in zip(frames, original):
         assert header["Step"] == str(snap.step)
-        assert header["Properties"].startswith("species:S:1:pos:R:3:velo:R:3:omega:R:3")
+        assert header["Properties"] == ("species:S:1:pos:R:3:velo:R:3:omega:R:3:diameter:R:1:"
+                                        "mass:R:1:fixed:I:1:id:I:1:radius:R:1:type:I:1")
         order = np.argsort(snap.ids)
         assert np.array_equal(table[:, 12].astype(int), snap.ids[order])
         assert np.array_equal(table[:, 0:3], snap.positions[order])
         assert np.array_equal(table[:, 3:6], snap.velocities[order])
         assert np.array_equal(table[:, 6:9], snap.angular_velocities[order])
         assert np.array_equal(table[:, 9], snap.diameters[order])
-        assert species.count("Fixed") == int(snap.fixed.sum())
+        assert species == ["He" if f else "H" for f in snap.fixed[order]]
+        assert np.array_equal(table[:, 13], snap.diameters[order] / 2)  # radius
+        assert np.array_equal(table[:, 14].astype(int), np.where(snap.fixed[order], 2, 1))
 
 
 def test_vtu_files_read_back_with_meshio(run_dir: Path, tmp_path: Path) -> None:
