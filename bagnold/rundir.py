@@ -58,6 +58,8 @@ from bagnold.safefs import (  # noqa: F401 (re-exported: the run directory's saf
     replace_atomically,
     write_member_text,
 )
+from bagnold.scene.contact_physics import moment_of_inertia
+from bagnold.scene.model import Gravity
 from bagnold.scene.state_file import FINAL_STATE_COLUMNS, read_state_csv  # noqa: F401 (re-export)
 
 SERIES_COLUMNS = (
@@ -106,6 +108,18 @@ class Snapshot:
     @property
     def particle_count(self) -> int:
         return int(self.ids.shape[0])
+
+    @property
+    def gravity_vector(self) -> np.ndarray:
+        """Eq 7: ``g (sin(theta), 0, -cos(theta))`` -- the tilted gravity the run felt, from
+        its recorded tilt and magnitude (one formula: :attr:`bagnold.scene.Gravity.vector`)."""
+        return np.array(Gravity(self.gravity, self.tilt_deg).vector)
+
+    def moments_of_inertia(self, inertia: str | None = None) -> np.ndarray:
+        """Each grain's moment of inertia: solid spheres (m d^2 / 10) in 3D, disks (m d^2 / 8)
+        in 2D unless ``inertia`` (the scene's ``inertia`` key) says otherwise."""
+        kind = inertia or ("disk" if self.dimension == 2 else "sphere")
+        return np.asarray(moment_of_inertia(self.masses, self.diameters, kind))  # type: ignore[arg-type]
 
     @property
     def contact_count(self) -> int:

@@ -22,6 +22,8 @@ ALLOWED: dict[str, set[str]] = {
     "provenance": {"__init__"},
     "safefs": set(),
     "manifest": {"safefs"},
+    # study.json, written by every study and read by every report
+    "records": {"safefs"},
     "scene": {"__init__"},
     "rundir": {"scene", "safefs", "manifest"},
     "reference_engine": {"__init__", "scene", "rundir", "manifest", "provenance"},
@@ -31,9 +33,9 @@ ALLOWED: dict[str, set[str]] = {
                 "analysis"},
     "analysis": {"__init__", "rundir", "scene"},
     "studies": {"__init__", "scene", "rundir", "manifest", "provenance", "reference_engine",
-                "adapters", "analysis"},
+                "adapters", "analysis", "records"},
     # the report reads files: the analysis' table readers at most, never engines or studies
-    "report": {"__init__", "analysis", "rundir"},
+    "report": {"__init__", "analysis", "rundir", "records"},
     # beside the studies: they run engines and the analysis
     "audit": {"__init__", "scene", "rundir", "manifest", "provenance", "adapters",
               "reference_engine", "analysis"},

@@ -12,10 +12,10 @@ renderer is one entry of :data:`RENDERERS`, chosen by the ``study`` key of ``stu
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from pathlib import Path
 
+from bagnold.records import read_study_record
 from bagnold.report.accuracy import render_accuracy_report
 from bagnold.report.render import render_report as render_chute_report
 from bagnold.report.stability import render_stability_report
@@ -31,11 +31,7 @@ RENDERERS: dict[str, Callable[[str | Path], tuple[Path, Path]]] = {
 
 def render_report(study_dir: str | Path) -> tuple[Path, Path]:
     """``report.md`` and ``report.html`` of a study directory, by the study's own renderer."""
-    meta_file = Path(study_dir) / "study.json"
-    try:
-        study = json.loads(meta_file.read_text())["study"]
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{meta_file} does not exist: not a study directory") from None
+    study = read_study_record(study_dir).study
     if study not in RENDERERS:
         raise ValueError(f"study.json study = {study!r}: no renderer; known: {sorted(RENDERERS)}")
     return RENDERERS[study](study_dir)

@@ -23,6 +23,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from bagnold.records import read_study_record
 from bagnold.report.common import (  # noqa: E402
     ENGINE_COLOURS,
     fmt,
@@ -257,7 +258,7 @@ def render_accuracy_report(study_dir: str | Path) -> tuple[Path, Path]:
     study_dir = Path(study_dir)
     table = pd.read_csv(study_dir / "results.csv")
     recommendation = json.loads((study_dir / "recommendation.json").read_text())
-    meta = json.loads((study_dir / "study.json").read_text())
+    meta = read_study_record(study_dir).to_dict()
     title = f"bagnold accuracy study — preset {meta['preset']}"
     intro = (f"Engines: {', '.join(meta['engines'])}; {meta['jobs']} runs taking "
              f"{meta.get('job_seconds', 0) / 60:.1f} min of worker time; this invocation "

@@ -17,6 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from bagnold.records import read_study_record
 from bagnold.report.common import (  # noqa: E402
     ENGINE_COLOURS,
     SORTABLE_TABLE_SCRIPT,
@@ -88,7 +89,7 @@ def render_report(study_dir: str | Path) -> tuple[Path, Path]:
     """Writes ``report.md`` (figures as PNG files beside it) and ``report.html``."""
     study_dir = Path(study_dir)
     table = pd.read_csv(study_dir / "table.csv")
-    meta = json.loads((study_dir / "study.json").read_text())
+    meta = read_study_record(study_dir).to_dict()
     md = [f"# bagnold study `{meta['study']}` — preset `{meta['preset']}`", "",
           f"Engines: {', '.join(meta['engines'])}. Run {meta['date']} with "
           f"`{meta['command']}`. Units: d = m = g = 1.", ""]

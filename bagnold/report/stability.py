@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from bagnold.records import read_study_record
 from bagnold.report.common import (
     ENGINE_COLOURS,
     fmt,
@@ -178,7 +179,7 @@ def render_stability_report(study_dir: str | Path) -> tuple[Path, Path]:
     except (FileNotFoundError, pd.errors.EmptyDataError):
         energies = pd.DataFrame()
     verdicts = json.loads((study_dir / "verdicts.json").read_text())
-    meta = json.loads((study_dir / "study.json").read_text())
+    meta = read_study_record(study_dir).to_dict()
     title = f"bagnold stability study — preset {meta['preset']}"
     intro = (f"Engines: {', '.join(meta['engines'])}; {meta['probes']} probes in "
              f"{meta['rounds']} rounds of bisection, {meta.get('job_seconds', 0) / 60:.1f} min "

@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -54,6 +53,7 @@ import pandas as pd
 from scipy import optimize
 from scipy import stats as scipy_stats
 
+from bagnold.records import StudyRecord, write_study_record
 from bagnold.scene import Scene, laws
 from bagnold.studies.runner import UNSUPPORTED, Job, JobResult, RunPolicy, run_jobs
 
@@ -801,19 +801,18 @@ def run_accuracy_study(preset: str = "smoke", out_dir: str | Path = "out",
         json.dumps(_finite({"budget": BUDGET, "systems": recommendation,
                             "engines_agree": agreement, "dt_trends": dt_trends(table)}),
                    indent=2, default=_json) + "\n")
-    (study_dir / "study.json").write_text(json.dumps({
-        "study": STUDY, "preset": preset, "engines": chosen,
-        "systems": sorted(PRESETS[preset]), "jobs": len(jobs) + len(replicas),
-        "wall_seconds": time.perf_counter() - t0,
-        "job_seconds": float(sum(r.wall_seconds for r in results)),
-        "jobs_skipped": sum(r.skipped for r in results), "workers": workers,
-        "dask": dask_address, "command": " ".join(sys.argv),
-        "date": time.strftime("%Y-%m-%d %H:%M:%S"),
-        "presets": {name: {k: v for k, v in vars(p).items()}
-                    for name, p in PRESETS[preset].items()},
-        "replica_perturbation": REPLICA_PERTURBATION, "spread_confidence": SPREAD_CONFIDENCE,
-        "nominal_order": NOMINAL_ORDER, "paper_dt": PAPER_DT,
-    }, indent=2, default=_json) + "\n")
+    write_study_record(study_dir, StudyRecord(
+        study=STUDY, preset=preset, engines=tuple(chosen), jobs=len(jobs) + len(replicas),
+        wall_seconds=time.perf_counter() - t0,
+        job_seconds=float(sum(r.wall_seconds for r in results)),
+        jobs_skipped=sum(r.skipped for r in results), workers=workers, dask=dask_address,
+        details={
+            "systems": sorted(PRESETS[preset]),
+            "presets": {name: {k: v for k, v in vars(p).items()}
+                        for name, p in PRESETS[preset].items()},
+            "replica_perturbation": REPLICA_PERTURBATION,
+            "spread_confidence": SPREAD_CONFIDENCE,
+            "nominal_order": NOMINAL_ORDER, "paper_dt": PAPER_DT}), default=_json)
     return study_dir
 
 

@@ -5,15 +5,14 @@ run through the job runner (parallel, skips finished runs, resumes interrupted o
 
 from __future__ import annotations
 
-import json
 import math
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
+from bagnold.records import StudyRecord, write_study_record
 from bagnold.scene import Scene, laws
 from bagnold.studies.runner import (
     FAILED,
@@ -102,11 +101,9 @@ def run_study(name: str = "chute", preset: str = "smoke", out_dir: str | Path = 
         table["same_initial_state"] = table.groupby("scene")["initial_state_hash"].transform(
             lambda h: h.dropna().nunique() <= 1)
     table.to_csv(study_dir / "table.csv", index=False)
-    (study_dir / "study.json").write_text(json.dumps({
-        "study": name, "preset": preset, "engines": chosen,
-        "scenes": [s.name for s in chute_scenes(preset)],
-        "command": " ".join(sys.argv), "date": time.strftime("%Y-%m-%d %H:%M:%S"),
-    }, indent=2) + "\n")
+    write_study_record(study_dir, StudyRecord(
+        study=name, preset=preset, engines=tuple(chosen), jobs=len(rows),
+        details={"scenes": [s.name for s in chute_scenes(preset)]}))
     return study_dir
 
 

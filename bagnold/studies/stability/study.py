@@ -14,6 +14,7 @@ from typing import Any
 
 import pandas as pd
 
+from bagnold.records import StudyRecord, write_study_record
 from bagnold.scene import stability
 from bagnold.studies.runner import Job, JobResult, RunPolicy, job_keys, run_jobs
 from bagnold.studies.stability.bisection import (
@@ -160,15 +161,13 @@ def run_stability_study(preset: str = "smoke", out_dir: str | Path = "out",
     verdicts = guard_verdicts(table, boundaries) + long_run_verdicts(long_summary)
     (study_dir / "verdicts.json").write_text(json.dumps(verdicts, indent=2, default=json_default)
                                              + "\n")
-    (study_dir / "study.json").write_text(json.dumps({
-        "study": STUDY, "preset": preset, "engines": sorted(chosen), "rounds": rounds,
-        "jobs": len(settle_jobs) + len(long_jobs) + len(rows), "probes": len(rows),
-        "wall_seconds": time.perf_counter() - t0,
-        "job_seconds": float(sum(r.wall_seconds for r in results)),
-        "jobs_skipped": sum(r.skipped for r in results), "workers": workers,
-        "dask": dask_address, "command": " ".join(sys.argv),
-        "date": time.strftime("%Y-%m-%d %H:%M:%S"), "wide_margin": WIDE_MARGIN,
-        "scene_margin": stability.MARGIN, "long_runs": long_summary,
-        "preset_settings": asdict(p),
-    }, indent=2, default=json_default) + "\n")
+    write_study_record(study_dir, StudyRecord(
+        study=STUDY, preset=preset, engines=tuple(sorted(chosen)),
+        jobs=len(settle_jobs) + len(long_jobs) + len(rows),
+        wall_seconds=time.perf_counter() - t0,
+        job_seconds=float(sum(r.wall_seconds for r in results)),
+        jobs_skipped=sum(r.skipped for r in results), workers=workers, dask=dask_address,
+        details={"rounds": rounds, "probes": len(rows), "wide_margin": WIDE_MARGIN,
+                 "scene_margin": stability.MARGIN, "long_runs": long_summary,
+                 "preset_settings": asdict(p)}), default=json_default)
     return study_dir
