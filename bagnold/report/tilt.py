@@ -1,6 +1,9 @@
 """The tilt study's report: Fig 2 (phi and the normal-stress anomaly against theta, with the
 fits of Eqs 8-9), Fig 3 (strain rate against shear stress in the bulk, Bagnold scaling), the
-2D hysteresis, a table per engine and a verdict per claim of the paper.
+2D hysteresis, a table per engine and a verdict per claim of the paper and engine, each with
+the law it was judged on (an engine against the reference engine running the same law: YADE's
+own in 3D) and the deviations the engine's adapter lists; an engine that could not run a
+system is shown there as ``unsupported``, without a verdict.
 
 Reads ``results.csv``, ``ensemble.csv`` (when there), ``fits.json``, ``claims.json``,
 ``study.json`` and each steady run's ``profiles.csv`` and ``bulk.json``; imports neither
@@ -25,6 +28,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from bagnold.records import read_study_record
 from bagnold.report.common import (  # noqa: E402
     ENGINE_COLOURS,
     fmt,  # noqa: E402
@@ -43,50 +47,101 @@ def _fmt(value: Any, err: Any = None, digits: int = 4) -> str:
     return fmt(value, err, digits)  # bulk phi needs four digits
 
 
+def _fit_engine_system(key: str, fit: dict[str, Any]) -> tuple[str, str]:
+    """(engine, system) of a fits.json entry: its own fields, else its key ENGINE/SYSTEM."""
+    parts = key.split("/")
+    return (str(fit.get("engine", parts[0])),
+            str(fit.get("system", parts[1] if len(parts) > 1 else "")))
+
+
+def _sweeps(fits: dict[str, Any], system: str, *, unsupported: bool = False
+            ) -> list[tuple[str, str, dict[str, Any]]]:
+    """(engine, law, fit) of every sweep of ``system`` in fits.json: one per engine and law
+    it ran (the system's law; YADE's own, and the reference engine running it). Sweeps an
+    engine could not run are left out unless ``unsupported``."""
+    out = []
+    for key, fit in fits.items():
+        engine, fit_system = _fit_engine_system(key, fit)
+        if fit_system != system or (fit.get("unsupported") and not unsupported):
+            continue
+        out.append((engine, str(fit.get("law")), fit))
+    return out
+
+
+def _system_law(fits: dict[str, Any], table: pd.DataFrame, system: str) -> str | None:
+    """The system's own law (the paper's): fits.json's ``system_law``, else the reference
+    engine's fit's law, else the most common law of the system's start runs."""
+    for _, _, fit in _sweeps(fits, system, unsupported=True):
+        if fit.get("system_law"):
+            return str(fit["system_law"])
+    reference = fits.get(f"reference/{system}") or {}
+    if reference.get("law"):
+        return str(reference["law"])
+    starts = table[(table["system"] == system) & (table["sweep"] == "start")]
+    return str(starts["law"].mode().iloc[0]) if len(starts) else None
+
+
+def _sweep_style(engine: str, law: str, main_law: str | None) -> tuple[str, str | None, str]:
+    """Label, colour and fit line style of one engine's sweep: a law other than the
+    system's is named, drawn dotted, and (on the reference engine) in grey."""
+    own = main_law is not None and law != main_law
+    colour = ENGINE_COLOURS.get(engine)
+    if own and engine == "reference":
+        colour = "#8c8c8c"
+    return (f"{engine} [{law}]" if own else engine), colour, (":" if own else "--")
+
+
 def _fig2(table: pd.DataFrame, fits: dict[str, Any], system: str, paper: dict[str, Any],
           ensembles: pd.DataFrame | None = None) -> bytes:
-    """phi(theta) and (sigma_xx - sigma_zz)/sigma_zz against theta, every engine on one plot:
-    the ensemble per angle (mean, error bar: the spread between realisations, or one run's
-    time-average error), single realisations as small grey-edged dots beside it when there
-    are several; open symbols are not steady in every realisation (shown, never fitted)."""
-    rows = table[(table["system"] == system) & (table["status"] == "done")
+    """phi(theta) and (sigma_xx - sigma_zz)/sigma_zz against theta, every engine and law on
+    one plot (a law other than the system's -- YADE's own, and the reference engine running
+    it -- is named in the legend and its fit dotted): the ensemble per angle (mean, error
+    bar: the spread between realisations, or one run's time-average error), single
+    realisations as small dots beside it when there are several; open symbols are not steady
+    in every realisation (shown, never fitted)."""
+    done = table[(table["system"] == system) & (table["status"] == "done")
                  & (table["sweep"] == "down")]
-    dimension = int(rows["dimension"].iloc[0]) if len(rows) else 3
-    starts = table[(table["system"] == system) & (table["sweep"] == "start")]
-    main_law = starts["law"].iloc[0] if len(starts) else None  # the system's own law
-    rows = rows[rows["law"] == main_law]
-    points = rows
-    if ensembles is not None and len(ensembles):
-        points = ensembles[(ensembles["system"] == system) & (ensembles["sweep"] == "down")
-                           & (ensembles["law"] == main_law)]
-    several = "realisation" in rows and rows["realisation"].nunique() > 1
+    dimension = int(done["dimension"].iloc[0]) if len(done) else 3
+    main_law = _system_law(fits, table, system)
+    sweeps = [(e, law) for e, law, _ in _sweeps(fits, system)] or [
+        (str(e), str(main_law)) for e in sorted(done["engine"].unique())]
+    from_ensembles = ensembles is not None and len(ensembles) > 0
+    several = "realisation" in done and done["realisation"].nunique() > 1
     fig, (ax_phi, ax_nsa) = plt.subplots(2, 1, figsize=(5.6, 6.4), sharex=True)
-    for engine, group in points.groupby("engine"):
-        colour = ENGINE_COLOURS.get(str(engine))
+    for engine, law in sweeps:
+        rows = done[(done["engine"] == engine) & (done["law"] == law)]
+        points = rows
+        if from_ensembles:
+            assert ensembles is not None
+            points = ensembles[(ensembles["system"] == system)
+                               & (ensembles["sweep"] == "down") & (ensembles["law"] == law)
+                               & (ensembles["engine"] == engine)]
+        name, colour, line = _sweep_style(engine, law, main_law)
         if several:
-            single = rows[(rows["engine"] == engine) & (rows["regime"] == "steady")]
+            single = rows[rows["regime"] == "steady"]
             ax_phi.plot(single["tilt_deg"], single["phi"], ".", color=colour, alpha=0.35,
                         ms=4)
-        for regime, sub in group.groupby("regime"):
+        for regime, sub in points.groupby("regime"):
             steady = regime == "steady"
-            if not steady and points is not rows:
+            if not steady and from_ensembles:
                 # the ensemble averages steady realisations only: show each run's own value
-                sub = rows[(rows["engine"] == engine) & rows["tilt_deg"].isin(sub["tilt_deg"])]
+                sub = rows[rows["tilt_deg"].isin(sub["tilt_deg"])]
             style = {"color": colour, "marker": REGIME_MARKERS.get(str(regime), "x"),
                      "ls": "none", "capsize": 2, "mfc": colour if steady else "white"}
             ax_phi.errorbar(sub["tilt_deg"], sub["phi"], yerr=sub["phi_err"],
-                            label=f"{engine} ({regime})", **style)
+                            label=f"{name} ({regime})", **style)
             ax_nsa.errorbar(sub["tilt_deg"], sub["normal_stress_anomaly"],
                             yerr=sub["normal_stress_anomaly_err"], **style)
-        fit = (fits.get(f"{engine}/{system}") or {}).get("fit")
+        fit = _fit_of(fits, engine, system, law).get("fit")
         if fit and fit["phi_max"]["value"] is not None:
             theta_r = fit["theta_r"]["value"]
-            steady_angles = group[group["regime"] == "steady"]["tilt_deg"]
-            t = np.linspace(theta_r, float(steady_angles.max()) + 0.5, 60)
+            steady_angles = points[points["regime"] == "steady"]["tilt_deg"]
+            high = float(steady_angles.max()) if len(steady_angles) else fit["theta_range"][1]
+            t = np.linspace(theta_r, high + 0.5, 60)
             c, phi_max = fit["c"]["value"], fit["phi_max"]["value"]
             model = phi_max - c * ((t - theta_r) ** 2 if dimension == 2 else (t - theta_r))
-            ax_phi.plot(t, model, "--", color=colour, lw=1,
-                        label=f"{engine}: Eq {8 if dimension == 2 else 9} fit")
+            ax_phi.plot(t, model, line, color=colour, lw=1,
+                        label=f"{name}: Eq {8 if dimension == 2 else 9} fit")
     paper_phi, paper_err = paper["phi_max_2d" if dimension == 2 else "phi_max_3d"]
     ax_phi.axhspan(paper_phi - paper_err, paper_phi + paper_err, color="#f2c94c", alpha=0.35,
                    label=f"paper φ_max = {paper_phi:.2f}({round(paper_err * 100)})")
@@ -97,6 +152,15 @@ def _fig2(table: pd.DataFrame, fits: dict[str, Any], system: str, paper: dict[st
     ax_phi.legend(fontsize=7, frameon=False)
     ax_phi.set_title(f"Fig 2 — {system}", fontsize=10)
     return png_bytes(fig)
+
+
+def _fit_of(fits: dict[str, Any], engine: str, system: str, law: str) -> dict[str, Any]:
+    """The fits.json entry of one engine's sweep of one law ({} when there is none)."""
+    for e, fit_law, fit in _sweeps(fits, system, unsupported=True):
+        if e == engine and fit_law == law:
+            return fit
+    legacy = fits.get(f"{engine}/{system}") or {}
+    return legacy if legacy.get("law", law) == law else {}
 
 
 def _fig3_data(run_dir: str) -> dict[str, Any] | None:
@@ -114,11 +178,13 @@ def _fig3_failure(fig3: dict[str, Any] | None, key: str) -> str:
     return (fig3.get("reasons") or {}).get(key, "no fit")
 
 
-def _fig3(table: pd.DataFrame, system: str, paper: dict[str, Any]) -> bytes | None:
+def _fig3(table: pd.DataFrame, system: str, paper: dict[str, Any],
+          main_law: str | None = None) -> bytes | None:
     """Fig 3 as the paper draws it: per steady angle, (dv_x/dz)^2 against -sigma_xz in the
     bulk below the first six layers (the region named in the title), one marker set and one
     fitted line per angle (2D with the offset, 3D without); a failed fit draws no line and
-    says so in the legend. One panel per engine."""
+    says so in the legend. One panel per engine; runs of a law other than the system's
+    (``main_law``: the 3D linear rerun, YADE's own law) are open squares named by their law."""
     rows = table[(table["system"] == system) & (table["regime"] == "steady")
                  & (table["sweep"] == "down")]
     if rows.empty:
@@ -130,8 +196,8 @@ def _fig3(table: pd.DataFrame, system: str, paper: dict[str, Any]) -> bytes | No
     plotted, regions = False, set()
     angles = sorted(rows["tilt_deg"].unique())
     colours = plt.cm.viridis(np.linspace(0.0, 0.9, max(len(angles), 1)))
-    # the sweep's own law (most of its runs); a run with another law is the comparison rerun
-    main_law = rows["law"].mode().iloc[0]
+    if main_law is None:  # the sweep's own law (most of its runs)
+        main_law = str(rows["law"].mode().iloc[0])
     for ax, engine in zip(axes[0], engines, strict=True):
         group = rows[rows["engine"] == engine]
         for (tilt, law), sub in group.groupby(["tilt_deg", "law"]):
@@ -205,7 +271,7 @@ def render_tilt_report(study_dir: str | Path) -> tuple[Path, Path]:
     table = pd.read_csv(study_dir / "results.csv")
     fits = json.loads((study_dir / "fits.json").read_text())
     verdicts = json.loads((study_dir / "claims.json").read_text())
-    meta = json.loads((study_dir / "study.json").read_text())
+    meta = read_study_record(study_dir).to_dict()
     ensemble_file = study_dir / "ensemble.csv"
     ensembles = pd.read_csv(ensemble_file) if ensemble_file.exists() else None
     paper = meta["paper"]
@@ -230,11 +296,13 @@ def render_tilt_report(study_dir: str | Path) -> tuple[Path, Path]:
         md += [f"> **{banner}**", ""]
         parts.append(f"<p class='caveat'><b>{html.escape(banner)}</b></p>")
     policy_text = _policy_text(meta)
-    md += [intro, "", policy_text, "", "## Verdicts", ""]
+    pairing_text = _pairing_text(verdicts)
+    md += [intro, "", policy_text, "", pairing_text, "", "## Verdicts", ""]
     parts += [f"<p>{html.escape(intro)}</p>", f"<p>{html.escape(policy_text)}</p>",
-              "<h2>Verdicts</h2>"]
-    header = ["claim", "engine", "system", "verdict", "reason"]
-    rows = [[v["claim"], v["engine"], v["system"], v["verdict"], v["reason"]] for v in verdicts]
+              f"<p>{html.escape(pairing_text)}</p>", "<h2>Verdicts</h2>"]
+    header = ["claim", "engine", "system", "law", "verdict", "deviations", "reason"]
+    rows = [[v["claim"], v["engine"], v["system"], _law_cell(v), _verdict_cell(v),
+             ", ".join(v.get("deviations") or []) or "—", v["reason"]] for v in verdicts]
     if caveats:
         header.append("qualification")
         for row, v in zip(rows, verdicts, strict=True):
@@ -247,11 +315,18 @@ def render_tilt_report(study_dir: str | Path) -> tuple[Path, Path]:
                               f"<td style='color:{colour};font-weight:bold'>{verdict}</td>")
     md += vmd + [""]
     parts.append(vhtml)
+    listed = _deviation_notes(fits)
+    if listed:
+        title = ("Deviations from the law each engine ran, as its adapter lists them (the "
+                 "deviations column above):")
+        md += [title, ""] + [f"- {note}" for note in listed] + [""]
+        parts += [f"<p>{html.escape(title)}</p>", "<ul>"] + [
+            f"<li class='note'>{html.escape(note)}</li>" for note in listed] + ["</ul>"]
     for system in sorted(table["system"].unique()):
         md += [f"## {system}", ""]
         parts.append(f"<h2>{html.escape(system)}</h2>")
         figures = [("fig2", _fig2(table, fits, system, paper, ensembles)),
-                   ("fig3", _fig3(table, system, paper)),
+                   ("fig3", _fig3(table, system, paper, _system_law(fits, table, system))),
                    ("hysteresis", _fig_hysteresis(table, system))]
         for label, png in figures:
             if png is None:
@@ -263,7 +338,8 @@ def render_tilt_report(study_dir: str | Path) -> tuple[Path, Path]:
                          f"src='data:image/png;base64,{base64.b64encode(png).decode()}'>")
         for engine in sorted(table[table["system"] == system]["engine"].unique()):
             group = table[(table["system"] == system) & (table["engine"] == engine)]
-            fit = fits.get(f"{engine}/{system}") or {}
+            engine_fits = [(law, f) for e, law, f in _sweeps(fits, system, unsupported=True)
+                           if e == engine] or [("", fits.get(f"{engine}/{system}") or {})]
             md += [f"### {engine}", ""]
             parts.append(f"<h3>{html.escape(engine)}</h3>")
             header = ["sweep", "R", "law", "θ (°)", "status", "regime", "bulk φ", "mean v_x",
@@ -307,9 +383,12 @@ def render_tilt_report(study_dir: str | Path) -> tuple[Path, Path]:
                 if emd:
                     md += [etitle, ""] + emd + [""]
                     parts += [f"<p>{html.escape(etitle)}</p>", ehtml]
-            summary = _fit_summary(fit)
-            md += [summary, ""]
-            parts.append(f"<p>{html.escape(summary)}</p>")
+            for law, fit in engine_fits:
+                summary = _fit_summary(fit)
+                if len(engine_fits) > 1 or (law and law != _system_law(fits, table, system)):
+                    summary = f"Law {law}: {summary}"
+                md += [summary, ""]
+                parts.append(f"<p>{html.escape(summary)}</p>")
             not_run = group[group["status"] != "done"]
             for _, r in not_run.iterrows():
                 note = f"{r['sweep']} {r['tilt_deg']:g}°: {r['status']} — {r['reason']}"
@@ -343,6 +422,63 @@ def _bagnold_cells(r: pd.Series, failures: list[str]) -> list[str]:
                             f"Bagnold fit (with offset) not reported: "
                             f"{_fig3_failure(fig3, 'with_offset')}")
     return cells
+
+
+def _law_cell(verdict: dict[str, Any]) -> str:
+    """The law a claim was judged on: for an engine comparison the law both engines ran,
+    for the linear-vs-Hertz claim the two laws."""
+    law = verdict.get("law")
+    if not law:
+        return "—"
+    if verdict.get("reference_law"):
+        same = verdict["reference_law"] == law
+        return (f"{law} (both engines)" if same
+                else f"{law} vs reference {verdict['reference_law']}")
+    if verdict.get("compared_with_law"):
+        return f"{law} vs {verdict['compared_with_law']}"
+    return str(law)
+
+
+def _verdict_cell(verdict: dict[str, Any]) -> str:
+    """The verdict, or (an engine that could not run the system) its status and no verdict."""
+    if isinstance(verdict.get("verdict"), str):
+        return str(verdict["verdict"])
+    return f"{verdict.get('status') or 'not judged'} — no verdict"
+
+
+def _pairing_text(verdicts: list[dict[str, Any]]) -> str:
+    """How engines were paired with the reference engine, from the engine claims."""
+    text = ["Each engine is judged against the reference engine running the same law (the "
+            "law column): the paper's law, with the deviations the engine's adapter lists "
+            "beside the verdict; where an engine runs its own law instead, the reference "
+            "engine ran that law too, on the same protocol (angles, realisations, seeds and "
+            "run lengths), and the engine is compared with those runs only."]
+    own = sorted({(v["engine"], v["system"], v["law"]) for v in verdicts
+                  if v.get("reference_law") and v.get("system_law")
+                  and v["law"] != v["system_law"]})
+    for engine, system, law in own:
+        text.append(f"{engine} on {system}: its own law {law}, against the reference "
+                    f"engine's {law} runs.")
+    refused = sorted({(v["engine"], v["system"]) for v in verdicts
+                      if v.get("status") == "unsupported"})
+    for engine, system in refused:
+        text.append(f"{engine} cannot run {system} (unsupported): shown without a verdict.")
+    return " ".join(text)
+
+
+def _deviation_notes(fits: dict[str, Any]) -> list[str]:
+    """One line per deviation an engine's sweep lists: engine, system, law, id, what and
+    its expected effect."""
+    notes = []
+    for key, fit in sorted(fits.items()):
+        engine, system = _fit_engine_system(key, fit)
+        for d in fit.get("deviations") or []:
+            what = f": {d['description']}" if d.get("description") else ""
+            effect = f" (effect: {d['effect']})" if d.get("effect") else ""
+            where = f" [{d['equation']}]" if d.get("equation") else ""
+            notes.append(f"{engine}, {system}, {fit.get('law', '?')} — {d['id']}{where}"
+                         f"{what}{effect}")
+    return notes
 
 
 def _policy_text(meta: dict[str, Any]) -> str:

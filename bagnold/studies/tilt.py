@@ -24,6 +24,17 @@ steady for the ensemble only if every realisation is). With R = 1 the error is a
 time-average error, which omits the spread between realisations: engine-against-engine
 verdicts are then inconclusive unless the difference is large (beyond the margin).
 
+Laws: every engine the study is given is judged against the reference engine running the
+*same law* (:func:`engine_law`). LAMMPS and LIGGGHTS run the system's law (the paper's: Hertz
+in 3D, linear in 2D), with the deviations their adapters list (each run's ``summary.json``)
+shown beside the verdict. YADE cannot express the paper's Hertz damping; in 3D it runs its
+own law, ``hertz-mindlin-yade`` (:data:`ENGINE_OWN_LAWS`), and the reference engine then runs
+that law too, on the same protocol (angles, realisations and seeds, run policy), so that a
+difference of law never reads as a difference of engine. Each law has its own fit
+(``fits.json``: ``ENGINE/SYSTEM`` for the system's law, ``ENGINE/SYSTEM/LAW`` for another)
+and every claim names its ``law``. An engine that cannot run a system (LIGGGHTS: no 2D
+disks) gets one claim row with no verdict, ``status = unsupported``, and the reason.
+
 Only steady angles enter the fits; transient points are shown, never fitted. Verdicts of
 agreement are equivalence tests (:func:`bagnold.analysis.statistics.equivalence_test`) with
 the margins of one policy (:data:`bagnold.analysis.statistics.DEFAULTS`; ``phi_margin`` can
@@ -41,7 +52,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -62,6 +73,7 @@ from bagnold.analysis.statistics import (
     compare_estimates,
     equivalence_test,
 )
+from bagnold.records import StudyRecord, write_study_record
 from bagnold.scene import Scene, laws
 from bagnold.studies.runner import Job, JobResult, RunPolicy, run_jobs
 
@@ -73,6 +85,49 @@ PAPER = {"phi_max_2d": (0.81, 0.01), "phi_max_3d": (0.60, 0.01), "offset_2d": 1.
          # the depth of the pile"; the paper considers deep piles only (~40 layers in 3D,
          # ~100 in 2D)
          "depth_independent_layers": 20, "deep_layers_3d": 40, "deep_layers_2d": 100}
+
+# The law an engine runs where a system's law is the paper's Hertz law and the engine cannot
+# express it: YADE's Hertz-Mindlin damping grows as delta^(1/4), so its adapter can only match
+# the paper's restitution at one impact speed (deviation ``hertz-damping-exponent``). YADE
+# runs its own law, registered as ``hertz-mindlin-yade`` (mapped exactly), and is judged
+# against the reference engine running that law.
+ENGINE_OWN_LAWS: dict[str, str] = {"yade": laws.HERTZ_MINDLIN_YADE.name}
+REFERENCE = "reference"
+UNSUPPORTED = "unsupported"
+
+
+def system_law(dimension: int) -> str:
+    """The paper's law of a system: Hertz in 3D, linear in 2D."""
+    return laws.HERTZ.name if dimension == 3 else laws.LINEAR.name
+
+
+def engine_law(engine: str, law: str) -> str:
+    """The law ``engine`` runs (and is compared under) in a system of law ``law``: its own
+    law (:data:`ENGINE_OWN_LAWS`) where the system's is the paper's Hertz law, else the
+    system's law."""
+    if law == laws.HERTZ.name:
+        return ENGINE_OWN_LAWS.get(engine, law)
+    return law
+
+
+def sweep_laws(laws_seen: Sequence[str] | set[str], dimension: int) -> list[str]:
+    """The laws of an engine's sweeps among the laws of its rows: all but the 3D linear
+    rerun (the linear-vs-Hertz comparison at one angle); the system's law when none is
+    left. The system's law first."""
+    own = system_law(dimension)
+    found = {str(law) for law in laws_seen if isinstance(law, str)}
+    if dimension == 3:
+        found.discard(laws.LINEAR.name)
+    found = found or {own}
+    return sorted(found, key=lambda law: (law != own, law))
+
+
+def fit_key(engine: str, system: str, law: str, dimension: int) -> str:
+    """The key of a fit in ``fits.json``: ``ENGINE/SYSTEM`` for the system's law, and
+    ``ENGINE/SYSTEM/LAW`` for another law (YADE's own, and the reference engine running it)."""
+    if law == system_law(dimension):
+        return f"{engine}/{system}"
+    return f"{engine}/{system}/{law}"
 
 
 @dataclass(frozen=True)
@@ -211,9 +266,21 @@ def regime_caveat(p: SystemPreset) -> str | None:
 
 def _contact(law: str, dimension: int) -> dict[str, Any]:
     """Table I: the 2D linear row in 2D, the 3D Hertz row in 3D. The paper's 3D linear runs
-    keep "all other parameters fixed", so a 3D scene with the linear law keeps the 3D row."""
-    row = laws.TABLE_I_HERTZ if dimension == 3 else laws.TABLE_I_LINEAR
-    return {"law": laws.get(law).name, **row.as_dict()}
+    keep "all other parameters fixed", so a 3D scene with the linear law keeps the 3D row.
+    A law that is not the paper's (an engine's own, ``hertz-mindlin-yade``) keeps its
+    registry defaults: Table I's, with the tau_n that gives the paper's Hertz restitution at
+    the matched impact speed. ``hertz-mindlin-yade`` is run as YADE runs it, with the normal
+    force clamped at zero (YADE always clamps; that tau_n is the clamped match), on every
+    engine alike."""
+    force_law = laws.get(law)
+    if force_law in (laws.LINEAR, laws.HERTZ):
+        row = laws.TABLE_I_HERTZ if dimension == 3 else laws.TABLE_I_LINEAR
+    else:
+        row = force_law.defaults
+    contact: dict[str, Any] = {"law": force_law.name, **row.as_dict()}
+    if force_law is laws.HERTZ_MINDLIN_YADE:
+        contact["clamp_attractive"] = True
+    return contact
 
 
 def _scene(p: SystemPreset, tilt: float, law: str, name: str, state_file: Path | None,
@@ -237,23 +304,38 @@ def _scene(p: SystemPreset, tilt: float, law: str, name: str, state_file: Path |
 
 
 def tilt_jobs(preset: str, study_dir: Path, engines: Sequence[str] | None = None,
-              systems: Sequence[str] | None = None) -> list[Job]:
+              systems: Sequence[str] | None = None,
+              installed: Collection[str] | None = None) -> list[Job]:
     """Every job of the tilt study: per system, engine and realisation, a start (the
     preparation), the down-sweep, (2D) the up-sweep, (3D) the linear-law comparison.
 
+    Each engine runs the law :func:`engine_law` gives it (YADE in 3D: ``hertz-mindlin-yade``);
+    for every such law that is not the system's, the reference engine (when it is among the
+    engines) runs the same chains with that law too -- the same angles, realisations, seeds
+    and run policy -- to be compared with. ``installed``: only these engines run (the others
+    are left out before that pairing, so that no reference chain is run for an engine that
+    is not there).
+
     Realisation ``k`` (1..R) fills the pile with seed ``k``; with R > 1 its jobs are named
     ``SYSTEM/ENGINE/rK/...`` and run in ``SYSTEM/ENGINE/rK/``, with R = 1 in
-    ``SYSTEM/ENGINE/`` as before. Each realisation is an independent chain."""
+    ``SYSTEM/ENGINE/`` as before. Each realisation is an independent chain. A chain of a law
+    other than the system's has the law in its jobs' names (``down-22-hertz-mindlin-yade``)."""
     if preset not in PRESETS:
         raise ValueError(f"preset {preset!r} is not one of {sorted(PRESETS)}")
     jobs: list[Job] = []
     for system, p in PRESETS[preset].items():
         if systems is not None and system not in systems:
             continue
-        chosen = p.engines if engines is None else tuple(engines)
-        for engine in chosen:
+        chosen = tuple(e for e in (p.engines if engines is None else tuple(engines))
+                       if installed is None or e in installed)
+        pairs = [(engine, engine_law(engine, p.law)) for engine in chosen]
+        if REFERENCE in chosen:
+            # the reference engine runs each other engine's own law on the same protocol
+            pairs += [(REFERENCE, law) for law in
+                      sorted({law for _, law in pairs} - {p.law})]
+        for engine, law in pairs:
             for k in range(1, p.realisations + 1):
-                jobs += _chain(system, engine, p, k, study_dir)
+                jobs += _chain(system, engine, p, k, study_dir, law)
     return jobs
 
 
@@ -267,9 +349,12 @@ def down_branches(p: SystemPreset) -> list[tuple[float, ...]]:
     return [tuple(p.down[b::n]) for b in range(n)]
 
 
-def _chain(system: str, engine: str, p: SystemPreset, realisation: int, study_dir: Path
-           ) -> list[Job]:
-    """The jobs of one realisation of one system on one engine, in dependency order."""
+def _chain(system: str, engine: str, p: SystemPreset, realisation: int, study_dir: Path,
+           law: str | None = None) -> list[Job]:
+    """The jobs of one realisation of one system on one engine running ``law`` (default: the
+    system's), in dependency order. The linear-law comparison (3D, reference engine) follows
+    the system's law only."""
+    sweep_law = p.law if law is None else laws.get(law).name
     tag = "" if p.realisations == 1 else f"r{realisation}/"
     root = study_dir / system / engine / tag.rstrip("/") if tag else study_dir / system / engine
 
@@ -287,7 +372,7 @@ def _chain(system: str, engine: str, p: SystemPreset, realisation: int, study_di
 
     jobs: list[Job] = []
     until = RunPolicy(p.max_steps, p.chunk_steps, p.min_steps, True)
-    start = job("start", p.start_tilt, p.law, None,
+    start = job("start", p.start_tilt, sweep_law, None,
                 RunPolicy(p.start_steps, p.start_steps, 0, False))
     jobs.append(start)
     previous = start
@@ -296,19 +381,19 @@ def _chain(system: str, engine: str, p: SystemPreset, realisation: int, study_di
     for branch in branches:
         previous = start
         for tilt in branch:
-            previous = job("down", tilt, p.law, previous, until, frozenset({"stopped"}))
+            previous = job("down", tilt, sweep_law, previous, until, frozenset({"stopped"}))
             down_jobs[tilt] = previous
             jobs.append(previous)
     if len(branches) > 1:  # the up-sweep (2D only, never fanned out) follows the whole sweep
         previous = down_jobs[p.down[-1]] if p.down else start
     for tilt in p.up:
         # once the pile has failed, a higher tilt flows too: nothing more to learn
-        previous = job("up", tilt, p.law, previous, until,
+        previous = job("up", tilt, sweep_law, previous, until,
                        frozenset({"steady", "accelerating", "transient"})
                        if previous.labels["sweep"] == "up" else frozenset())
         jobs.append(previous)
     if p.compare_linear_at is not None and p.compare_linear_at in down_jobs \
-            and engine == "reference":
+            and engine == REFERENCE and sweep_law == p.law:
         jobs.append(job("down", p.compare_linear_at, laws.LINEAR.name,
                         down_jobs[p.compare_linear_at], until))
     return jobs
@@ -324,7 +409,8 @@ RESULT_COLUMNS = (
     "bagnold_coefficient_no_offset", "bagnold_coefficient_no_offset_err",
     "fig3_coefficient", "fig3_coefficient_err", "fig3_offset", "fig3_offset_err",
     "fig3_coefficient_no_offset", "fig3_coefficient_no_offset_err", "steps",
-    "wall_seconds", "particle_steps_per_second", "engine_version", "deviations", "run_dir",
+    "wall_seconds", "particle_steps_per_second", "engine_version", "deviations",
+    "deviation_ids", "run_dir",
     "reason", "failure_onset_height", "failure_onset_height_err", "failure_onset_fraction",
     "failure_onset_time", "failure_onset_band_top", "failure_front_speed",
     "failure_front_speed_err", "failure_reason",
@@ -339,6 +425,26 @@ RESULT_COLUMNS = (
 CREEP_VELOCITY = 0.05
 PREPARATION = ("preparation: pours the pile and starts it flowing; never "
                "fitted or judged")
+
+
+DEVIATION_SEPARATOR = "; "
+
+
+def run_deviations(run_dir: str | Path) -> list[dict[str, str]] | None:
+    """The deviations from its law a run lists (its ``summary.json``: the adapter's
+    ``deviations``, each ``{id, equation, description, effect}``); None without a readable
+    summary."""
+    from bagnold.rundir import read_summary
+
+    if not run_dir:
+        return None
+    try:
+        listed = read_summary(Path(run_dir)).get("deviations")
+    except (OSError, ValueError):
+        return None
+    if not isinstance(listed, list):
+        return None
+    return [d for d in listed if isinstance(d, dict) and isinstance(d.get("id"), str)]
 
 
 def results_table(results: Sequence[JobResult]) -> pd.DataFrame:
@@ -363,6 +469,10 @@ def results_table(results: Sequence[JobResult]) -> pd.DataFrame:
         for key, value in r.row.items():
             if key not in ("tilt_deg", "dimension", "run_dir", "regime", "steps"):
                 row[key] = value
+        if r.status == "done":
+            listed = run_deviations(r.run_dir)
+            if listed is not None:
+                row["deviation_ids"] = DEVIATION_SEPARATOR.join(d["id"] for d in listed)
         if r.status == "done" and r.labels.get("sweep") == "up" and r.regime != "stopped":
             front = failure_onset(Path(r.run_dir))
             if front is not None and front.failed:
@@ -750,18 +860,27 @@ def claims(table: pd.DataFrame, fits: dict[str, dict[str, Any]],
     from bagnold.analysis.statistics import one_sided_critical_value
 
     out: list[dict[str, Any]] = []
+    sweep: dict[str, Any] = {}  # the law and the deviations of the sweep being judged
 
-    def add(claim: str, engine: str, system: str, verdict: str, reason: str,
+    def add(claim: str, engine: str, system: str, verdict: str | None, reason: str,
             **extra: Any) -> None:
         out.append({"claim": claim, "engine": engine, "system": system, "verdict": verdict,
-                    "reason": reason, **extra})
+                    "reason": reason, **sweep, **extra})
 
     table = _measurements(table)
     ensembles = ensemble_table(table)
     t1 = one_sided_critical_value(policy.confidence)
     for key, fit in fits.items():
-        engine, system = key.split("/")
-        dimension = 2 if system.startswith("2d") else 3
+        engine, system, dimension = _fit_identity(key, fit)
+        sweep = {"law": fit["law"],
+                 "deviations": [d["id"] for d in fit.get("deviations") or []]}
+        if fit.get("unsupported"):
+            # no verdict: the engine never ran this system
+            add(AGREES if engine != REFERENCE else "runs this system", engine, system, None,
+                f"{engine} cannot run {system} with the law {fit['law']}: "
+                f"{fit['unsupported']}; no claim of {system} is judged on {engine}",
+                status=UNSUPPORTED)
+            continue
         mine = ensembles[(ensembles["engine"] == engine) & (ensembles["system"] == system)
                          & (ensembles["sweep"] == "down") & (ensembles["law"] == fit["law"])]
         steady = _steady_ensembles(mine)
@@ -841,9 +960,23 @@ def claims(table: pd.DataFrame, fits: dict[str, dict[str, Any]],
     return out
 
 
+def _fit_identity(key: str, fit: dict[str, Any]) -> tuple[str, str, int]:
+    """(engine, system, dimension) of a fit: its own fields, else (an older fits.json) its
+    key ``ENGINE/SYSTEM``."""
+    engine, system = key.split("/")[:2]
+    engine, system = str(fit.get("engine", engine)), str(fit.get("system", system))
+    dimension = fit.get("dimension")
+    if not isinstance(dimension, int):
+        dimension = 2 if system.startswith("2d") else 3
+    return engine, system, dimension
+
+
 def _engine_claims(ensembles: pd.DataFrame, fits: dict[str, dict[str, Any]],
                    policy: VerdictPolicy) -> list[dict[str, Any]]:
-    """Each engine against the reference: bulk phi per common steady angle and the fitted
+    """Each engine against the reference engine running the same law (one claim per sweep
+    of the engine, ``law``: the system's law for LAMMPS and LIGGGHTS, with their listed
+    ``deviations``; YADE's own in 3D, against the reference engine's runs of that law, never
+    its paper-law runs): bulk phi per common steady angle and the fitted
     curves over their common range, each an equivalence test within ``policy.phi_margin``.
     ``reproduced`` needs every one equivalent (an intersection-union test: no multiplicity
     correction); ``not reproduced`` a difference shown beyond the margin for the family
@@ -851,14 +984,35 @@ def _engine_claims(ensembles: pd.DataFrame, fits: dict[str, dict[str, Any]],
     out: list[dict[str, Any]] = []
     margin = policy.phi_margin
     down = ensembles[ensembles["sweep"] == "down"]
-    for (system, engine), group in down.groupby(["system", "engine"]):
-        if engine == "reference":
+    for key, fit in fits.items():
+        engine, system, dimension = _fit_identity(key, fit)
+        if engine == REFERENCE or fit.get("unsupported"):
             continue
-        dimension = int(group["dimension"].iloc[0])
-        law = laws.HERTZ.name if dimension == 3 else laws.LINEAR.name
-        ref = _steady_ensembles(down[(down["system"] == system)
-                                     & (down["engine"] == "reference") & (down["law"] == law)])
-        mine = _steady_ensembles(group[group["law"] == law])
+        # the same law on both engines: never the reference's paper-law runs for YADE's law
+        law = str(fit["law"])
+        own = law != system_law(dimension)
+        ids = [d["id"] for d in fit.get("deviations") or []]
+        base = {"claim": AGREES, "engine": engine, "system": system, "law": law,
+                "reference_law": law, "system_law": system_law(dimension),
+                "deviations": ids, "margin": margin}
+        pairing = (f"{engine} and the reference engine both ran {law}"
+                   + (f" ({engine}'s own law, not the paper's {system_law(dimension)}: the "
+                      "reference engine ran it on the same protocol)" if own else
+                      " (the paper's law)")
+                   + (f"; {engine} lists {len(ids)} deviation(s) from it: {', '.join(ids)}"
+                      if ids else ""))
+        ref_fit = fits.get(fit_key(REFERENCE, system, law, dimension))
+        ref_rows = down[(down["system"] == system) & (down["engine"] == REFERENCE)
+                        & (down["law"] == law)]
+        if ref_fit is None or ref_fit.get("unsupported") or ref_rows.empty:
+            out.append({**base, "verdict": "inconclusive",
+                        "reason": f"the reference engine ran no sweep with the law {law}: an "
+                                  "engine is compared only with the reference engine running "
+                                  f"its own law ({pairing})"})
+            continue
+        ref = _steady_ensembles(ref_rows)
+        mine = _steady_ensembles(down[(down["system"] == system) & (down["engine"] == engine)
+                                      & (down["law"] == law)])
         common = sorted(set(ref["tilt_deg"]) & set(mine["tilt_deg"]))
         realisations = int(min(ref["phi_n"].min() if len(ref) else 1,
                                mine["phi_n"].min() if len(mine) else 1))
@@ -867,9 +1021,8 @@ def _engine_claims(ensembles: pd.DataFrame, fits: dict[str, dict[str, Any]],
                   "spread between realisations, so equivalence cannot be shown and a "
                   "difference only when it is large (beyond the margin)")
         if not common:
-            out.append({"claim": AGREES, "engine": engine, "system": system,
-                        "verdict": "inconclusive", "reason": "no common steady angle",
-                        "margin": margin})
+            out.append({**base, "verdict": "inconclusive",
+                        "reason": f"no common steady angle ({pairing})"})
             continue
         tests: list[tuple[str, EquivalenceVerdict]] = []
         for tilt in common:
@@ -879,7 +1032,7 @@ def _engine_claims(ensembles: pd.DataFrame, fits: dict[str, dict[str, Any]],
                 continue
             tests.append((f"{tilt:g}°", equivalence_test(a, b, margin, policy=policy,
                                                          quantity="Δφ")))
-        fa, fb = (fits.get(f"{e}/{system}", {}).get("fit") for e in ("reference", engine))
+        fa, fb = ref_fit.get("fit"), fit.get("fit")
         curve_note = "the fitted curves: not compared (a fit is missing)"
         if fa and fb:
             lo = max(fa["theta_range"][0], fb["theta_range"][0])
@@ -909,12 +1062,12 @@ def _engine_claims(ensembles: pd.DataFrame, fits: dict[str, dict[str, Any]],
                 "least resolved angle" if more and verdict == "inconclusive" else "")
         n_equivalent = sum(w == "reproduced" for w in words)
         out.append({
-            "claim": AGREES, "engine": engine, "system": system, "verdict": verdict,
-            "reason": (f"{n_equivalent} of {len(tests)} tests equivalent within δφ = ±{margin:g} "
-                       f"({policy.confidence:.0%} TOST; differences beyond it judged for the "
-                       f"family of {family}, Bonferroni); {curve_note}{need}{caveat}. "
-                       f"{detail}"),
-            "margin": margin, "tests": [{"where": w, **v.to_dict()} for w, v in tests]})
+            **base, "verdict": verdict,
+            "reason": (f"{pairing}. {n_equivalent} of {len(tests)} tests equivalent within "
+                       f"δφ = ±{margin:g} ({policy.confidence:.0%} TOST; differences beyond "
+                       f"it judged for the family of {family}, Bonferroni); "
+                       f"{curve_note}{need}{caveat}. {detail}"),
+            "tests": [{"where": w, **v.to_dict()} for w, v in tests]})
     return out
 
 
@@ -933,7 +1086,8 @@ def _linear_claims(ensembles: pd.DataFrame, policy: VerdictPolicy) -> list[dict[
         if hertz.empty or row["regime"] != "steady" or hertz.iloc[0]["regime"] != "steady":
             out.append({"claim": LINEAR_HERTZ, "engine": row["engine"],
                         "system": row["system"], "verdict": "inconclusive",
-                        "reason": "both ensembles must be steady (every realisation)"})
+                        "reason": "both ensembles must be steady (every realisation)",
+                        "law": laws.LINEAR.name, "compared_with_law": laws.HERTZ.name})
             continue
         h = hertz.iloc[0]
         a, b = ensemble_of(h), ensemble_of(row)
@@ -956,7 +1110,8 @@ def _linear_claims(ensembles: pd.DataFrame, policy: VerdictPolicy) -> list[dict[
                        f"{h['phi']:.4f} (Hertz): "
                        f"{same.text if same is not None else 'no error'}; strain-rate ratio "
                        f"linear/Hertz at equal stress {ratio:.2f} (the paper: ~1.35, judged "
-                       "in 1.1-1.6)")})
+                       "in 1.1-1.6)"),
+            "law": laws.LINEAR.name, "compared_with_law": laws.HERTZ.name})
     return out
 
 
@@ -966,16 +1121,17 @@ def _hysteresis_claims(table: pd.DataFrame) -> list[dict[str, Any]]:
 
     def add(engine: str, system: str, verdict: str, reason: str) -> None:
         out.append({"claim": HYSTERESIS, "engine": engine, "system": system,
-                    "verdict": verdict, "reason": reason})
+                    "verdict": verdict, "reason": reason, "law": law})
 
     runs = table if "realisation" in table else table.assign(realisation=1)
     up = runs[(runs["sweep"] == "up") & (runs["status"] == "done")]
-    for (system, engine, k), group in up.groupby(["system", "engine", "realisation"]):
+    for (system, engine, k, law), group in up.groupby(["system", "engine", "realisation",
+                                                        "law"]):
         several = runs[runs["system"] == system]["realisation"].nunique() > 1
         which = f"realisation {k}: " if several else ""
         down = runs[(runs["system"] == system) & (runs["engine"] == engine)
                     & (runs["realisation"] == k) & (runs["sweep"] == "down")
-                    & (runs["status"] == "done")]
+                    & (runs["law"] == law) & (runs["status"] == "done")]
         stopped_down = down[down["regime"] == "stopped"]
         if stopped_down.empty:
             add(engine, system, "inconclusive",
@@ -1023,19 +1179,63 @@ def _hysteresis_claims(table: pd.DataFrame) -> list[dict[str, Any]]:
     return out
 
 
+def unsupported_reason(runs: pd.DataFrame) -> str | None:
+    """Why an engine could not run a sweep: at least one of its runs is ``unsupported`` (the
+    engine refused the scene) and none ran (the others are ``not-run``, having no state to
+    start from); the first refusal's reason. None otherwise."""
+    if runs.empty or "status" not in runs:
+        return None
+    status = runs["status"].astype(str)
+    refused = runs[status == UNSUPPORTED]
+    if refused.empty or not status.isin([UNSUPPORTED, "not-run"]).all():
+        return None
+    reason = refused["reason"].iloc[0] if "reason" in refused else None
+    if not isinstance(reason, str) or not reason:
+        return "the engine refused the scene"
+    return reason.removeprefix(f"{PREPARATION}; ")  # the start run's label, not the reason
+
+
+def sweep_deviations(runs: pd.DataFrame) -> list[dict[str, str]]:
+    """The deviations from the law that an engine's runs of one sweep list, each once (by
+    id, in the order first listed): from the runs' ``summary.json`` where readable, else
+    from ``results.csv``'s ``deviation_ids``."""
+    found: dict[str, dict[str, str]] = {}
+    done = runs[runs["status"] == "done"] if "status" in runs else runs
+    for run_dir in done["run_dir"].dropna().unique() if "run_dir" in done else []:
+        for d in run_deviations(str(run_dir)) or []:
+            found.setdefault(d["id"], d)
+    if not found and "deviation_ids" in done:
+        for ids in done["deviation_ids"].dropna():
+            for name in str(ids).split(DEVIATION_SEPARATOR.strip()):
+                if name.strip():
+                    found.setdefault(name.strip(), {"id": name.strip()})
+    return list(found.values())
+
+
 def analyse_table(table: pd.DataFrame, policy: VerdictPolicy = DEFAULTS
                   ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
-    """Fits per engine and system (:func:`fit_system`) and the claims (:func:`claims`)."""
+    """Fits per engine, system and sweep law (:func:`fit_system`; keys :func:`fit_key`,
+    each with its ``engine``, ``system``, ``law``, ``system_law``, the ``deviations`` its
+    runs list, and ``unsupported`` with the reason where the engine could not run the
+    system) and the claims (:func:`claims`)."""
     fits: dict[str, dict[str, Any]] = {}
+    everything = table
     table = _measurements(table)
-    for (engine, system), group in table.groupby(["engine", "system"]):
-        dimension = int(group["dimension"].iloc[0])
-        law = laws.HERTZ.name if dimension == 3 else laws.LINEAR.name
-        main = group[(group["sweep"] == "down") & (group["law"] == law)]
-        fit = fit_system(main, dimension)
-        fit["law"] = law
-        fit["bagnold_offset_test"] = _offset_needed(_steady(main), policy)
-        fits[f"{engine}/{system}"] = fit
+    for (engine, system), runs in everything.groupby(["engine", "system"]):
+        dimension = int(runs["dimension"].iloc[0])
+        group = _measurements(runs)
+        for law in sweep_laws(set(runs["law"]), dimension):
+            main = group[(group["sweep"] == "down") & (group["law"] == law)]
+            fit = fit_system(main, dimension)
+            fit.update({"engine": str(engine), "system": str(system), "dimension": dimension,
+                        "law": law, "system_law": system_law(dimension),
+                        "deviations": sweep_deviations(group[group["law"] == law])})
+            fit["bagnold_offset_test"] = _offset_needed(_steady(main), policy)
+            why = unsupported_reason(runs[runs["law"] == law])
+            if why is not None:
+                fit.update({"unsupported": why, "fit": None,
+                            "fit_reason": f"{UNSUPPORTED}: {why}"})
+            fits[fit_key(str(engine), str(system), law, dimension)] = fit
     return fits, claims(table, fits, policy)
 
 
@@ -1051,7 +1251,8 @@ def run_tilt_study(preset: str = "smoke", out_dir: str | Path = "out",
     study_dir.mkdir(parents=True, exist_ok=True)
     chosen = _installed(engines, preset)
     jobs = [j for j in tilt_jobs(preset, study_dir.resolve(),
-                                 None if engines is None else sorted(chosen), systems)
+                                 None if engines is None else sorted(chosen), systems,
+                                 installed=chosen)
             if j.engine in chosen]
     t0 = time.perf_counter()
     results = run_jobs(jobs, workers=workers, dask_address=dask_address)
@@ -1067,20 +1268,19 @@ def run_tilt_study(preset: str = "smoke", out_dir: str | Path = "out",
     (study_dir / "claims.json").write_text(json.dumps(verdicts, indent=2, default=_json) + "\n")
     realisations = {system: p.realisations for system, p in PRESETS[preset].items()
                     if systems is None or system in systems}
-    (study_dir / "study.json").write_text(json.dumps({
-        "study": STUDY, "preset": preset, "engines": sorted(chosen),
-        "systems": sorted({j.labels["system"] for j in jobs}), "jobs": len(jobs),
-        "realisations": realisations, "policy": policy.to_dict(),
-        "pile_layers": {system: round(pile_layers(p), 1) for system, p in
-                        PRESETS[preset].items() if system in realisations},
-        "caveats": {system: c for system, c in caveats.items()
-                    if c and system in realisations},
-        "wall_seconds": time.perf_counter() - t0,
-        "job_seconds": float(sum(r.wall_seconds for r in results)),
-        "jobs_skipped": sum(r.skipped for r in results), "workers": workers,
-        "dask": dask_address, "command": " ".join(sys.argv),
-        "date": time.strftime("%Y-%m-%d %H:%M:%S"), "paper": PAPER,
-    }, indent=2) + "\n")
+    write_study_record(study_dir, StudyRecord(
+        study=STUDY, preset=preset, engines=tuple(sorted(chosen)), jobs=len(jobs),
+        wall_seconds=time.perf_counter() - t0,
+        job_seconds=float(sum(r.wall_seconds for r in results)),
+        jobs_skipped=sum(r.skipped for r in results), workers=workers, dask=dask_address,
+        details={
+            "systems": sorted({j.labels["system"] for j in jobs}),
+            "realisations": realisations, "policy": policy.to_dict(),
+            "pile_layers": {system: round(pile_layers(p), 1) for system, p in
+                            PRESETS[preset].items() if system in realisations},
+            "caveats": {system: c for system, c in caveats.items()
+                        if c and system in realisations},
+            "paper": PAPER}), default=_json)
     return study_dir
 
 
