@@ -29,7 +29,9 @@ def register(subparsers: Any) -> None:
                     "bitwise for the reference engine, statistically for other engines. "
                     "Exit 0 reproduced, 1 not reproduced, 2 the record does not verify "
                     "(manifest, or a recorded setting that cannot be valid), 3 could not "
-                    "rerun. The run directory is untrusted input: see docs/security.md.")
+                    "rerun, or the rerun is inconclusive. An imported run is rerun when its "
+                    "source model is fully known. The run directory is untrusted input: see "
+                    "docs/security.md.")
     audit.add_argument("run_dir")
     mode = audit.add_mutually_exclusive_group()
     mode.add_argument("--rerun", action="store_true", default=True,

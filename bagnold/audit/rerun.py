@@ -19,6 +19,29 @@ resumed is rerun in the same chunks, each continuing as the record did (from the
 the reference engine, from the final state on the others), so that an honest chunked run is
 bitwise identical to its rerun.
 
+An **imported** run (``bagnold import``: one invocation, ``start = import``) is rerun only
+when its source model is fully known (summary.json ``source_model.unknown`` empty, every
+model key recorded with where it came from, the engine version known); otherwise the audit
+says "cannot rerun: the source model is unknown (...)", naming each unknown part, and never
+reruns bagnold's defaults in its place. A scene.toml that disagrees with the recorded source
+model fails as an invalid record. The rerun is the recorded scene on the engine that wrote the
+dumps (LAMMPS or LIGGGHTS), through bagnold's adapter (never the user's own input script),
+from the record's first frame (``initial_state.csv``) for the steps from its first to its last
+frame, with series and snapshots at the record's frame steps. As the user's input is not
+bagnold's, bitwise equality is not expected; what is compared (docs/interop.md):
+
+* **trajectory** (:func:`follow_record`): at every frame, each particle's position and
+  velocity within one unit of the last significant digit the dump printed (at the frame's
+  largest coordinate / velocity component). A rerun that follows the record so through
+  every frame reproduces it, steady or not; two runs of one model part only when chaos has
+  amplified their difference (the dump's rounding, the summation order) past that digit;
+* otherwise **statistically**, and only when the analysis finds the record steady: bulk phi,
+  the stress ratio (when the record has contact data) and mean v_x over the record's plateau
+  (the same steps of both) within the 99 % interval of their combined error, an observable
+  estimated in only one of the two being a difference. A record that is not steady (a pour,
+  an accelerating flow) gives no verdict (INCONCLUSIVE, exit 3): one run's time-average
+  errors do not cover the spread between two runs of a transient from one start.
+
 The audited directory is untrusted input (docs/security.md). Nothing is written into it; its
 scene's initial state is read only from inside it (``initial_state.csv``, or a file found there
 by the recorded name and sha256); a recorded setting that cannot be valid (threads or MPI
@@ -107,7 +130,8 @@ class AuditReport:
     def exit_code(self) -> int:
         """0 intact and reproduced (or intact, verify only); 1 not reproduced; 2 the record
         does not verify (manifest, or a recorded setting that cannot be valid); 3 the rerun
-        could not be made."""
+        could not be made (verdict COULD NOT RERUN), or was made but allows no verdict
+        (INCONCLUSIVE)."""
         if not self.verification.ok or self.invalid:
             return 2
         if self.problems:
@@ -140,6 +164,8 @@ class AuditReport:
             for c in self.observables:
                 if c.agree is None:
                     out.append(f"    {c.name}: not compared ({c.note})")
+                elif c.recorded is None or c.rerun is None:  # estimated in one of the two
+                    out.append(f"    {c.name}: {c.note}" + ("" if c.agree else "  DIFFERS"))
                 else:
                     rec, new = c.recorded, c.rerun
                     assert rec is not None and new is not None
@@ -153,7 +179,8 @@ class AuditReport:
                    1: "NOT REPRODUCED",
                    2: "MANIFEST DOES NOT VERIFY" if not self.verification.ok else
                    "RECORDED SETTINGS INVALID",
-                   3: "COULD NOT RERUN"}[self.exit_code]
+                   3: "INCONCLUSIVE" if self.comparison != "none" else
+                   "COULD NOT RERUN"}[self.exit_code]
         out.append(f"  verdict: {verdict}")
         return out
 
@@ -209,24 +236,48 @@ def welch_agree(a: tuple[float, float, float], b: tuple[float, float, float],
 def observables(run_dir: Path) -> dict[str, tuple[float, float, float] | str]:
     """Time averages with errors: mean v_x from series.csv; bulk phi and -sigma_xz/sigma_zz
     from the analysis (a string says why one could not be estimated)."""
-    from bagnold.analysis import analyze_run_dir, mean_with_error
+    out = {"mean_vx": _mean_vx(run_dir)}
+    out.update(_bulk_observables(_analysis(run_dir)))
+    return out
 
-    out: dict[str, tuple[float, float, float] | str] = {}
+
+def _mean_vx(run_dir: Path, from_step: int | None = None) -> tuple[float, float, float] | str:
+    """Mean v_x of series.csv with its error, over the rows at or after ``from_step``
+    (default: every row after the first)."""
+    from bagnold.analysis import mean_with_error
+
     series = read_series(run_dir)
-    vx = np.asarray(series["mean_vx"], dtype=float)[1:]
-    if vx.size >= 4:
-        est = mean_with_error(vx)
-        out["mean_vx"] = (est.value, est.error, est.dof)
+    vx = np.asarray(series["mean_vx"], dtype=float)
+    if from_step is None:
+        vx, where = vx[1:], "after the first"
     else:
-        out["mean_vx"] = f"{vx.size} series rows after the first (need 4)"
+        vx = vx[np.asarray(series["step"], dtype=float) >= from_step]
+        where = f"from step {from_step}"
+    if vx.size < 4:
+        return f"{vx.size} series rows {where} (need 4)"
+    est = mean_with_error(vx)
+    return (est.value, est.error, est.dof)
+
+
+def _analysis(run_dir: Path) -> Any:
+    """The analysis of ``run_dir`` (:func:`bagnold.analysis.analyze_run_dir`, nothing
+    written), or a string saying why there is none."""
+    from bagnold.analysis import analyze_run_dir
+
     if len(list_snapshots(run_dir)) < 4:
-        out["bulk_phi"] = out["stress_ratio"] = "fewer than 4 snapshots"
-        return out
+        return "fewer than 4 snapshots"
     try:
-        bulk = analyze_run_dir(run_dir, write=False).bulk
+        return analyze_run_dir(run_dir, write=False)
     except (ValueError, RuntimeError) as exc:
-        out["bulk_phi"] = out["stress_ratio"] = f"analysis failed: {exc}"
-        return out
+        return f"analysis failed: {exc}"
+
+
+def _bulk_observables(analysis: Any) -> dict[str, tuple[float, float, float] | str]:
+    """Bulk phi and the stress ratio of an analysis (or why not, from :func:`_analysis`)."""
+    if isinstance(analysis, str):
+        return {"bulk_phi": analysis, "stress_ratio": analysis}
+    out: dict[str, tuple[float, float, float] | str] = {}
+    bulk = analysis.bulk
     for name, est in (("bulk_phi", bulk.phi), ("stress_ratio", bulk.stress_ratio)):
         if est is None or not (math.isfinite(est.value) and math.isfinite(est.error)):
             out[name] = "no bulk region found by the analysis"
@@ -362,26 +413,375 @@ def recorded_settings(summary: dict[str, Any], manifest: dict[str, Any]
     return int(threads), mpi, int(steps), chunks, problems
 
 
-def import_rerun_problem(summary: dict[str, Any]) -> str:
-    """Why an imported run is not rerun: its source model is unknown (what of it, from
-    ``source_model.unknown`` of summary.json), or known but made by another program, whose
-    rerun bagnold does not make (a different model must never be rerun in its place)."""
+# ---- imported runs ---------------------------------------------------------------------------
+# The writers of the dumps an import reads: bagnold has an adapter to rerun each.
+IMPORT_ENGINES = ("lammps", "liggghts")
+# The scene keys that make an import's source model (summary.json source_model.known), and
+# where each is in scene.toml; the rerun runs scene.toml, so the two must agree.
+IMPORT_MODEL_KEYS: dict[str, tuple[str, str]] = {
+    "dt": ("run", "dt"), "g": ("gravity", "g"), "tilt_deg": ("gravity", "tilt_deg"),
+    **{key: ("contact", key) for key in ("law", "kn", "kt_over_kn", "tau_n",
+                                          "tau_t_over_tau_n", "mu", "clamp_attractive")},
+}
+
+
+def import_rerun_problem(summary: dict[str, Any]) -> str | None:
+    """Why an imported run cannot be rerun, or None when it can: its source model is unknown
+    (what of it, from ``source_model.unknown`` of summary.json, or a model key it does not
+    record), or it was written by an engine bagnold has no adapter for. A different model
+    (bagnold's defaults) is never rerun in its place."""
     model = summary.get("source_model")
     if not isinstance(model, dict) or not isinstance(model.get("unknown"), dict):
         return ("cannot rerun: the source model is unknown (the import recorded no "
                 "source_model: imported before bagnold recorded what the user ran); an "
                 "imported run records the frames of a run made elsewhere (verified only)")
-    unknown = model["unknown"]
+    unknown = dict(model["unknown"])
+    known = model.get("known") if isinstance(model.get("known"), dict) else {}
+    for key in IMPORT_MODEL_KEYS:
+        entry = known.get(key)
+        if key not in unknown and not (isinstance(entry, dict) and "value" in entry):
+            unknown[key] = "not recorded in summary.json source_model.known"
+    if not summary.get("engine_version"):
+        unknown.setdefault("engine_version", "not recorded in summary.json")
     if unknown:
         listed = "; ".join(f"{key}: {why}" for key, why in sorted(unknown.items()))
         return ("cannot rerun: the source model is unknown (" + listed + "); rerunning "
                 "bagnold's defaults in its place would test another model. Import again "
                 "with the run's input script and log (bagnold import --input IN --log LOG) "
                 "or the constants as flags (verified only)")
-    engine = summary.get("engine_version") or summary.get("engine")
-    return (f"cannot rerun: an imported run records the frames of a run made elsewhere "
-            f"({engine}); its source model is known (summary.json source_model.known), but "
-            "bagnold reruns only the runs it made (verified only)")
+    engine = summary.get("engine")
+    if engine not in IMPORT_ENGINES:
+        return (f"cannot rerun: the import records engine {engine!r}; bagnold reruns imports "
+                f"of {', '.join(IMPORT_ENGINES)} dumps only (verified only)")
+    return None
+
+
+def _same_value(a: Any, b: Any) -> bool:
+    if isinstance(a, bool) or isinstance(b, bool) or isinstance(a, str) or isinstance(b, str):
+        return bool(a == b)
+    try:
+        return math.isclose(float(a), float(b), rel_tol=1e-12, abs_tol=0.0)
+    except (TypeError, ValueError):
+        return False
+
+
+def import_model_mismatches(scene: Any, summary: dict[str, Any]) -> list[str]:
+    """The keys where scene.toml (what a rerun runs) disagrees with the source model that
+    summary.json records (what the user ran, and where each value came from)."""
+    known = summary.get("source_model", {}).get("known", {})
+    found = []
+    for key, (section, name) in IMPORT_MODEL_KEYS.items():
+        entry = known.get(key)
+        if not isinstance(entry, dict) or "value" not in entry:
+            continue
+        value = getattr(getattr(scene, section), name)
+        if not _same_value(value, entry["value"]):
+            found.append(f"scene.toml [{section}] {name} = {value!r}, but summary.json "
+                         f"source_model.known {key} = {entry['value']!r} "
+                         f"(from {entry.get('from')!r}): the rerun would run another model")
+    return found
+
+
+def _import_start(summary: dict[str, Any]) -> tuple[int, list[str]]:
+    """The step of an import's first frame, and what makes its invocations invalid (an
+    import records one invocation: ``start = import``, from its first to its last frame)."""
+    invocations = summary.get("invocations")
+    if (not isinstance(invocations, list) or len(invocations) != 1
+            or not isinstance(invocations[0], dict)
+            or invocations[0].get("start") != "import"):
+        return 0, [f"recorded invocations = {invocations!r}: an import records exactly one, "
+                   "with start = import"]
+    first = invocations[0].get("first_step")
+    if not isinstance(first, int) or isinstance(first, bool) or first < 0:
+        return 0, [f"recorded first_step = {first!r}: must be an integer >= 0"]
+    return first, []
+
+
+def _import_environment(summary: dict[str, Any], manifest: dict[str, Any],
+                        version_now: str | None, first: int) -> list[str]:
+    """What differs between the user's run and its rerun, beyond the engine build."""
+    from bagnold import __version__
+    from bagnold.provenance import bagnold_commit
+
+    prov = manifest.get("provenance", {})
+    out = []
+    pairs = [("engine version", summary.get("engine_version"), version_now),
+             ("bagnold version (of the import)", prov.get("bagnold_version"), __version__),
+             ("bagnold commit (of the import)", prov.get("bagnold_commit"), bagnold_commit())]
+    out += [f"{label}: recorded {a!r}, now {b!r}" for label, a, b in pairs if a != b]
+    out.append("the rerun runs the input bagnold's adapter writes from scene.toml, not the "
+               "user's script: neighbour lists, atom, fix and summation order differ, and "
+               "the initial state is the dump's printed digits")
+    if first > 0:
+        out.append(f"the record's first frame is step {first} of the user's run: the rerun "
+                   "starts from it (its step 0) with no contact history, which a dump does "
+                   "not hold")
+    return out
+
+
+@dataclass
+class Tracking:
+    """How far a rerun follows the record frame by frame (:func:`follow_record`)."""
+
+    digits: int | None  # significant digits the record's dump printed
+    frames: int = 0  # frames after the first found in both
+    followed: int = 0  # of them, how many in a row from the start agree
+    last_step: int | None = None  # the record's step of the last of those
+    parted: str | None = None  # the first difference, said in words
+    missing: int = 0  # record frames after the first that the rerun has no snapshot of
+    record_last: int | None = None  # the step of the record's last frame
+
+    @property
+    def whole(self) -> bool:
+        """The rerun follows the record through every frame after the first that both have,
+        the record's last one among them."""
+        return (self.frames >= 1 and self.followed == self.frames
+                and self.last_step is not None and self.last_step == self.record_last)
+
+    def describe(self) -> str:
+        if self.digits is None or self.frames == 0:
+            return "no frame after the first to follow"
+        unit = (f"one unit of the last of the dump's {self.digits} printed significant digits "
+                "(at the frame's largest coordinate, velocity)")
+        if self.whole:
+            return (f"every position and velocity within {unit} at all {self.frames} frames "
+                    f"after the first (to step {self.last_step})"
+                    + (f"; {self.missing} record frame(s) fall between the rerun's snapshots"
+                       if self.missing else ""))
+        head = (f"followed the record within {unit} for {self.followed} of {self.frames} "
+                "frames after the first" + ("" if self.last_step is None else
+                                             f" (to step {self.last_step})"))
+        if self.parted is not None:
+            head += f", then parted: {self.parted}"
+        if self.missing:
+            head += f"; {self.missing} record frame(s) have no rerun snapshot"
+        return head
+
+
+def _significant_digits(values: np.ndarray) -> int:
+    """The most significant digits among the shortest decimal forms of ``values`` (a dump's
+    numbers read back: the dump's printed precision, %g's 6 by default)."""
+    best = 0
+    for value in np.unique(np.abs(values[np.isfinite(values) & (values != 0)]))[-2000:]:
+        mantissa = repr(float(value)).split("e")[0].replace(".", "").strip("0")
+        best = max(best, len(mantissa))
+    return best
+
+
+def _last_digit_unit(values: np.ndarray, digits: int) -> np.ndarray:
+    """One unit of the ``digits``-th significant digit of each value (0 for 0)."""
+    magnitude = np.abs(values)
+    safe = np.where(magnitude > 0, magnitude, 1.0)
+    return np.where(magnitude > 0, 10.0 ** (np.floor(np.log10(safe)) - digits + 1), 0.0)
+
+
+def follow_record(recorded: Path, rerun: Path, first_step: int) -> Tracking:
+    """Compare the rerun with the record frame by frame, at the record's snapshot steps
+    (the rerun's step ``step - first_step``): every particle's position (velocity) must lie
+    within one unit of the last digit the record's dump printed of the frame's largest
+    coordinate (velocity component), differences along the periodic axes taken to the
+    nearest image: the two states agree to the dump's precision. Two runs of the same
+    model from one start follow each other so until chaos amplifies their difference (the
+    dump's rounding of the start, a summation order) past that digit; a different model
+    parts as soon as it acts."""
+    # one snapshot in memory at a time: a week of dumps does not fit twice
+    ours = {int(path.stem.split("_")[-1]): path for path in list_snapshots(rerun)}
+    paths = list_snapshots(recorded)
+    if not paths:
+        return Tracking(None)
+    head, tail = Snapshot.load(paths[0]), Snapshot.load(paths[-1])
+    # the velocities as dumped (positions may be unwrapped or scaled back: more digits)
+    digits = _significant_digits(tail.velocities.ravel()) or _significant_digits(
+        head.positions.ravel())
+    if digits == 0:
+        return Tracking(None)
+    track = Tracking(digits, record_last=tail.step)
+    columns = ("x", "y", "z", "v_x", "v_y", "v_z")
+    for number, record_path in enumerate(paths[1:]):
+        if track.parted is not None:  # only counted from here on: the names give the steps
+            named = int(record_path.stem.split("_")[-1]) - first_step
+            track.frames += named in ours
+            track.missing += named not in ours
+            continue
+        snap = tail if number == len(paths) - 2 else Snapshot.load(record_path)
+        path = ours.get(snap.step - first_step)
+        if path is None:
+            track.missing += 1
+            continue
+        other = Snapshot.load(path)
+        track.frames += 1
+        mine, theirs = np.argsort(snap.ids), np.argsort(other.ids)
+        if not np.array_equal(snap.ids[mine], other.ids[theirs]):
+            track.parted = f"step {snap.step}: the rerun has other particles"
+            continue
+        rec = np.hstack([snap.positions, snap.velocities])[mine]
+        new = np.hstack([other.positions, other.velocities])[theirs]
+        diff = rec - new
+        for axis, length in enumerate(snap.box[:2] if snap.dimension == 3 else snap.box[:1]):
+            if length > 0:
+                diff[:, axis] -= length * np.round(diff[:, axis] / length)
+        # one unit of the last printed digit at the frame's largest coordinate (velocity)
+        scale = np.array([np.max(np.abs(rec[:, :3]), initial=0.0),
+                          np.max(np.abs(rec[:, 3:]), initial=0.0)])
+        unit = np.repeat(_last_digit_unit(scale, digits), 3)[None, :]
+        bad = np.abs(diff) > unit
+        if not bad.any():
+            track.followed += 1
+            track.last_step = snap.step
+            continue
+        row, col = np.argwhere(bad)[0]
+        track.parted = (f"at step {snap.step}, particle {int(snap.ids[mine][row])} "
+                        f"{columns[col]} recorded {rec[row, col]:.10g}, rerun "
+                        f"{new[row, col]:.10g} (|diff| {abs(diff[row, col]):.4g} > "
+                        f"{unit[0, col]:.2g})")
+    return track
+
+
+def _shown(value: tuple[float, float, float] | str) -> str:
+    return value if isinstance(value, str) else f"{value[0]:.6g} +- {value[1]:.2g}"
+
+
+def compare_import(recorded: Path, rerun: Path, contacts_recorded: bool, first_step: int
+                   ) -> tuple[list[Comparison], str | None]:
+    """An import against its rerun (which starts at the record's first frame, its step
+    ``first_step``): the comparisons, and None, or why no verdict can be derived.
+
+    Only a record the analysis finds steady is compared: the errors of one run's time
+    averages cover its fluctuations about a steady state, and so the spread between two runs
+    of it, but not the spread between two runs of a transient from one start (a pour, an
+    accelerating flow, a pile coming to rest), which part once chaos amplifies the dump's
+    rounding and end in states further apart than those errors. Then mean v_x is averaged over the
+    record's plateau (the same steps of both), bulk phi and the stress ratio come from each
+    run's analysis, each pair must agree within the 99 % interval of their combined error
+    (:func:`welch_agree`), and an observable estimated in only one of the two differs. The
+    stress ratio is compared only when the record has contact data. Otherwise every
+    observable is shown for information, not compared."""
+    analysis = _analysis(recorded)
+    rec = {"mean_vx": _mean_vx(recorded), **_bulk_observables(analysis)}
+    regime = None if isinstance(analysis, str) else str(analysis.steady_state.regime)
+    start = None if isinstance(analysis, str) else analysis.steady_state.start_step
+    if regime != "steady" or start is None:
+        new = observables(rerun)
+        why = ("the record is not steady (" + (regime or "not analysed") + "): the errors "
+               "of one run's time averages do not cover the spread between two runs of a "
+               "transient from one start (they part once chaos amplifies the dump's rounding), "
+               "so no statistical verdict is derived")
+        return [Comparison(name, None, None, note=f"record: {_shown(rec[name])}; rerun: "
+                           f"{_shown(new[name])}; for information")
+                for name in ("bulk_phi", "mean_vx", "stress_ratio")], why
+    start = int(start)
+    rec["mean_vx"] = _mean_vx(recorded, from_step=start)
+    new = {"mean_vx": _mean_vx(rerun, from_step=start - first_step),
+           **_bulk_observables(_analysis(rerun))}
+    rows = []
+    for name in ("bulk_phi", "mean_vx", "stress_ratio"):
+        ra, rb = rec[name], new[name]
+        if name == "stress_ratio" and not contacts_recorded:
+            rows.append(Comparison(name, None, None, note=(
+                "the record has no contact data (imported without local dumps): its stress "
+                "is kinetic only, the rerun's includes the contacts")))
+        elif isinstance(ra, str) and isinstance(rb, str):
+            rows.append(Comparison(name, None, None, note=f"record: {ra}; rerun: {rb}"))
+        elif isinstance(ra, str) or isinstance(rb, str):
+            only, other, why = (("rerun", "record", ra) if isinstance(ra, str) else
+                                ("record", "rerun", rb))
+            estimate = rb if isinstance(ra, str) else ra
+            rows.append(Comparison(
+                name, None if isinstance(ra, str) else ra, None if isinstance(rb, str) else rb,
+                agree=False, note=f"estimated in the {only} only ({_shown(estimate)}); the "
+                                  f"{other}: {why}"))
+        else:
+            ok, limit = welch_agree(ra, rb)
+            rows.append(Comparison(name, ra, rb, limit, ok))
+    return rows, None
+
+
+def _audit_import(report: AuditReport, run_dir: Path, manifest: dict[str, Any],
+                  summary: dict[str, Any], steps: int, limit: int, timeout: float | None
+                  ) -> None:
+    """Rerun an imported run whose source model is fully known: its scene on the engine
+    that wrote the dumps, through bagnold's adapter, from the record's first frame for the
+    record's steps, compared statistically (see the module docstring and docs/interop.md)."""
+    from bagnold.adapters import EngineUnavailableError, get_adapter
+
+    first, invalid = _import_start(summary)
+    if invalid:
+        report.invalid += invalid
+        return
+    problem = import_rerun_problem(summary)
+    if problem is not None:
+        report.problems.append(problem)
+        return
+    try:
+        scene = _scene_for_rerun(run_dir, manifest)
+    except (AuditError, ValueError) as exc:
+        report.problems.append(str(exc))
+        return
+    report.invalid += import_model_mismatches(scene, summary)
+    if report.invalid:
+        return
+    horizon = steps - first
+    if horizon > limit:
+        report.problems.append(f"not rerun: the record has {horizon} steps, beyond the audit's "
+                               f"bound of {limit} steps; pass --max-steps {horizon} to rerun it")
+        return
+    engine = str(summary["engine"])
+    try:
+        adapter = get_adapter(engine)
+    except (EngineUnavailableError, ValueError) as exc:
+        report.problems.append(f"cannot rerun: {exc}")
+        return
+    report.environment_differences = _import_environment(summary, manifest, adapter.version(),
+                                                         first)
+    # the rerun's series and snapshots at the record's frames: steps 0, s, 2s, ... of the
+    # rerun are steps first, first + s, ... of the record (s = the dumps' interval)
+    run = dataclasses.replace(scene.run, steps=horizon, series_every=scene.run.sample_every,
+                              threads=1)
+    scene = dataclasses.replace(scene, run=run)
+    particles = summary.get("particles") if _positive_int(summary.get("particles")) else 1
+    with tempfile.TemporaryDirectory(prefix="bagnold-audit-") as scratch:
+        out = Path(scratch) / "rerun"
+        try:
+            adapter.run_scene(scene, out, steps=horizon, threads=1, timeout=(
+                timeout if timeout is not None else default_timeout(particles, horizon)))
+        except (RuntimeError, ValueError) as exc:
+            report.problems.append(f"the rerun failed: {exc}")
+            return
+        tracking = follow_record(run_dir, out, first)
+        if tracking.whole:
+            report.comparison = "trajectory"
+            report.why = (f"an imported {engine} run, rerun by bagnold's {engine} adapter "
+                          f"from the record's first frame (initial_state.csv, step {first}) "
+                          f"for its {horizon} steps with the source model it records; the "
+                          "rerun must follow the record frame by frame within the digits the "
+                          "dump printed")
+            report.observables = [Comparison("trajectory", None, None, agree=True,
+                                             note=tracking.describe())]
+            report.reproduced = True
+            return
+        report.observables, no_verdict = compare_import(
+            run_dir, out, bool(summary.get("contacts_recorded")), first)
+        report.observables.insert(0, Comparison("trajectory", None, None,
+                                                note=tracking.describe()))
+    report.comparison = "statistical"
+    report.why = (f"an imported {engine} run, rerun by bagnold's {engine} adapter from the "
+                  f"record's first frame (initial_state.csv, step {first}) for its {horizon} "
+                  "steps with the source model it records; the user's input is not bagnold's, "
+                  "so the trajectories part (chaos) and no bitwise rerun is expected: the "
+                  "rerun does not follow the record through every frame within the dump's "
+                  "printed digits, so over the record's steady plateau bulk phi, mean v_x and "
+                  f"the stress ratio must agree within the {CONFIDENCE:.0%} interval of their "
+                  "combined error, and one estimated in only one of the two differs")
+    if no_verdict is not None:
+        report.problems.append(f"the rerun is inconclusive: {no_verdict}")
+        return
+    compared = [c for c in report.observables if c.agree is not None]
+    if not compared:
+        report.reproduced = False
+        report.problems.append("no observable could be estimated in both runs (too few "
+                               "series rows or snapshots): the rerun is inconclusive")
+    else:
+        report.reproduced = all(c.agree for c in compared)
 
 
 def audit_run(run_dir: str | Path, verify_only: bool = False, timeout: float | None = None,
@@ -420,7 +820,7 @@ def audit_run(run_dir: str | Path, verify_only: bool = False, timeout: float | N
     if report.problems:
         return report
     if any(start == "import" for _, start in chunks):
-        report.problems.append(import_rerun_problem(summary))
+        _audit_import(report, run_dir, manifest, summary, steps, limit, timeout)
         return report
     if steps > limit:
         report.problems.append(f"not rerun: the record has {steps} steps, beyond the audit's "
@@ -489,5 +889,7 @@ def audit_run(run_dir: str | Path, verify_only: bool = False, timeout: float | N
     return report
 
 
-__all__ = ["AuditError", "AuditReport", "Comparison", "audit_run", "compare_statistically",
-           "first_bitwise_difference", "observables", "welch_agree", "MANIFEST"]
+__all__ = ["AuditError", "AuditReport", "Comparison", "IMPORT_ENGINES", "MANIFEST", "Tracking",
+           "audit_run", "compare_import", "compare_statistically", "first_bitwise_difference",
+           "follow_record", "import_model_mismatches", "import_rerun_problem", "observables",
+           "welch_agree"]

@@ -48,10 +48,12 @@ diameter (d^3, or d^2 for 2D disks). Masses that are not known are refused unles
 ``assume_masses``. Nothing is rescaled.
 
 What the dumps do not record (the contact law and constants, dt, gravity, the engine's
-version) comes from the user's input script and log (:mod:`bagnold.interop.lammps_input`), a
-scene file, or flags; two sources that disagree are refused. What none of them gives is
-marked unknown in ``summary.json`` (``source_model.unknown``), and ``bagnold audit`` then
-says that the source model is unknown instead of rerunning another model.
+version) comes from the user's input script and log (:mod:`bagnold.interop.lammps_input`:
+the model in effect during the dumped steps), a scene file, or flags; two sources that
+disagree are refused. What none of them gives is marked unknown in ``summary.json``
+(``source_model.unknown``), and ``bagnold audit`` then says that the source model is unknown
+instead of rerunning another model; a fully known import it reruns on the engine that wrote
+the dumps (:mod:`bagnold.audit.rerun`).
 """
 
 from __future__ import annotations
@@ -536,9 +538,12 @@ def _same(a: Any, b: Any) -> bool:
     return bool(a == b)
 
 
-def _source_model(settings: ImportSettings, dimension: int, inertia: str) -> _Model:
+def _source_model(settings: ImportSettings, dimension: int, inertia: str,
+                  steps: tuple[int, int | None]) -> _Model:
     """Every model key from the scene file, the input / log and the flags (each checked
-    against the others), and the keys none of them gives."""
+    against the others), and the keys none of them gives. The input's model is the one in
+    effect during the dumped ``steps`` (first, last; last None: from the first on); one that
+    changes inside them is unknown (``model change``)."""
     model = _Model()
     for key in MODEL_KEYS:
         model.unknown[key] = "not in the dumps, and no scene file, input, log or flag gives it"
@@ -553,8 +558,8 @@ def _source_model(settings: ImportSettings, dimension: int, inertia: str) -> _Mo
             model.give(key, getattr(base.contact, key), where)
     if settings.input_file is not None or settings.log_file is not None:
         try:
-            source = read_source_model(settings.input_file, settings.log_file,
-                                       dict(settings.variables))
+            source, change = read_source_model(settings.input_file, settings.log_file,
+                                               dict(settings.variables)).during(*steps)
             read = scene_values(source, dimension, sphere_mass(1.0, dimension, inertia))
         except InputError as error:
             raise DumpImportError(f"--input/--log: {error}") from None
@@ -567,6 +572,8 @@ def _source_model(settings: ImportSettings, dimension: int, inertia: str) -> _Mo
         for key, why in read.unknown.items():
             if key not in model.values:
                 model.unknown[key] = why
+        if change is not None:
+            model.unknown["model change"] = change
         if source.version is not None:
             model.engine_version = source.version
             model.engine_version_from = f"{settings.log_file} (its first line)"
@@ -591,6 +598,8 @@ def _source_model(settings: ImportSettings, dimension: int, inertia: str) -> _Mo
                     model.unknown[k] = f"not given for law {value} (the scene file's are " \
                                        "another law's)"
         model.give(key, value, flag)
+    if "tilt_deg" in model.values and "g" in model.values:
+        model.unknown.pop("gravity", None)  # an unread fix gravity, replaced by --tilt and --g
     if settings.engine_version is not None:
         if model.engine_version not in (None, settings.engine_version):
             raise DumpImportError(f"--engine-version {settings.engine_version!r}, but the log "
@@ -853,7 +862,7 @@ def _import_into(work: Path, out: Path, dumps: list[Path], contact_dumps: list[P
     inertia = "disk" if dimension == 2 else "sphere"
     if settings.scene_file is not None:
         inertia = load_scene(settings.scene_file).inertia
-    model = _source_model(settings, dimension, inertia)
+    model = _source_model(settings, dimension, inertia, (first.step, None))
     scene = _import_scene(settings, model, dimension, lateral_box, first.step, 1, hint, work)
     inertia = scene.inertia
     units = _check_reduced_units(first, fixed, dimension, inertia, settings, model.read, hint)
@@ -917,6 +926,12 @@ def _import_into(work: Path, out: Path, dumps: list[Path], contact_dumps: list[P
                               f"{final.step})")
     intervals = np.diff(snapshot_steps)
     sample_every = int(np.min(intervals)) if intervals.size else max(1, int(final.step))
+    if settings.input_file is not None or settings.log_file is not None:
+        # the model of the steps the frames cover, now that the last one is known
+        masses = model.unknown.get("masses")
+        model = _source_model(settings, dimension, inertia, (first.step, int(final.step)))
+        if masses is not None:
+            model.unknown["masses"] = masses
     scene = _import_scene(settings, model, dimension, lateral_box, int(final.step),
                           sample_every, hint, work)
     write_final_state(work, build_snapshot(final, None, table))

@@ -10,7 +10,11 @@ text is read as data. Variables are substituted as LAMMPS does (``${name}``, ``$
 ``-var`` values given as ``variables`` (``--var NAME VALUE``), and, in a log, the substituted
 echo LAMMPS writes after each line that had a variable. Equal-style expressions are evaluated
 by a small arithmetic evaluator (numbers, + - * / ^, parentheses, the math functions of
-LAMMPS's ``variable`` command, PI), never by Python's ``eval``.
+LAMMPS's ``variable`` command, PI), never by Python's ``eval``. Each ``run`` is recorded with
+the steps it covered (``run N``, ``run N upto``, ``reset_timestep``) and the model then in
+effect (:class:`RunSegment`); :meth:`SourceModel.during` gives the model of a run's dumped
+steps, and says why there is none when the model, or the particles' state (``velocity``,
+``displace_atoms``), changes inside them.
 
 :func:`scene_values` turns a :class:`SourceModel` into the scene keys it determines (dimension,
 dt, gravity g and tilt, the contact law and its constants through the adapters' mapping
@@ -32,7 +36,11 @@ from typing import Any
 
 # Commands whose arguments describe the model (the others are not read).
 MODEL_COMMANDS = ("units", "dimension", "atom_style", "pair_style", "pair_coeff", "timestep",
-                  "fix", "unfix", "set", "run", "variable", "boundary")
+                  "fix", "unfix", "set", "run", "variable", "boundary", "reset_timestep",
+                  "read_restart", "minimize", "velocity", "displace_atoms")
+# Commands that change the particles' state rather than the model: issued between two runs,
+# they act inside the run's steps, which a rerun from the first frame does not do.
+STATE_COMMANDS = ("velocity", "displace_atoms")
 _FUNCTIONS: dict[str, Callable[..., float]] = {
     "sin": math.sin, "cos": math.cos, "tan": math.tan, "asin": math.asin, "acos": math.acos,
     "atan": math.atan, "atan2": math.atan2, "sqrt": math.sqrt, "exp": math.exp,
@@ -68,8 +76,41 @@ class Command:
 
 
 @dataclass
+class RunSegment:
+    """One ``run`` command: the steps it covered (None when they cannot be told: after a
+    ``read_restart`` or ``minimize``), the model commands in effect while it ran, and the
+    state-changing commands (``velocity``, ``displace_atoms``) issued just before it."""
+
+    command: Command
+    first_step: int | None
+    last_step: int | None
+    model: dict[str, Any]  # SourceModel fields: units, dimension, pair_style, ...
+    interventions: list[Command] = field(default_factory=list)
+
+    @property
+    def signature(self) -> tuple[str, ...]:
+        """The model commands in effect, as text (passive fixes left out)."""
+        found = [c for c in (self.model["units"], self.model["dimension"],
+                             self.model["pair_style"], self.model["timestep"]) if c is not None]
+        found += self.model["pair_coeffs"] + self.model["sets"]
+        found += [c for _, c in sorted(self.model["fixes"].items())
+                  if len(c.words) < 4 or c.words[3] not in PASSIVE_FIXES]
+        return tuple(c.text for c in found)
+
+    def describe(self) -> str:
+        steps = ("steps unknown" if self.first_step is None or self.last_step is None
+                 else f"steps {self.first_step} to {self.last_step}")
+        return f"{self.command.text!r} ({self.command.source}, {steps})"
+
+
+_SEGMENT_FIELDS = ("units", "dimension", "pair_style", "pair_coeffs", "timestep", "fixes",
+                   "sets")
+
+
+@dataclass
 class SourceModel:
-    """The model commands of a LAMMPS / LIGGGHTS run (the last of each that counts)."""
+    """The model commands of a LAMMPS / LIGGGHTS run (the last of each that counts), and
+    the model in effect during each of its ``run`` commands (``segments``)."""
 
     engine: str | None = None  # "lammps" or "liggghts", from the log's first line
     version: str | None = None  # e.g. "LAMMPS 2 Aug 2023 - Update 3"
@@ -83,9 +124,78 @@ class SourceModel:
     runs: list[Command] = field(default_factory=list)
     files: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    segments: list[RunSegment] = field(default_factory=list)
+    step: int | None = 0  # the timestep counter after the commands read so far
+    pending: list[Command] = field(default_factory=list)  # state commands since the last run
 
     def fixes_of(self, style: str) -> list[Command]:
         return [c for c in self.fixes.values() if len(c.words) > 3 and c.words[3] == style]
+
+    def snapshot(self) -> dict[str, Any]:
+        return {"units": self.units, "dimension": self.dimension,
+                "pair_style": self.pair_style, "pair_coeffs": list(self.pair_coeffs),
+                "timestep": self.timestep, "fixes": dict(self.fixes), "sets": list(self.sets)}
+
+    def during(self, first: int, last: int | None) -> tuple[SourceModel, str | None]:
+        """The model that ran the dumped steps ``first`` to ``last`` (None: from ``first``
+        on, unchecked), and why it is not one model when the model commands or the state
+        change inside those steps (a pour at one tilt, then a flow at another; a
+        ``velocity`` reset between two runs). Without ``run`` commands: this model."""
+        if not self.segments:
+            return self, None
+        runs = [seg for seg in self.segments
+                if seg.first_step is None or seg.last_step is None
+                or seg.last_step > seg.first_step]
+        if not runs:
+            return self._with(self.segments[-1]), None
+        unknown = [seg for seg in runs if seg.first_step is None or seg.last_step is None]
+        if unknown:
+            if len({seg.signature for seg in runs}) == 1 and not any(
+                    seg.interventions for seg in runs[1:]):
+                return self._with(runs[0]), None
+            return self._with(runs[-1]), (
+                f"the model changes between the runs, and the steps of {unknown[0].describe()} "
+                "cannot be told (after read_restart or minimize): which model ran the dumped "
+                "frames is unknown")
+        end = max(seg.last_step for seg in runs if seg.last_step is not None)
+        if last is not None and last > end:
+            return self._with(runs[-1]), (
+                f"the dumps reach step {last}, but the runs of {', '.join(self.files)} end at "
+                f"step {end} ({runs[-1].describe()}): these are not all the commands that "
+                "made the dumps (an include file, a -var the input was run with: give it with "
+                "--var, or the log with --log)")
+        covering = [seg for seg in runs
+                    if seg.last_step > first and (last is None or seg.first_step < last)]
+        if not covering:  # frames after the last run, or a single frame: the run before them
+            before = [seg for seg in runs if seg.first_step <= first] or runs
+            return self._with(before[-1]), None
+        base = covering[0]
+        if last is None:
+            return self._with(base), None
+        for seg in covering[1:]:
+            where = (f"at step {seg.first_step}, inside the dumped steps {first} to {last}: "
+                     "the frames ran more than one model, which a rerun from the first "
+                     "frame does not do")
+            if seg.signature != base.signature:
+                added = [t for t in seg.signature if t not in base.signature]
+                removed = [t for t in base.signature if t not in seg.signature]
+                change = "; ".join([f"{t!r} replaces it" for t in added[:2]]
+                                   + [f"{t!r} no longer holds" for t in removed[:2]])
+                return self._with(base), (f"the model changes before {seg.describe()} "
+                                          f"({change}) {where}")
+            if seg.interventions:
+                command = seg.interventions[0]
+                return self._with(base), (f"{command.text!r} ({command.source}) changes the "
+                                          f"particles before {seg.describe()} {where}")
+        return self._with(base), None
+
+    def _with(self, segment: RunSegment) -> SourceModel:
+        out = SourceModel(engine=self.engine, version=self.version, files=list(self.files),
+                          notes=list(self.notes), runs=[segment.command],
+                          segments=list(self.segments))
+        for name in _SEGMENT_FIELDS:
+            setattr(out, name, segment.model[name])
+        return out
 
     def commands(self) -> list[dict[str, str]]:
         """Every model command recorded, as text with its source (for summary.json)."""
@@ -252,8 +362,10 @@ def _read(path: Path, model: SourceModel, variables: _Variables, is_log: bool) -
         match = _VERSION.match(head)
         if match:
             model.engine = match.group(1).lower()
-            version = match.group(2).replace("Version ", "")
-            model.version = f"{match.group(1)} {version.split(',')[0].strip()}"
+            version = match.group(2).replace("Version ", "").split(",")[0].strip()
+            # as the adapters report it: "LAMMPS 2 Aug 2023", "LIGGGHTS-PUBLIC 3.8.0"
+            model.version = (version if version.upper().startswith(match.group(1))
+                             else f"{match.group(1)} {version}")
         else:
             model.notes.append(f"{path}: line 1 is not LAMMPS's or LIGGGHTS's version line; "
                                "the engine version is unknown")
@@ -273,7 +385,10 @@ def _read(path: Path, model: SourceModel, variables: _Variables, is_log: bool) -
         try:
             resolved = _substitute(line, variables)
         except ValueError as exc:
-            raise InputError(f"{where}: {exc}") from None
+            if words[0] not in (*STATE_COMMANDS, "read_restart", "minimize", "reset_timestep"):
+                raise InputError(f"{where}: {exc}") from None
+            # what matters of these is that they ran (a step unknown for reset_timestep)
+            resolved = line if words[0] != "reset_timestep" else "reset_timestep unknown"
         command = Command(_words(resolved), where, uncertain)
         _record(model, command)
 
@@ -294,6 +409,36 @@ def _record(model: SourceModel, command: Command) -> None:
         model.sets.append(command)
     elif name == "run":
         model.runs.append(command)
+        _run_segment(model, command)
+    elif name == "reset_timestep" and len(command.words) >= 2:
+        try:
+            model.step = int(float(command.words[1]))
+        except ValueError:
+            model.step = None
+    elif name in ("read_restart", "minimize"):
+        model.step = None  # a restart's step, or the minimizer's iterations
+    elif name in STATE_COMMANDS and model.segments:
+        model.pending.append(command)
+
+
+def _run_segment(model: SourceModel, command: Command) -> None:
+    """Record the steps ``run N [upto]`` covers and the model in effect for them."""
+    try:
+        count = int(float(command.words[1]))
+    except (IndexError, ValueError):
+        count = None
+    start = model.step
+    if count is None:
+        end = None
+    elif "upto" in command.words[2:]:
+        end = count
+    else:
+        end = None if start is None else start + count
+    segment = RunSegment(command, start, end, model.snapshot())
+    if end is None or start is None or end > start:  # a run 0 changes nothing
+        segment.interventions, model.pending = model.pending, []
+    model.segments.append(segment)
+    model.step = end
 
 
 def read_source_model(input_file: Path | None = None, log_file: Path | None = None,
@@ -315,7 +460,7 @@ def read_source_model(input_file: Path | None = None, log_file: Path | None = No
     for name in ("units", "dimension", "pair_style", "timestep"):
         setattr(merged, name, getattr(log, name) or getattr(script, name))
     merged.pair_coeffs = log.pair_coeffs if log.pair_style else script.pair_coeffs
-    for name in ("fixes", "sets", "runs"):
+    for name in ("fixes", "sets", "runs", "segments"):
         setattr(merged, name, getattr(log, name) or getattr(script, name))
     return merged
 

@@ -34,7 +34,7 @@ pair_coeff      * *
 timestep        0.001   # kn = 2000 allows far more; kept small
 fix             move flowing nve/sphere
 fix             pull flowing gravity 1.0 vector ${gx} 0.0 ${gz}
-run             1000
+run             2000
 """
 LOG = """\
 LAMMPS (29 Sep 2021 - Update 2)
@@ -46,8 +46,8 @@ timestep        0.001
 fix             pull flowing gravity 1.0 vector ${gx} 0.0 ${gz}
 fix             pull flowing gravity 1.0 vector 0.42261826174069944 0.0 -0.90630778703665
   orthogonal box = (0 0 -1) to (6 5 9)
-run             1000
-Loop time of 0.5 on 1 procs for 1000 steps with 16 atoms
+run             2000
+Loop time of 0.5 on 1 procs for 2000 steps with 16 atoms
 """
 
 
@@ -65,8 +65,8 @@ def files(tmp_path: Path) -> dict[str, Path]:
     return out
 
 
-def test_the_users_constants_time_step_gravity_and_version_are_recorded(files, tmp_path
-                                                                        ) -> None:
+def test_the_users_constants_time_step_gravity_and_version_are_recorded(
+        files, tmp_path, monkeypatch) -> None:
     settings = ImportSettings(fixed_types=(2,), input_file=files["input"],
                               log_file=files["log"])
     summary = import_dumps([files["dump"]], tmp_path / "run", settings)
@@ -86,9 +86,13 @@ def test_the_users_constants_time_step_gravity_and_version_are_recorded(files, t
     assert "log.lammps:8" in model["known"]["tilt_deg"]["from"]  # the substituted echo
     assert "log.lammps:4" in model["known"]["kn"]["from"]
     assert model["assumptions"] == []  # the log shows what ran
+    # fully known: the audit reruns it on LAMMPS (tests/audit/test_import_audit.py); here
+    # without LAMMPS, so it says that, not that the model is unknown
+    monkeypatch.setenv("PATH", str(tmp_path / "no-engines"))
     report = audit_run(tmp_path / "run")
     assert report.exit_code == 3
-    assert any("its source model is known" in p for p in report.problems), report.problems
+    (problem,) = report.problems
+    assert problem.startswith("cannot rerun: engine 'lammps' is not available"), problem
 
 
 def test_input_alone_notes_the_index_variable_it_assumed(files, tmp_path) -> None:
@@ -154,8 +158,9 @@ def test_masses_are_required_unless_assumed(files, tmp_path) -> None:
 
 
 def test_a_granular_wall_or_an_unread_fix_is_unknown(files, tmp_path) -> None:
-    files["input"].write_text(INPUT + "fix floor all wall/gran hooke/history 2000 NULL 50 "
-                              "NULL 0.5 0 zplane 0.0 NULL\nfix drag flowing viscous 0.1\n")
+    files["input"].write_text(INPUT.replace("run ", "fix floor all wall/gran hooke/history "
+                                            "2000 NULL 50 NULL 0.5 0 zplane 0.0 NULL\nfix "
+                                            "drag flowing viscous 0.1\nrun "))
     summary = import_dumps([files["dump"]], tmp_path / "run",
                            ImportSettings(fixed_types=(2,), input_file=files["input"],
                                           log_file=None, engine_version="x"))
@@ -197,3 +202,75 @@ def test_the_cli_import_takes_the_input_and_log(files, tmp_path) -> None:
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["engine_version"] == "LAMMPS 29 Sep 2021 - Update 2"
     assert summary["source_model"]["known"]["kn"]["value"] == 2000.0
+
+
+POUR_THEN_FLOW = """\
+units           lj
+dimension       3
+pair_style      gran/hooke/history 2000.0 NULL 50.0 NULL 0.5 0
+pair_coeff      * *
+timestep        0.001
+fix             pull flowing gravity 1.0 chute 0.0
+run             1000
+unfix           pull
+fix             pull flowing gravity 1.0 chute 22.0
+fix             watch all ave/time 100 1 100 c_thermo_temp
+run             2000
+unfix           pull
+"""
+
+
+def dumps_from(path: Path, first: int, count: int) -> Path:
+    path.write_text("".join(dump_text(first + 1000 * k, pile(k), COLUMNS)
+                            for k in range(count)))
+    return path
+
+
+def test_the_model_of_the_dumped_steps_is_recorded_and_a_change_inside_them_is_unknown(
+        tmp_path: Path) -> None:
+    """A pour at 0 degrees for 1000 steps, then the flow at 22: dumps of the flow alone get
+    the flow's model (the trailing unfix notwithstanding); dumps across the change do not
+    get one model (main recorded the last fix for every frame)."""
+    script = tmp_path / "in.pour-flow"
+    script.write_text(POUR_THEN_FLOW)
+
+    def imported(name: str, first: int, count: int) -> dict:
+        dump = dumps_from(tmp_path / f"{name}.dump", first, count)
+        return import_dumps([dump], tmp_path / name,
+                            ImportSettings(fixed_types=(2,), input_file=script,
+                                           engine_version="LAMMPS 29 Sep 2021"))["source_model"]
+
+    flow = imported("flow", 1000, 3)  # steps 1000, 2000, 3000: the second run
+    assert flow["unknown"] == {}, flow["unknown"]
+    assert flow["known"]["tilt_deg"]["value"] == 22.0
+    assert "in.pour-flow:9" in flow["known"]["tilt_deg"]["from"]
+    both = imported("both", 0, 4)  # steps 0 to 3000: the pour and the flow
+    change = both["unknown"]["model change"]
+    assert "'fix pull flowing gravity 1.0 chute 22.0' replaces it" in change
+    assert "at step 1000, inside the dumped steps 0 to 3000" in change
+    assert "ave/time" not in change  # a fix that only observes is no change of model
+    assert both["known"]["tilt_deg"]["value"] == 0.0  # what the first frames ran
+    pour = imported("pour", 0, 2)  # steps 0 and 1000: the pour alone
+    assert pour["unknown"] == {} and pour["known"]["tilt_deg"]["value"] == 0.0
+
+
+def test_dumps_beyond_the_inputs_runs_are_not_of_that_input(files, tmp_path: Path) -> None:
+    files["input"].write_text(INPUT.replace("run             2000", "run             1000"))
+    model = import_dumps([files["dump"]], tmp_path / "run",
+                         ImportSettings(fixed_types=(2,), input_file=files["input"],
+                                        engine_version="x"))["source_model"]
+    assert "the dumps reach step 2000, but the runs of" in model["unknown"]["model change"]
+
+
+def test_a_velocity_reset_between_runs_inside_the_dumps_is_unknown(tmp_path: Path) -> None:
+    script = tmp_path / "in.kick"
+    script.write_text(POUR_THEN_FLOW.replace("unfix           pull\nfix             pull "
+                                             "flowing gravity 1.0 chute 22.0\n",
+                                             "velocity        flowing set 0.0 0.0 0.0\n")
+                      .replace("chute 0.0", "chute 22.0"))
+    dump = dumps_from(tmp_path / "kick.dump", 0, 4)
+    model = import_dumps([dump], tmp_path / "run",
+                         ImportSettings(fixed_types=(2,), input_file=script,
+                                        engine_version="x"))["source_model"]
+    assert "'velocity flowing set 0.0 0.0 0.0' (" in model["unknown"]["model change"]
+    assert "changes the particles before 'run 2000'" in model["unknown"]["model change"]

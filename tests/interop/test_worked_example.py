@@ -81,7 +81,21 @@ def test_the_worked_example_runs_as_documented(tmp_path: Path) -> None:
     bulk = json.loads((tmp_path / "chute-run" / "bulk.json").read_text())
     assert bulk["stress_contributions"]["contact"] is True
     assert "verdict: INTACT (not rerun)" in outputs[3]
-    assert "its source model is known" in outputs[4] and "COULD NOT RERUN" in outputs[4]
+    # the full audit reruns it on LAMMPS from its first frame, which follows the record for
+    # a while and then parts (chaos); the flow accelerates, so no statistical verdict
+    audit = outputs[4]
+    assert "rerun by bagnold's lammps adapter from the record's first frame " \
+           "(initial_state.csv, step 0) for its 20000 steps" in audit, audit
+    assert "trajectory: not compared (followed the record within one unit of the last of " \
+           "the dump's 6 printed significant digits" in audit
+    assert "then parted: at step" in audit
+    assert "the record is not steady (accelerating)" in audit
+    followed = int(audit.split(" of 40 frames after the first")[0].rsplit("for ", 1)[1])
+    assert followed >= 1  # the same model: not parted at once, as another model would be
     # what the docs say the audit ends with is what it printed
-    documented = text.split("the full audit ends", 1)[1]
-    assert "verdict: COULD NOT RERUN" in documented
+    documented = text.split("The full audit ends", 1)[1].split("```", 2)[1]
+    assert documented.strip().endswith("verdict: INCONCLUSIVE")
+    assert audit.strip().endswith("verdict: INCONCLUSIVE")
+    for line in documented.splitlines():
+        if line.strip().startswith(("bulk_phi", "mean_vx", "stress_ratio", "problem")):
+            assert line.split(":")[0] in audit
