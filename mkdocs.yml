@@ -20,6 +20,10 @@ nav:
       - Run directory: api/rundir.md
       - Analysis: api/analysis.md
       - Interop: api/interop.md
+      - Reference engine: api/reference_engine.md
+      - Adapters: api/adapters.md
+      - Check: api/check.md
+      - Studies: api/studies.md
 plugins:
   - search
   - mkdocstrings:

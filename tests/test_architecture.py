@@ -21,13 +21,16 @@ PACKAGE = Path(bagnold.__file__).parent
 ALLOWED: dict[str, set[str]] = {
     "provenance": {"__init__"},
     "safefs": set(),
+    # the progress record and display every engine's run_scene reports through
+    "progress": set(),
     "manifest": {"safefs"},
     # study.json, written by every study and read by every report
     "records": {"safefs"},
     "scene": {"__init__"},
     "rundir": {"scene", "safefs", "manifest"},
-    "reference_engine": {"__init__", "scene", "rundir", "manifest", "provenance"},
-    "adapters": {"__init__", "scene", "rundir", "manifest", "provenance", "reference_engine"},
+    "reference_engine": {"__init__", "scene", "rundir", "manifest", "provenance", "progress"},
+    "adapters": {"__init__", "scene", "rundir", "manifest", "provenance", "reference_engine",
+                 "progress"},
     # beside the adapters; the exporter also writes the analysis' profiles
     "interop": {"__init__", "scene", "rundir", "manifest", "provenance", "adapters",
                 "analysis"},

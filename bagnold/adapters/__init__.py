@@ -31,8 +31,9 @@ from bagnold.adapters.base import (
 from bagnold.adapters.lammps import LammpsAdapter
 from bagnold.adapters.liggghts import LiggghtsAdapter
 from bagnold.adapters.yade import YadeAdapter
+from bagnold.progress import Progress
 from bagnold.rundir import RunSummary
-from bagnold.scene import ParticleState, Scene, laws
+from bagnold.scene import ParticleState, Scene, integrators, laws
 
 __all__ = [
     "Adapter",
@@ -54,6 +55,8 @@ class ReferenceAdapter:
     """The built-in reference engine behind the adapter interface (exact law, no deviations)."""
 
     name = "reference"
+    integrators = integrators.NAMES  # both of the paper's schemes, exactly
+    mpi = False  # OpenMP threads instead
 
     def available(self) -> bool:
         return self.unavailable_reason() is None
@@ -87,7 +90,7 @@ class ReferenceAdapter:
         return checkpoint_step(Path(out_dir))
 
     def run_scene(self, scene: Scene, out_dir: str | Path, steps: int | None = None,
-                  threads: int | None = None, progress: bool = False,
+                  threads: int | None = None, progress: Progress = False,
                   mpi_ranks: int | None = None, timeout: float | None = None, *,
                   state: ParticleState | None = None, resume: bool = False,
                   overwrite: bool = False) -> RunSummary:
@@ -111,6 +114,14 @@ _ADAPTERS: dict[str, type] = {
     "yade": YadeAdapter,
 }
 ENGINE_NAMES = tuple(_ADAPTERS)
+
+
+def capabilities() -> dict[str, dict[str, Any]]:
+    """The engine registry: per engine, the Scene integrators it can express and whether it
+    runs MPI ranks (read from each adapter class; adding an adapter is its module plus one
+    entry in ``_ADAPTERS``)."""
+    return {name: {"integrators": tuple(cls.integrators), "mpi": bool(cls.mpi)}
+            for name, cls in _ADAPTERS.items()}
 
 
 def get_adapter(name: str) -> Any:

@@ -30,6 +30,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from bagnold.manifest import refuse_existing_run
+from bagnold.progress import Progress, ProgressMeter
 from bagnold.provenance import provenance
 from bagnold.rundir import (
     FAILURE_FILE,
@@ -47,7 +48,7 @@ from bagnold.rundir import (
     write_snapshot,
 )
 from bagnold.rundir import series_row as rundir_series_row
-from bagnold.scene import ParticleState, Scene, build_initial_state
+from bagnold.scene import ParticleState, Scene, build_initial_state, integrators
 from bagnold.scene.generate import read_state_file
 from bagnold.scene.model import SceneError
 
@@ -99,25 +100,19 @@ class ProcessOutcome:
     log_path: Path
 
 
-class ProgressReporter:
-    """Progress lines on stderr in the reference engine's format, at most every 2 s."""
+class ProgressReporter(ProgressMeter):
+    """The ``progress`` of an engine subprocess (:mod:`bagnold.progress`): ``update`` takes
+    the step its log reports, counted from this invocation's start ``offset``; the records
+    count from the start of the run. Called on the thread that reads the engine's log."""
 
-    def __init__(self, engine: str, total: int, particles: int, enabled: bool) -> None:
-        self.engine, self.total, self.particles, self.enabled = engine, total, particles, enabled
-        self.t0 = time.perf_counter()
-        self.last = 0.0
+    def __init__(self, engine: str, total: int, particles: int, progress: Progress, *,
+                 offset: int = 0, dt: float = 0.0) -> None:
+        super().__init__(progress, engine=engine, total=total, particles=particles, dt=dt,
+                         start=offset)
 
-    def update(self, step: int, force: bool = False) -> None:
-        now = time.perf_counter()
-        if not self.enabled or (now - self.last < 2.0 and not force):
-            return
-        self.last = now
-        rate = step / max(now - self.t0, 1e-9)
-        eta = (self.total - step) / rate if rate > 0 else float("inf")
-        print(f"  [{self.engine}] step {step:>10d}/{self.total} "
-              f"({100.0 * step / max(self.total, 1):5.1f}%)  "
-              f"{rate * self.particles / 1e6:6.2f} M particle-steps/s  ETA {eta:7.1f} s",
-              file=sys.stderr, flush=True)
+    def update(self, step: int, kinetic_energy: float | None = None,
+               time_now: float | None = None) -> None:
+        super().update(self.start + step, kinetic_energy, time_now)
 
 
 def run_engine_process(
@@ -408,6 +403,10 @@ class Adapter(ABC):
     """
 
     name: str = ""
+    # Capabilities (the engine registry, bagnold.adapters.capabilities): the Scene
+    # integrators this engine can express, and whether it runs MPI ranks.
+    integrators: tuple[str, ...] = (integrators.VELOCITY_VERLET.name,)
+    mpi: bool = False
     executable: str = ""
     install_hint: str = ""
     # seconds each engine invocation may take; None: :func:`default_timeout` of its size
@@ -475,11 +474,18 @@ class Adapter(ABC):
 
     # -- the run --------------------------------------------------------------------------
     def run_scene(self, scene: Scene, out_dir: str | Path, steps: int | None = None,
-                  threads: int | None = None, progress: bool = False,
+                  threads: int | None = None, progress: Progress = False,
                   mpi_ranks: int | None = None, timeout: float | None = None, *,
                   state: ParticleState | None = None, resume: bool = False,
                   overwrite: bool = False) -> RunSummary:
         """Run ``scene`` on this engine and write a run directory like the reference engine's.
+
+        ``progress`` as for :func:`bagnold.reference_engine.run_scene` (False/None: silent;
+        True: a bar or plain lines; a callable: called with a
+        :class:`bagnold.progress.RunProgress` at each progress line of the engine's log,
+        from the thread that reads it, and at the end; ``kinetic_energy`` is None there).
+        An exception raised by the callback stops further calls and is raised once the
+        engine has finished and the run directory is written.
 
         ``state`` is the initial configuration (default: the scene's own,
         :func:`build_initial_state`); the caller passes one object to every engine. With
@@ -529,7 +535,8 @@ class Adapter(ABC):
             timeout = (self.invocation_timeout if self.invocation_timeout is not None
                        else default_timeout(table.count, remaining))
         job = self.prepare(scene, state, out, remaining, threads, mpi_ranks)
-        reporter = ProgressReporter(self.name, remaining, table.count, progress)
+        reporter = ProgressReporter(self.name, total, table.count, progress, offset=offset,
+                                    dt=scene.run.dt)
         outcome = run_engine_process(job.command, out, member_path(out, ENGINE_LOG),
                                      timeout=timeout,
                                      step_of_line=job.step_of_line,
@@ -538,7 +545,7 @@ class Adapter(ABC):
         last_step, final, last_row, read_error = self._write_outputs(job, scene, out, table,
                                                                      offset)
         failure = self._failure(outcome, timeout, last_step, total, read_error)
-        reporter.update(last_step - offset, force=True)
+        reporter.finish(last_step - offset)  # the log's count, as update takes it
         stepping = self.engine_timing(out) or outcome.wall_seconds
         done = last_step - offset
         invocations.append({"first_step": offset, "last_step": int(last_step),
@@ -571,6 +578,7 @@ class Adapter(ABC):
             run_directory.write_failure(failure, log=str(outcome.log_path))
         summary.write(out)
         run_directory.finish()
+        reporter.raise_error(f"engine {self.name} ran to step {last_step} of {total} ({out})")
         if failure is not None:
             raise EngineRunError(failure.message, failure)
         return summary
@@ -724,8 +732,8 @@ def run_version_command(command: list[str], pattern: str, timeout: float = 30.0)
 
 def require_integrator_note(scene: Scene, engine_integrator: str) -> list[Deviation]:
     """A deviation when the scene asks for an integrator the engine does not have."""
-    if scene.run.integrator == "velocity-verlet" and engine_integrator in ("velocity-verlet",
-                                                                           "leapfrog"):
+    verlet = integrators.VELOCITY_VERLET.name
+    if scene.run.integrator == verlet and engine_integrator in (verlet, "leapfrog"):
         return []
     return [Deviation(
         "integrator", "Eqs 5-7 (time integration)",

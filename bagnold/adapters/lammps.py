@@ -56,7 +56,7 @@ from bagnold.adapters.input_text import (
     write_input_file,
 )
 from bagnold.rundir import FailureKind, RunFailure
-from bagnold.scene import ParticleState, Scene, laws
+from bagnold.scene import ParticleState, Scene, integrators, laws
 
 ATOM_COLUMNS = "id x y z vx vy vz omegax omegay omegaz"
 DATA_FILE = f"{ENGINE_OUTPUT}/data.lammps"
@@ -361,6 +361,7 @@ class LammpsAdapter(LammpsFamilyAdapter):
     """LAMMPS ``gran/hooke/history`` / ``gran/hertz/history`` with ``fix nve/sphere``."""
 
     name = "lammps"
+    mpi = True
     executable = "lmp"
     install_hint = "apt-get install lammps"
     version_arguments = ("-h",)
@@ -432,7 +433,7 @@ class LammpsAdapter(LammpsFamilyAdapter):
                 "one gamma_n = kn tau_n/m_eff: the paper's mass-independent damping is exact "
                 f"only for pairs with m_eff = {scales.effective_mass:g}",
                 "damping of other pairs scaled by their m_eff / reference m_eff"))
-        out += require_integrator_note(scene, "velocity-verlet")
+        out += require_integrator_note(scene, integrators.VELOCITY_VERLET.name)
         return out
 
     def check_scene(self, scene: Scene, mpi_ranks: int | None) -> None:
@@ -450,7 +451,7 @@ class LammpsAdapter(LammpsFamilyAdapter):
                                            "-in", input_file.name, "-log", "none", "-nocite"]
         variant = f"{scene.dimension}d/{scene.contact.law}/{params['pair_style']}"
         return EngineJob(command, input_file, engine_environment(1), ThermoProgress(),
-                         is_lammps_error, variant, "velocity-verlet",
+                         is_lammps_error, variant, integrators.VELOCITY_VERLET.name,
                          extra={"scene_ids": np.asarray(state.ids, dtype=np.int64),
                                 "engine_masses": engine_masses})
 

@@ -51,7 +51,7 @@ from bagnold.adapters.lammps import (
     is_lammps_error,
     write_data_file,
 )
-from bagnold.scene import ParticleState, Scene, laws
+from bagnold.scene import ParticleState, Scene, integrators, laws
 
 # LIGGGHTS formats a whole dump line at once; %.17g keeps doubles exact.
 ATOM_LINE_FORMAT = '"%d' + " %.17g" * 9 + '"'
@@ -62,6 +62,7 @@ class LiggghtsAdapter(LammpsFamilyAdapter):
     """LIGGGHTS-PUBLIC with the granular model of the paper's two laws."""
 
     name = "liggghts"
+    mpi = True
     executable = "liggghts"
     install_hint = "apt-get install liggghts"
     atoms_header = "Atoms"
@@ -129,7 +130,7 @@ class LiggghtsAdapter(LammpsFamilyAdapter):
                 "all mobile particles share type 1: per-pair Hertz factors are those of the "
                 f"most common mobile diameter {scales.mobile_diameter:g}",
                 "forces between other sizes scaled by the ratio of effective diameters"))
-        out += require_integrator_note(scene, "velocity-verlet")
+        out += require_integrator_note(scene, integrators.VELOCITY_VERLET.name)
         return [d.to_dict() for d in out]
 
     def check_scene(self, scene: Scene, mpi_ranks: int | None) -> None:
@@ -168,7 +169,7 @@ class LiggghtsAdapter(LammpsFamilyAdapter):
                                            "-in", input_file.name, "-log", "none", "-nocite"]
         variant = f"{scene.dimension}d/{scene.contact.law}/gran model {params['model']}"
         return EngineJob(command, input_file, engine_environment(1), ThermoProgress(),
-                         is_lammps_error, variant, "velocity-verlet",
+                         is_lammps_error, variant, integrators.VELOCITY_VERLET.name,
                          extra={"scene_ids": np.asarray(state.ids, dtype=np.int64),
                                 "engine_masses": engine_masses, "axes_dimension": 3,
                                 "slab_y": (0.5 * engine_scene.box.ly

@@ -68,6 +68,7 @@ class YadeAdapter(Adapter):
     """YADE 2023.x with the driver script ``yade_driver.py``."""
 
     name = "yade"
+    integrators = ()  # YADE's NewtonIntegrator is its own leapfrog scheme: none of the Scene's
     executable = "yade"
     install_hint = "apt-get install yade"
     version_arguments = ("--version",)

@@ -6,7 +6,6 @@ from __future__ import annotations
 import contextlib
 import math
 import signal
-import sys
 import threading
 import time
 import zipfile
@@ -18,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from bagnold.manifest import refuse_existing_run
+from bagnold.progress import Progress, ProgressMeter
 from bagnold.provenance import provenance
 from bagnold.reference_engine import _core
 from bagnold.rundir import (
@@ -106,6 +106,7 @@ def _settings(scene: Scene, threads: int) -> _core.EngineSettings:
 class ReferenceEngine:
     """The paper's contact law (Eqs 1-7) on a Scene.
 
+    ```python
     >>> from bagnold.scene import Scene
     >>> scene = Scene.from_dict({"dimension": 3, "box": {"lx": 5.0, "ly": 5.0},
     ...     "contact": {"mu": 0.0}, "particles": [{"x": 1.0, "y": 1.0, "z": 1.0}]})
@@ -113,6 +114,8 @@ class ReferenceEngine:
     >>> engine.step(100)
     >>> round(float(engine.velocities[0, 2]), 6)  # free fall: v_z = -g t
     -0.01
+
+    ```
 
     Array properties are read-only views of engine memory (no copies), in the engine's
     internal order (``ids`` maps rows to particle ids; rows are re-sorted spatially now and
@@ -369,25 +372,6 @@ def _next_event(step: int, every: int) -> int:
     return (step // every + 1) * every
 
 
-class _Progress:
-    def __init__(self, total: int, start: int, particles: int, enabled: bool) -> None:
-        self.total, self.start, self.particles, self.enabled = total, start, particles, enabled
-        self.t0 = time.perf_counter()
-        self.last = 0.0
-
-    def update(self, step: int, kinetic: float, force: bool = False) -> None:
-        now = time.perf_counter()
-        if not self.enabled or (now - self.last < 2.0 and not force):
-            return
-        self.last = now
-        done = step - self.start
-        rate = done / max(now - self.t0, 1e-9)
-        eta = (self.total - step) / rate if rate > 0 else math.inf
-        print(f"  step {step:>10d}/{self.total} ({100.0 * step / max(self.total, 1):5.1f}%)  "
-              f"KE {kinetic:12.5g}  {rate * self.particles / 1e6:6.2f} M particle-steps/s  "
-              f"ETA {eta:7.1f} s", file=sys.stderr, flush=True)
-
-
 @contextlib.contextmanager
 def _whole_writes() -> Iterator[None]:
     """Ctrl-C waits until the run's outputs of this step are written whole: a SIGINT that
@@ -426,7 +410,7 @@ def checkpoint_step(out_dir: Path) -> int | None:
 
 
 def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
-              threads: int | None = None, resume: bool = False, progress: bool = False,
+              threads: int | None = None, resume: bool = False, progress: Progress = False,
               state: ParticleState | None = None, timeout: float | None = None,
               overwrite: bool = False) -> RunSummary:
     """Run a scene on the reference engine and write a run directory (bagnold.rundir).
@@ -437,6 +421,21 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
     ``timeout`` (seconds of wall time) stops the run between steps, as a failure with its
     last checkpoint kept (:class:`RunTimeout`, resumable). A fresh run into a directory that
     already holds a run is refused unless ``overwrite`` (ExistingRunError). Returns the summary.
+
+    ``progress``: ``False`` or ``None`` (default) is silent; ``True`` shows a ``tqdm`` bar on
+    a terminal or in Jupyter and plain lines in a log
+    (:class:`bagnold.progress.ProgressDisplay`); a callable is called with a
+    :class:`bagnold.progress.RunProgress` (step, total steps, time, kinetic energy,
+    particle-steps/s, ETA) after each chunk of steps (at every output event, at least every
+    1000 steps) and at the end, steps increasing, the last at ``total`` for a completed run:
+
+        seen = []
+        run_scene(scene, "runs/a", progress=seen.append)
+        [p.step for p in seen]   # ..., scene.run.steps
+
+    An exception raised by the callback stops the run between steps like Ctrl-C (the run
+    directory written, with a checkpoint at that step: resumable) and is then raised from
+    ``run_scene``; a KeyboardInterrupt raised by it is Ctrl-C (:class:`RunInterrupted`).
     """
     out = Path(out_dir)
     if not resume:
@@ -477,7 +476,8 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
         run_directory.start_fresh(scene)
         how = "fresh"
     run = scene.run
-    bar = _Progress(total, start, engine.count, progress)
+    bar = ProgressMeter(progress, engine=ENGINE_NAME, total=total, start=start,
+                        particles=engine.count, dt=scene.run.dt)
     guard = EnergyGuard(engine)
     stepping = 0.0
     failure: RunFailure | None = None
@@ -509,7 +509,18 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
                 if target % run.checkpoint_interval == 0 or target == total:
                     engine.save_checkpoint(checkpoint)
                     checkpoint_step = step
-            bar.update(step, engine.kinetic_energy())
+            if bar.enabled:
+                bar.update(step, engine.kinetic_energy(), float(engine.time))
+            if bar.error is not None and step < total:  # the callback raised: stop as Ctrl-C
+                failure = RunFailure(kind=FailureKind.INTERRUPTED, step=int(step),
+                                     message=f"stopped by the progress callback at step "
+                                             f"{step} ({type(bar.error).__name__}: "
+                                             f"{bar.error})")
+                if checkpoint_step != step:  # a clean stop between steps: resumable from it
+                    with _whole_writes():
+                        engine.save_checkpoint(checkpoint)
+                    checkpoint_step = step
+                break
             elapsed = time.perf_counter() - wall0
             if timeout is not None and elapsed > timeout and step < total:
                 failure = RunFailure(
@@ -531,7 +542,7 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
                 series.close()
         except OSError as exc:  # the rows that could not be flushed: the same fault
             failure = failure or _write_failure(out, exc, step)
-    bar.update(step, engine.kinetic_energy(), force=True)
+    bar.finish(step, engine.kinetic_energy(), float(engine.time))
     done = step - start
     invocations.append({"first_step": int(start), "last_step": int(step), "start": how,
                         "target": int(total)})
@@ -566,6 +577,8 @@ def run_scene(scene: Scene, out_dir: str | Path, steps: int | None = None,
         failure = failure or _write_failure(out, exc, step)
         raise RunWriteError(f"{failure.message}; and the summary could not be written either "
                             f"({exc.strerror or exc}); {resume_hint}") from None
+    bar.raise_error(f"the run completed ({out})" if failure is None
+                    else f"the run stopped at step {step}; {resume_hint}")
     if failure is not None and failure.kind is FailureKind.INTERRUPTED:
         raise RunInterrupted(f"interrupted at step {step}; {resume_hint}"
                              + (f" (from the checkpoint at step {checkpoint_step})"

@@ -25,10 +25,10 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from bagnold.scene import contact_physics, laws, stability
+from bagnold.scene import contact_physics, integrators, laws, stability
 
 BOTTOM_KINDS = ("rough-rcp", "regular-array", "none")
-INTEGRATORS = ("velocity-verlet", "gear3")
+INTEGRATORS = integrators.NAMES
 INERTIAS = ("sphere", "disk")
 # Integer keys the engine stores as C int (2^31 - 1), and the most threads a scene may ask
 # for (more than any one node has cores; OpenMP would try to start them all).
@@ -246,7 +246,7 @@ class ExplicitParticle:
 class Run:
     dt: float = 1e-4
     steps: int = 1000
-    integrator: str = "velocity-verlet"
+    integrator: str = integrators.DEFAULT
     sample_every: int = 1000
     series_every: int | None = None  # default: min(sample_every, 1000)
     checkpoint_every: int | None = None  # default: 10 samples
@@ -412,7 +412,7 @@ class Scene:
         run = Run(
             dt=_positive("[run] dt", _number(run_t, "run", "dt", 1e-4)),
             steps=_integer(run_t, "run", "steps", 1000),
-            integrator=_choice(run_t, "run", "integrator", INTEGRATORS, "velocity-verlet"),
+            integrator=_choice(run_t, "run", "integrator", INTEGRATORS, integrators.DEFAULT),
             sample_every=_integer(run_t, "run", "sample_every", 1000),
             series_every=(None if "series_every" not in run_t else
                           _integer(run_t, "run", "series_every")),

@@ -72,13 +72,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bagnold.scene import contact_physics, laws
+from bagnold.scene import contact_physics, integrators, laws
 
 # Stability limits (ω dt, c dt) of each integrator's map (see the module docstring).
 STABILITY_LIMITS: dict[str, tuple[float, float]] = {
-    "velocity-verlet": (2.0, 1.0),
-    "gear3": (math.sqrt(2.0), 0.545),
-}
+    i.name: (i.omega_dt_limit, i.damping_dt_limit) for i in integrators.REGISTRY.values()}
 MARGIN = 4.0
 
 
@@ -123,9 +121,9 @@ def time_step_bound(*, law: str, kn: float, ks: float, tau_n: float, tau_s: floa
 def spectral_radius(integrator: str, omega: float, damping: float, dt: float) -> float:
     """Spectral radius of one step of ``integrator`` on x'' = -ω² x - c x' (the maps of
     core/integrators.hpp, damping read from each one's predicted velocity)."""
-    if integrator == "velocity-verlet":
+    if integrator == integrators.VELOCITY_VERLET.name:
         size = 3
-    elif integrator == "gear3":
+    elif integrator == integrators.GEAR3.name:
         size = 4
     else:
         raise ValueError(f"integrator {integrator!r}")
@@ -134,7 +132,7 @@ def spectral_radius(integrator: str, omega: float, damping: float, dt: float) ->
     for k in range(size):
         s = np.zeros(size)
         s[k] = 1.0
-        if integrator == "velocity-verlet":
+        if integrator == integrators.VELOCITY_VERLET.name:
             x, v, a = s
             v_half = v + 0.5 * h * a
             x1 = x + h * v_half

@@ -54,12 +54,12 @@ from scipy import optimize
 from scipy import stats as scipy_stats
 
 from bagnold.records import StudyRecord, write_study_record
-from bagnold.scene import Scene, laws
+from bagnold.scene import Scene, integrators, laws, paper
 from bagnold.studies.runner import UNSUPPORTED, Job, JobResult, RunPolicy, run_jobs
 
 STUDY = "accuracy"
-PAPER_DT = 1e-4
-VERLET, GEAR = "velocity-verlet", "gear3"
+PAPER_DT = paper.PAPER_DT
+VERLET, GEAR = integrators.VELOCITY_VERLET.name, integrators.GEAR3.name
 # Nominal global order of each integrator for smooth forces (core/integrators.hpp):
 # velocity Verlet 2; the four-value Gear predictor-corrector ("third order") 3.
 NOMINAL_ORDER = {VERLET: 2, GEAR: 3}
@@ -142,7 +142,7 @@ class Setting:
 def _contact(law: str, dimension: int, kn: float | None = None, tau_n: float | None = None
              ) -> dict[str, Any]:
     """Table I: the 2D linear row in 2D, the 3D Hertz row in 3D (``kn``, ``tau_n`` changed)."""
-    row = (laws.TABLE_I_HERTZ if dimension == 3 else laws.TABLE_I_LINEAR).as_dict()
+    row = paper.system(dimension).table_i.as_dict()
     if kn is not None:
         row["kn"] = kn
     if tau_n is not None:
@@ -266,8 +266,7 @@ def chute_scene(p: SystemPreset, s: Setting, name: str, state_file: Path | None,
                           p.sample_interval),
     }
     if state_file is None:
-        data["bottom"] = ({"kind": "rough-rcp", "diameter": 1.0} if p.dimension == 3
-                          else {"kind": "regular-array", "diameter": 2.0})
+        data["bottom"] = paper.system(p.dimension).bottom.as_dict()
         data["fill"] = {"count": p.count}
     else:
         data["init"] = {"state_file": str(state_file)}

@@ -13,7 +13,7 @@ from typing import Any
 import pandas as pd
 
 from bagnold.records import StudyRecord, write_study_record
-from bagnold.scene import Scene, laws
+from bagnold.scene import Scene, paper
 from bagnold.studies.runner import (
     FAILED,
     NOT_RUN,
@@ -31,7 +31,9 @@ PRESETS: dict[str, dict[str, Any]] = {
     "smoke": {"2d": (20.0, 200), "3d": (6.2, 5.3, 300), "steps": 100000, "sample_every": 5000},
     "quick": {"2d": (40.0, 1500), "3d": (10.3, 5.7, 1200), "steps": 500000,
               "sample_every": 10000},
-    "paper": {"2d": (100.0, 10000), "3d": (18.6, 9.3, 8000), "steps": 10_000_000,
+    "paper": {"2d": (paper.TWO_D.lx, paper.TWO_D.count),
+              "3d": (paper.THREE_D.lx, paper.THREE_D.ly, paper.THREE_D.count),
+              "steps": 10_000_000,
               "sample_every": 10000},
 }
 
@@ -41,21 +43,21 @@ def chute_scenes(preset: str) -> list[Scene]:
     if preset not in PRESETS:
         raise ValueError(f"preset {preset!r} is not one of {sorted(PRESETS)}")
     p = PRESETS[preset]
-    run = {"dt": 1e-4, "steps": p["steps"], "sample_every": p["sample_every"]}
+    run = {"dt": paper.PAPER_DT, "steps": p["steps"], "sample_every": p["sample_every"]}
     lx2, n2 = p["2d"]
     lx3, ly3, n3 = p["3d"]
     two = Scene.from_dict({
         "name": f"chute2d-linear-{preset}", "dimension": 2, "seed": 1,
         "box": {"lx": lx2}, "gravity": {"tilt_deg": 21.0},
-        "contact": {"law": laws.LINEAR.name, **laws.TABLE_I_LINEAR.as_dict()},
-        "bottom": {"kind": "regular-array", "diameter": 2.0}, "fill": {"count": n2},
+        "contact": paper.TWO_D.contact(), "bottom": paper.TWO_D.bottom.as_dict(),
+        "fill": {"count": n2},
         "run": run,
     })
     three = Scene.from_dict({
         "name": f"chute3d-hertz-{preset}", "dimension": 3, "seed": 1,
         "box": {"lx": lx3, "ly": ly3}, "gravity": {"tilt_deg": 24.0},
-        "contact": {"law": laws.HERTZ.name, **laws.TABLE_I_HERTZ.as_dict()},
-        "bottom": {"kind": "rough-rcp", "diameter": 1.0}, "fill": {"count": n3},
+        "contact": paper.THREE_D.contact(), "bottom": paper.THREE_D.bottom.as_dict(),
+        "fill": {"count": n3},
         "run": run,
     })
     return [two, three]

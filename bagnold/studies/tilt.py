@@ -74,7 +74,7 @@ from bagnold.analysis.statistics import (
     equivalence_test,
 )
 from bagnold.records import StudyRecord, write_study_record
-from bagnold.scene import Scene, laws
+from bagnold.scene import Scene, laws, paper
 from bagnold.studies.runner import Job, JobResult, RunPolicy, run_jobs
 
 STUDY = "tilt"
@@ -91,7 +91,10 @@ PAPER = {"phi_max_2d": (0.81, 0.01), "phi_max_3d": (0.60, 0.01), "offset_2d": 1.
 # the paper's restitution at one impact speed (deviation ``hertz-damping-exponent``). YADE
 # runs its own law, registered as ``hertz-mindlin-yade`` (mapped exactly), and is judged
 # against the reference engine running that law.
-ENGINE_OWN_LAWS: dict[str, str] = {"yade": laws.HERTZ_MINDLIN_YADE.name}
+# (engine, the system's law) -> the law that engine really runs: YADE cannot express the
+# paper's Hertz damping, so in a Hertz system it runs its own law
+ENGINE_OWN_LAWS: dict[tuple[str, str], str] = {
+    ("yade", laws.HERTZ.name): laws.HERTZ_MINDLIN_YADE.name}
 REFERENCE = "reference"
 UNSUPPORTED = "unsupported"
 
@@ -105,9 +108,8 @@ def engine_law(engine: str, law: str) -> str:
     """The law ``engine`` runs (and is compared under) in a system of law ``law``: its own
     law (:data:`ENGINE_OWN_LAWS`) where the system's is the paper's Hertz law, else the
     system's law."""
-    if law == laws.HERTZ.name:
-        return ENGINE_OWN_LAWS.get(engine, law)
-    return law
+    # a table keyed by (engine, system law): no branch on a law name outside the registry
+    return ENGINE_OWN_LAWS.get((engine, law), law)
 
 
 def sweep_laws(laws_seen: Sequence[str] | set[str], dimension: int) -> list[str]:
@@ -154,7 +156,7 @@ class SystemPreset:
     # The time step. 3D Hertz at 4e-4 is the accuracy study's recommendation for bulk phi
     # within 0.002 on the reference engine (README: its 99 % trend bound on the phi shift is
     # 0.0015 there; LAMMPS's bound allows 8e-4); 2D linear keeps the paper's 1e-4.
-    dt: float = 1e-4
+    dt: float = paper.PAPER_DT
     # 3D only: the down-sweep as this many parallel branches, each continuing from the start
     # run's flowing state (0: one chain). The paper finds no hysteresis in 3D -- the steady
     # state is set by the tilt alone -- so an angle may start from any flowing state above it;
@@ -229,11 +231,13 @@ PRESETS: dict[str, dict[str, SystemPreset]] = {
                                   sample_every=20000, series_every=10000, realisations=3),
     },
     "paper": {
-        "3d-hertz": SystemPreset(3, laws.HERTZ.name, 18.6, 9.3, 8000, 26.0, 5_000_000,
+        "3d-hertz": SystemPreset(3, laws.HERTZ.name, paper.THREE_D.lx, paper.THREE_D.ly,
+                                 paper.THREE_D.count, 26.0, 5_000_000,
                                  _angles(25.0, 19.0, 0.5), (), 1_000_000, 5_000_000,
                                  20_000_000, ("reference", "lammps", "liggghts", "yade"),
                                  compare_linear_at=22.0, realisations=3, fan_out=4),
-        "2d-linear": SystemPreset(2, laws.LINEAR.name, 100.0, 0.0, 10000, 24.0, 5_000_000,
+        "2d-linear": SystemPreset(2, laws.LINEAR.name, paper.TWO_D.lx, 0.0,
+                                  paper.TWO_D.count, 24.0, 5_000_000,
                                   _angles(22.0, 16.0, 0.5), _angles(17.0, 25.0, -1.0),
                                   1_000_000, 5_000_000, 20_000_000, ("reference", "lammps"),
                                   realisations=3),
@@ -274,7 +278,7 @@ def _contact(law: str, dimension: int) -> dict[str, Any]:
     engine alike."""
     force_law = laws.get(law)
     if force_law in (laws.LINEAR, laws.HERTZ):
-        row = laws.TABLE_I_HERTZ if dimension == 3 else laws.TABLE_I_LINEAR
+        row = paper.system(dimension).table_i
     else:
         row = force_law.defaults
     contact: dict[str, Any] = {"law": force_law.name, **row.as_dict()}
@@ -285,18 +289,15 @@ def _contact(law: str, dimension: int) -> dict[str, Any]:
 
 def _scene(p: SystemPreset, tilt: float, law: str, name: str, state_file: Path | None,
            seed: int = 1) -> Scene:
-    box: dict[str, float] = {"lx": p.lx}
-    if p.dimension == 3:
-        box["ly"] = p.ly
+    system = paper.system(p.dimension)
     data: dict[str, Any] = {
-        "name": name, "dimension": p.dimension, "seed": seed, "box": box,
+        "name": name, "dimension": p.dimension, "seed": seed, "box": system.box(p.lx, p.ly),
         "gravity": {"tilt_deg": tilt}, "contact": _contact(law, p.dimension),
         "run": {"dt": p.dt, "steps": p.max_steps, "sample_every": p.sample_every,
                 "series_every": p.series_every},
     }
     if state_file is None:
-        data["bottom"] = ({"kind": "rough-rcp", "diameter": 1.0} if p.dimension == 3
-                          else {"kind": "regular-array", "diameter": 2.0})
+        data["bottom"] = system.bottom.as_dict()
         data["fill"] = {"count": p.count}
     else:
         data["init"] = {"state_file": str(state_file)}

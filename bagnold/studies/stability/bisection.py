@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 
 from bagnold.rundir import Snapshot, list_snapshots, read_summary
-from bagnold.scene import Scene, laws
+from bagnold.scene import Scene, integrators, laws
 from bagnold.studies.runner import Job, JobResult, RunPolicy
 from bagnold.studies.stability.classifier import (
     CLASSIFIER_VERSION,
@@ -96,7 +96,8 @@ SETTLE_DAMPING = 20.0
 def settle_job(study_dir: Path, law: str, kn: float, layers: float, time_units: float
                 ) -> Job:
     def scene_at(dt: float, steps: int, allow: bool) -> Scene:
-        data = pile_scene(law, "velocity-verlet", kn, layers, dt, steps, None, allow).to_dict()
+        data = pile_scene(law, integrators.VELOCITY_VERLET.name, kn, layers, dt, steps, None,
+                          allow).to_dict()
         data["contact"]["tau_n"] *= SETTLE_DAMPING
         return Scene.from_dict(data)
 

@@ -4,14 +4,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from bagnold.scene import laws
+from bagnold.adapters import capabilities
+from bagnold.scene import integrators, laws
 from bagnold.studies.stability.theory import TABLE_I_KN
 
 STUDY = "stability"
-INTEGRATORS = ("velocity-verlet", "gear3")
-# Engines that can express each integrator (LAMMPS integrates with velocity Verlet only).
-ENGINE_INTEGRATORS = {"reference": INTEGRATORS, "lammps": ("velocity-verlet",),
-                      "liggghts": ("velocity-verlet",), "yade": ()}
+INTEGRATORS = integrators.NAMES
+# Engines that can express each integrator (LAMMPS integrates with velocity Verlet only):
+# from the engine registry
+ENGINE_INTEGRATORS = {name: c["integrators"] for name, c in capabilities().items()}
 
 
 @dataclass(frozen=True)

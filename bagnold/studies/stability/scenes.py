@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from bagnold.scene import Scene, SceneError, laws
+from bagnold.scene import Scene, SceneError, laws, paper
 from bagnold.studies.stability.theory import PAIR_MASS, TABLE_I_KN, scaled_tau_n
 
 PILE_BOX = 5.0         # lx = ly of the pile, in d
@@ -46,7 +46,7 @@ def pile_scene(law: str, integrator: str, kn: float, layers: float, dt: float, s
                 "allow_large_dt": allow_large_dt},
     }
     if state_file is None:
-        data["bottom"] = {"kind": "rough-rcp", "diameter": 1.0}
+        data["bottom"] = paper.THREE_D.bottom.as_dict()
         data["fill"] = {"count": int(round(PILE_PER_LAYER * layers)), "packing_fraction": 0.35}
     else:
         data["init"] = {"state_file": str(state_file)}
@@ -73,9 +73,9 @@ def elastic_box_scene(integrator: str, steps: int, count: int) -> Scene:
         "name": "elastic-box", "dimension": 3, "seed": 2,
         "box": {"lx": PILE_BOX, "ly": PILE_BOX}, "gravity": {"tilt_deg": 0.0},
         "contact": {"law": laws.LINEAR.name, "kn": TABLE_I_KN, "tau_n": 0.0, "mu": 0.0},
-        "bottom": {"kind": "rough-rcp", "diameter": 1.0},
+        "bottom": paper.THREE_D.bottom.as_dict(),
         "fill": {"count": count, "packing_fraction": 0.1},
-        "run": {"dt": 1e-4, "steps": steps, "integrator": integrator,
+        "run": {"dt": paper.PAPER_DT, "steps": steps, "integrator": integrator,
                 "sample_every": max(steps // samples, 1),
                 "series_every": max(steps // samples, 1),
                 "checkpoint_every": max(steps // 10, 1)},

@@ -9,7 +9,7 @@ from typing import Any
 
 import pandas as pd
 
-from bagnold.scene import laws, stability
+from bagnold.scene import integrators, laws, stability
 from bagnold.studies.stability.bisection import Series
 from bagnold.studies.stability.classifier import BLOW_UP, STABLE
 from bagnold.studies.stability.theory import (
@@ -163,7 +163,7 @@ def long_run_verdicts(summary: Sequence[dict[str, Any]]) -> list[dict[str, Any]]
         text = (f"{entry['steps']} steps at dt = {entry['dt']:g}: largest |E - E0| = "
                 f"{entry['max_excursion']:.3g}, drift {entry['drift']:.3g} (of mean E_kin); "
                 f"bound (ω dt)² = {entry['bound']:.3g}")
-        if entry["integrator"] == "velocity-verlet":
+        if entry["integrator"] == integrators.VELOCITY_VERLET.name:
             verdict = "holds" if worst <= entry["bound"] else "violated"
         else:
             verdict = "measured"
