@@ -281,9 +281,9 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="run a scene on an engine and write a run directory")
     run.add_argument("scene", nargs="?", help="scene TOML file")
     run.add_argument("--out", help="run directory to write")
-    from bagnold.adapters import ENGINE_NAMES  # the engine registry
+    from bagnold.adapters import engine_names  # the engine registry
 
-    run.add_argument("--engine", default=None, choices=list(ENGINE_NAMES),
+    run.add_argument("--engine", default=None, choices=list(engine_names()),
                      help="default: reference (on --resume: the engine that made the run)")
     run.add_argument("--steps", type=int, help="total steps (overrides [run] steps)")
     run.add_argument("--threads", type=int, help="threads (overrides [run] threads)")

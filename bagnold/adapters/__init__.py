@@ -42,6 +42,8 @@ __all__ = [
     "EngineUnavailableError",
     "ReferenceAdapter",
     "UnknownEngineError",
+    "capabilities",
+    "engine_names",
     "get_adapter",
     "list_engines",
 ]
@@ -116,6 +118,12 @@ _ADAPTERS: dict[str, type] = {
 ENGINE_NAMES = tuple(_ADAPTERS)
 
 
+def engine_names() -> tuple[str, ...]:
+    """The registered engines, in registry order (read at call time: an adapter added to
+    ``_ADAPTERS`` is known everywhere that asks)."""
+    return tuple(_ADAPTERS)
+
+
 def capabilities() -> dict[str, dict[str, Any]]:
     """The engine registry: per engine, the Scene integrators it can express and whether it
     runs MPI ranks (read from each adapter class; adding an adapter is its module plus one
@@ -132,7 +140,7 @@ def get_adapter(name: str) -> Any:
     """
     key = name.strip().lower() if isinstance(name, str) else name
     if key not in _ADAPTERS:
-        raise UnknownEngineError(f"engine {name!r} is unknown; allowed: {list(ENGINE_NAMES)}")
+        raise UnknownEngineError(f"engine {name!r} is unknown; allowed: {list(engine_names())}")
     adapter = _ADAPTERS[key]()
     reason = adapter.unavailable_reason()
     if reason is not None:
