@@ -214,15 +214,17 @@ PRESETS: dict[str, dict[str, SystemPreset]] = {
     #   bagnold.analysis.ordering) within ~330 t0 at 22 degrees and kept accelerating, also
     #   after the tilt was lowered to 21; on 12.4 x 6.2 it stayed disordered (S_z/N <= 0.02).
     # * Run lengths: from rest at 22 degrees mean v_x approaches its plateau as
-    #   exp(-t / tau) with tau ~ 175 t0 at 35-39 layers (tau grows as H^(3/2)), so the start
-    #   runs 600 t0 and every angle at least 300 t0 (a half-degree step relaxes in ~1.2 tau),
-    #   up to 600 t0; the paper ran 500-2000 t0 to reach steady state.
+    #   exp(-t / tau) with tau ~ 175 t0 at 35-39 layers (tau grows as H^(3/2)); near the
+    #   plateau (12.4 x 6.2, t = 570-900 after the pour) its fluctuations have a statistical
+    #   inefficiency of 25-31 at 1 t0 sampling (tau_int ~ 15 t0), so 35 effectively
+    #   independent samples take ~1000 t0. Hence the start runs 800 t0 and every angle
+    #   1000-1500 t0; the paper ran 500-2000 t0 to reach steady state and averaged 200-800.
     # * dt = 4e-4 in 3D (the accuracy study's recommendation, phi bound 0.0015), 1e-4 in 2D.
     # It does not fit the 90-minute budget of a 2-core machine: `bagnold study tilt --preset
     # deep --plan --workers 2` prints its core-hours; run it with --workers N or --dask.
     "deep": {
-        "3d-hertz": SystemPreset(3, laws.HERTZ.name, 12.4, 6.2, 3084, 22.0, 1_500_000,
-                                 _angles(22.0, 19.5, 0.5), (), 250_000, 750_000, 1_500_000,
+        "3d-hertz": SystemPreset(3, laws.HERTZ.name, 12.4, 6.2, 3084, 22.0, 2_000_000,
+                                 _angles(22.0, 19.5, 0.5), (), 625_000, 2_500_000, 3_750_000,
                                  ("reference", "lammps"), dt=4e-4, sample_every=5000,
                                  series_every=2500, realisations=3, fan_out=2),
         "2d-linear": SystemPreset(2, laws.LINEAR.name, 30.0, 0.0, 1860, 22.0, 6_000_000,
