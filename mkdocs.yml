@@ -7,6 +7,7 @@ theme: readthedocs
 nav:
   - Quickstart: index.md
   - Command line: cli.md
+  - Validate my engine in CI: tutorial-validate-engine.md
   - Scene reference: scene.md
   - Contact laws: laws.md
   - Run directory: run-directory.md

@@ -42,8 +42,9 @@ ALLOWED: dict[str, set[str]] = {
     # beside the studies: they run engines and the analysis
     "audit": {"__init__", "scene", "rundir", "manifest", "provenance", "adapters",
               "reference_engine", "analysis"},
+    # check --input reads the user's LAMMPS/LIGGGHTS input with interop's reader (as data)
     "check": {"__init__", "scene", "rundir", "manifest", "provenance", "adapters",
-              "reference_engine", "analysis", "audit"},
+              "reference_engine", "analysis", "audit", "interop"},
 }
 
 

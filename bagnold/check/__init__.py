@@ -8,11 +8,17 @@ engine's documented deviations switched on (:mod:`~bagnold.check.oracle`), conse
 laws, brute force, the paper's force balance (Eqs 10-11). Each case reports how far the engine
 is from the paper's law (shown) and from its own documented law (a failure above a tolerance
 derived from dt and the integrator's order). ``bagnold check --engine NAME``; pytest plugin
-``pytest --bagnold-engine NAME`` (:mod:`~bagnold.check.pytest_plugin`).
+``pytest --bagnold-engine NAME`` (:mod:`~bagnold.check.pytest_plugin`). With a user's
+LAMMPS / LIGGGHTS input script (``--input``, :func:`~bagnold.check.user_input.
+read_check_input`) the suite runs at that script's contact model and dt, and a ``paper
+conformance`` group compares its constants with the paper's Table I
+(:mod:`~bagnold.check.user_input`).
 """
 
 from bagnold.check.cases import CaseResult
 from bagnold.check.engines import engine_under_test
 from bagnold.check.suite import SUITES, SuiteResult, run_suite
+from bagnold.check.user_input import CheckInputError, InputSetup, read_check_input
 
-__all__ = ["SUITES", "CaseResult", "SuiteResult", "engine_under_test", "run_suite"]
+__all__ = ["SUITES", "CaseResult", "CheckInputError", "InputSetup", "SuiteResult",
+           "engine_under_test", "read_check_input", "run_suite"]

@@ -13,6 +13,10 @@ Scenes use Table I constants from the law registry (:mod:`bagnold.scene.laws`: k
 kt/kn = 2/7, mu = 0.5, tau_n = 8.375e-5 linear, 1.25e-4 Hertz, tau_t = 0; an engine's own law,
 ``hertz-mindlin-yade``, its registry defaults) and dt = 1e-4. For a law that is not the
 paper's, ``paper`` is that law as registered, without the engine's deviations.
+
+``bagnold check --input`` runs the same scenes with a user's constants and dt instead
+(:class:`Setting`: ``contact_changes`` over the law's defaults, ``dt``, ``run_changes``);
+the scenes keep their physical durations, so their step counts scale with 1/dt.
 """
 
 from __future__ import annotations
@@ -32,6 +36,41 @@ DT = 1e-4
 EPS = float(np.finfo(float).eps)
 
 
+@dataclass(frozen=True)
+class Setting:
+    """What a check scene takes from outside its own definition: ``[contact]`` keys over the
+    law's Table I defaults, the time step, and ``[run]`` keys (``allow_large_dt``); the
+    default is bagnold's own (Table I, dt = 1e-4)."""
+
+    contact_changes: tuple[tuple[str, Any], ...] = ()
+    dt: float = DT
+    run_changes: tuple[tuple[str, Any], ...] = ()
+
+    def contact(self, law: str, **more: Any) -> dict[str, Any]:
+        return contact(law, **{**dict(self.contact_changes), **more})
+
+    def run(self, steps: int, sample_every: int, series_every: int) -> dict[str, Any]:
+        return {"dt": self.dt, "steps": steps, "sample_every": sample_every,
+                "series_every": series_every, **dict(self.run_changes)}
+
+    def steps(self, steps_at_dt: int) -> int:
+        """``steps_at_dt`` steps of dt = 1e-4 as steps of this setting's dt (the same
+        physical time, at least one step)."""
+        return max(1, round(steps_at_dt * DT / self.dt))
+
+    def tag(self) -> str:
+        """A short name for run folders that depend on the setting ('' for the default)."""
+        if self == DEFAULT_SETTING:
+            return ""
+        import hashlib
+
+        text = repr((self.contact_changes, self.dt, self.run_changes)).encode()
+        return "-" + hashlib.sha256(text).hexdigest()[:10]
+
+
+DEFAULT_SETTING = Setting()
+
+
 @dataclass
 class CaseResult:
     name: str
@@ -44,6 +83,10 @@ class CaseResult:
     deviation: float | None = None  # |measured - paper| where the paper's value is a vector
     details: dict[str, Any] = field(default_factory=dict)
     error: str | None = None  # the case could not be evaluated (engine failure)
+    # what ``expected`` is (the default: the oracle or invariant of the engine's own law;
+    # the paper-conformance cases of ``--input`` compare with the paper's Table I)
+    reference: str = "engine's documented law"
+    note: str | None = None  # a plain-words reading of the result, shown with its message
 
     @property
     def difference(self) -> float:
@@ -63,10 +106,11 @@ class CaseResult:
     def message(self) -> str:
         if self.error is not None:
             return f"{self.name}: could not run: {self.error}"
-        return (f"{self.name}: {self.quantity} expected {self.expected:.8g} (engine's "
-                f"documented law), measured {self.measured:.8g}, |difference| "
+        text = (f"{self.name}: {self.quantity} expected {self.expected:.8g} "
+                f"({self.reference}), measured {self.measured:.8g}, |difference| "
                 f"{self.difference:.3g} {'<=' if self.passed else '>'} tolerance "
                 f"{self.tolerance:.3g} ({self.tolerance_basis})")
+        return text + (f"; {self.note}" if self.note else "")
 
     def to_dict(self) -> dict[str, Any]:
         def finite(value: float | None) -> float | None:
@@ -76,7 +120,8 @@ class CaseResult:
                 "measured": finite(self.measured), "difference": finite(self.difference),
                 "tolerance": self.tolerance, "tolerance_basis": self.tolerance_basis,
                 "paper": self.paper, "deviation_from_paper": self.deviation_from_paper,
-                "passed": self.passed, "error": self.error, "details": self.details}
+                "passed": self.passed, "error": self.error, "details": self.details,
+                "reference": self.reference, "note": self.note}
 
 
 def contact(law: str, **changes: Any) -> dict[str, Any]:
@@ -130,7 +175,8 @@ LANE = 4.0  # pairs are LANE apart in y: they never meet
 
 
 def impact_scene(law: str, impacts: tuple[Impact, ...] = IMPACTS, dt: float = DT,
-                 contact_changes: dict[str, Any] | None = None) -> Scene:
+                 contact_changes: dict[str, Any] | None = None,
+                 run_changes: dict[str, Any] | None = None) -> Scene:
     """Pair k in lane y = 2 + 4k: body 1 at x = 2 moving +x, body 2 at x = 3 + GAP (moving -x,
     or fixed); tangential velocity along y, body 1's spin; no gravity."""
     c = contact(law, **(contact_changes or {}))
@@ -160,7 +206,8 @@ def impact_scene(law: str, impacts: tuple[Impact, ...] = IMPACTS, dt: float = DT
         "name": f"check-impacts-{law}", "dimension": 3,
         "box": {"lx": 6.0, "ly": LANE * len(impacts)}, "gravity": {"g": 0.0},
         "contact": c, "particles": particles,
-        "run": {"dt": dt, "steps": steps, "sample_every": steps, "series_every": steps}})
+        "run": {"dt": dt, "steps": steps, "sample_every": steps, "series_every": steps,
+                **(run_changes or {})}})
 
 
 def impact_case_names(law: str, impacts: tuple[Impact, ...] = IMPACTS) -> list[str]:
@@ -168,9 +215,10 @@ def impact_case_names(law: str, impacts: tuple[Impact, ...] = IMPACTS) -> list[s
     return [f"{law} {imp.label}" for imp in impacts]
 
 
-def impact_cases(engine: Any, workdir: Path, law: str, impacts: tuple[Impact, ...] = IMPACTS
-                 ) -> list[CaseResult]:
-    scene = impact_scene(law, impacts)
+def impact_cases(engine: Any, workdir: Path, law: str, impacts: tuple[Impact, ...] = IMPACTS,
+                 setting: Setting = DEFAULT_SETTING) -> list[CaseResult]:
+    scene = impact_scene(law, impacts, setting.dt, dict(setting.contact_changes),
+                         dict(setting.run_changes))
     c = scene.contact
     ids = deviation_ids(engine, scene)
     switches = oracle.switches_for(ids, c)
@@ -237,7 +285,8 @@ CLOUD_STEPS = 2000
 CLOUD_SAMPLE = 200
 
 
-def cloud_scene(name: str, law: str, undamped: bool, seed: int = 11) -> Scene:
+def cloud_scene(name: str, law: str, undamped: bool, seed: int = 11,
+                setting: Setting = DEFAULT_SETTING) -> Scene:
     """A free cloud (no gravity, frictionless) of CLOUD_SIDE^3 spheres on a lattice of
     spacing 1.05 with random velocities (unit variance per component, zero total momentum
     removed on purpose: the check is that it stays what it was), periodic in x and y."""
@@ -255,11 +304,12 @@ def cloud_scene(name: str, law: str, undamped: bool, seed: int = 11) -> Scene:
     changes: dict[str, Any] = {"mu": 0.0}
     if undamped:
         changes["tau_n"] = 0.0
+    steps = setting.steps(CLOUD_STEPS)
+    sample = max(1, steps // (CLOUD_STEPS // CLOUD_SAMPLE))
     return Scene.from_dict({
         "name": name, "dimension": 3, "box": {"lx": box, "ly": box}, "gravity": {"g": 0.0},
-        "contact": contact(law, **changes), "particles": particles,
-        "run": {"dt": DT, "steps": CLOUD_STEPS, "sample_every": CLOUD_SAMPLE,
-                "series_every": 10}})
+        "contact": setting.contact(law, **changes), "particles": particles,
+        "run": setting.run(steps, sample, max(1, steps // (CLOUD_STEPS // 10)))})
 
 
 def momentum_case(engine: Any, out: Path, scene: Scene) -> CaseResult:
@@ -387,12 +437,15 @@ DETERMINISM_CASE = "determinism of a rerun (free cloud)"
 CLOUD_CASE_NAMES = (MOMENTUM_CASE, ENERGY_CASE, CLOUD_MISSED_CASE, DETERMINISM_CASE)
 
 
-def cloud_cases(engine: Any, workdir: Path, law: str = laws.LINEAR.name) -> list[CaseResult]:
-    damped = cloud_scene(f"check-cloud-{law}", law, undamped=False)
+def cloud_cases(engine: Any, workdir: Path, law: str = laws.LINEAR.name,
+                setting: Setting = DEFAULT_SETTING) -> list[CaseResult]:
+    damped = cloud_scene(f"check-cloud-{law}", law, undamped=False, setting=setting)
     a = run(engine, damped, workdir / "cloud-a")
     b = run(engine, damped, workdir / "cloud-b")
-    # undamped elastic energy is kn delta^2/2: the linear law (f = 1)
-    elastic = cloud_scene(f"check-elastic-cloud-{law}", laws.LINEAR.name, undamped=True)
+    # undamped elastic energy is kn delta^2/2: the linear law (f = 1), at the setting's kn
+    # and dt (an integrator check of the engine at that time step)
+    elastic = cloud_scene(f"check-elastic-cloud-{law}", laws.LINEAR.name, undamped=True,
+                          setting=setting)
     e = run(engine, elastic, workdir / "cloud-elastic")
     return [
         momentum_case(engine, a, damped),
@@ -410,34 +463,37 @@ STATIC_TILT = 10.0  # below the angle of repose: the pile stays put
 FLOWING_TILT = 32.0  # above the angle of stability of a thin pile: it flows
 
 
-def settled_pile(workdir: Path, law: str) -> Path:
+def settled_pile(workdir: Path, law: str, setting: Setting = DEFAULT_SETTING) -> Path:
     """A pile of 150 spheres poured on a rough base and settled at tilt 0, then tilted to
     STATIC_TILT and settled again, by the reference engine (the same initial state for every
     engine); returns its final_state.csv."""
     from bagnold.reference_engine import run_scene
 
-    settle, tilted = workdir / f"pile-settle-{law}", workdir / f"pile-tilted-{law}"
+    tag = setting.tag()
+    settle = workdir / f"pile-settle-{law}{tag}"
+    tilted = workdir / f"pile-tilted-{law}{tag}"
     if not (tilted / "final_state.csv").exists():
+        settle_steps = setting.steps(60000)
         run_scene(Scene.from_dict({
             "name": "check-pile-settle", "dimension": 3, "seed": 5, "box": PILE_BOX,
-            "contact": contact(law), "gravity": {"tilt_deg": 0.0},
+            "contact": setting.contact(law), "gravity": {"tilt_deg": 0.0},
             "bottom": {"kind": "rough-rcp", "thickness": 1.5},
             "fill": {"count": 150, "packing_fraction": 0.35},
-            "run": {"dt": DT, "steps": 60000, "sample_every": 60000}}), settle,
+            "run": setting.run(settle_steps, settle_steps, settle_steps)}), settle,
             overwrite=True)
         # a shorter rest after the tilt leaves a slow creep that breaks Eq 11 by ~10 %
+        tilt_steps = setting.steps(150000)
         run_scene(pile_scene("check-pile-tilt", law, settle / "final_state.csv", STATIC_TILT,
-                             150000, 150000), tilted, overwrite=True)
+                             tilt_steps, tilt_steps, setting), tilted, overwrite=True)
     return tilted / "final_state.csv"
 
 
 def pile_scene(name: str, law: str, state_file: Path, tilt: float, steps: int,
-               sample_every: int) -> Scene:
+               sample_every: int, setting: Setting = DEFAULT_SETTING) -> Scene:
     return Scene.from_dict({
-        "name": name, "dimension": 3, "box": PILE_BOX, "contact": contact(law),
+        "name": name, "dimension": 3, "box": PILE_BOX, "contact": setting.contact(law),
         "gravity": {"tilt_deg": tilt}, "init": {"state_file": str(state_file)},
-        "run": {"dt": DT, "steps": steps, "sample_every": sample_every,
-                "series_every": sample_every}})
+        "run": setting.run(steps, sample_every, sample_every)})
 
 
 def coulomb_case(snapshots: list[Any], mu: float, dt: float, unprojected_history: bool
@@ -512,15 +568,18 @@ PILE_CASE_NAMES = (COULOMB_CASE, PILE_MISSED_CASE, BALANCE_CASE.format(equation=
                    BALANCE_CASE.format(equation="Eq 11"))
 
 
-def pile_cases(engine: Any, workdir: Path, law: str = laws.HERTZ.name) -> list[CaseResult]:
-    state = settled_pile(workdir, law)
+def pile_cases(engine: Any, workdir: Path, law: str = laws.HERTZ.name,
+               setting: Setting = DEFAULT_SETTING) -> list[CaseResult]:
+    state = settled_pile(workdir, law, setting)
     # The state file carries no tangential history (no engine can be handed one), so the
     # restarted pile first re-loads its friction springs and creeps: the first 12000 steps are
     # rest, only what follows is averaged. Sampled every 137 steps: not commensurate with
     # the contact vibrations (period ~100 steps), whose instantaneous force imbalance would
     # otherwise alias into the time average.
-    static = pile_scene("check-pile-static", law, state, STATIC_TILT, 30000, 137)
-    flowing = pile_scene("check-pile-flowing", law, state, FLOWING_TILT, 6000, 200)
+    static = pile_scene("check-pile-static", law, state, STATIC_TILT, setting.steps(30000),
+                        setting.steps(137), setting)
+    flowing = pile_scene("check-pile-flowing", law, state, FLOWING_TILT, setting.steps(6000),
+                         setting.steps(200), setting)
     s = run(engine, static, workdir / f"pile-static-{law}")
     f = run(engine, flowing, workdir / f"pile-flowing-{law}")
     flow_snaps = read_snapshots(f)
@@ -528,5 +587,5 @@ def pile_cases(engine: Any, workdir: Path, law: str = laws.HERTZ.name) -> list[C
         coulomb_case(flow_snaps, flowing.contact.mu, flowing.run.dt,
                      "history-incremental-rotation" in deviation_ids(engine, flowing)),
         missed_contact_case(PILE_MISSED_CASE, flow_snaps, flowing.box.lx, flowing.box.ly),
-        *balance_cases(read_snapshots(s, first_step=12000)),
+        *balance_cases(read_snapshots(s, first_step=setting.steps(12000))),
     ]

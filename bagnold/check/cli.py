@@ -1,5 +1,6 @@
-"""``bagnold check --engine NAME [--suite fast|full] [--junit FILE] [--json FILE]
-[--executable PATH]``: physics invariants of an engine as installed."""
+"""``bagnold check --engine NAME [--input FILE [--var NAME VALUE]] [--suite fast|full]
+[--junit FILE] [--json FILE] [--executable PATH]``: physics invariants of an engine as
+installed, at bagnold's Table I constants or at those of the user's input script."""
 
 from __future__ import annotations
 
@@ -13,12 +14,27 @@ def _cmd_check(args: argparse.Namespace) -> int:
     from bagnold.check.engines import engine_under_test
     from bagnold.check.report import table, write_json, write_junit
     from bagnold.check.suite import run_suite
+    from bagnold.check.user_input import CheckInputError, read_check_input
 
+    if (args.var or args.no_paper_conformance) and not args.input:
+        given = "--var" if args.var else "--no-paper-conformance"
+        print(f"bagnold check: error: {given} applies to --input's script; no --input given",
+              file=sys.stderr)
+        return 2
     try:
         engine = engine_under_test(args.engine, args.executable)
     except (UnknownEngineError, EngineUnavailableError, ValueError) as exc:
         print(f"bagnold check: error: {exc}", file=sys.stderr)
         return 2
+    setup = None
+    if args.input:
+        try:
+            setup = read_check_input(args.input, engine.name, dict(args.var or []))
+            setup.paper_conformance = not args.no_paper_conformance
+        except CheckInputError as exc:
+            print(f"bagnold check: error: --input {args.input}: cannot check it: {exc}",
+                  file=sys.stderr)
+            return 2
     if args.timeout is not None:
         if not args.timeout > 0:
             print(f"bagnold check: error: --timeout {args.timeout}: must be > 0 seconds",
@@ -30,7 +46,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
         if not args.quiet:
             print(line, file=sys.stderr, flush=True)
 
-    result = run_suite(engine, args.suite, workdir=args.keep, progress=progress)
+    result = run_suite(engine, args.suite, workdir=args.keep, progress=progress, setup=setup)
     print(table(result))
     if args.junit:
         write_junit(result, args.junit)
@@ -52,6 +68,18 @@ def register(subparsers: Any) -> None:
                     "law shown.")
     check.add_argument("--engine", required=True,
                        help="reference, lammps, liggghts or yade")
+    check.add_argument("--input", metavar="IN_FILE", default=None,
+                       help="your LAMMPS / LIGGGHTS input script: run the suite at its "
+                            "contact law, constants and dt (read as data, never executed), "
+                            "and compare them with the paper's Table I (group 'paper "
+                            "conformance'); what bagnold cannot map is refused, naming the "
+                            "line")
+    check.add_argument("--var", nargs=2, action="append", metavar=("NAME", "VALUE"),
+                       help="a variable lmp runs the --input script with (-var NAME VALUE)")
+    check.add_argument("--no-paper-conformance", action="store_true",
+                       help="with --input: leave out the 'paper conformance' group (for a "
+                            "script that departs from Table I on purpose); the engine is "
+                            "still checked at the script's constants")
     check.add_argument("--suite", default="fast", choices=["fast", "full"],
                        help="fast: < 2 min per engine; full adds the dense-pile cases")
     check.add_argument("--junit", metavar="FILE", help="write JUnit XML (one testcase per case)")

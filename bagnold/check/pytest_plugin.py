@@ -1,5 +1,9 @@
 """pytest plugin: ``pytest --bagnold-engine lammps [--bagnold-suite full]
-[--bagnold-executable PATH]`` runs bagnold's check suite as one test per case.
+[--bagnold-executable PATH] [--bagnold-input in.chute [--bagnold-var NAME VALUE]]`` runs
+bagnold's check suite as one test per case (with ``--bagnold-input``: at the contact model and
+dt of that input script, with its ``paper conformance`` group,
+:mod:`bagnold.check.user_input`; a script bagnold cannot map is a usage error naming the
+line, before anything runs).
 
 Registered through the ``pytest11`` entry point, so a project that installs bagnold gets the
 options; without ``--bagnold-engine`` nothing is collected. Collection only lists the cases
@@ -20,7 +24,8 @@ from typing import Any
 import pytest
 
 _ENGINES: dict[tuple[str, str | None], Any] = {}
-_GROUP_RESULTS: dict[tuple[str, str | None, str], dict[str, Any]] = {}
+_SETUPS: dict[tuple[str, str | None, tuple[tuple[str, str], ...]], Any] = {}
+_GROUP_RESULTS: dict[tuple[Any, ...], dict[str, Any]] = {}
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -31,6 +36,12 @@ def pytest_addoption(parser: pytest.Parser) -> None:
     group.addoption("--bagnold-suite", default="fast", choices=["fast", "full"])
     group.addoption("--bagnold-executable", default=None,
                     help="the engine's executable (default: found on PATH)")
+    group.addoption("--bagnold-input", default=None, metavar="IN_FILE",
+                    help="your LAMMPS / LIGGGHTS input script: the suite at its contact "
+                         "model and dt, plus its conformance with the paper's Table I")
+    group.addoption("--bagnold-var", nargs=2, action="append", default=None,
+                    metavar=("NAME", "VALUE"),
+                    help="a variable lmp runs the --bagnold-input script with")
 
 
 def _engine(config: pytest.Config) -> Any:
@@ -46,12 +57,35 @@ def _engine(config: pytest.Config) -> Any:
     return _ENGINES[key]
 
 
+def _setup(config: pytest.Config) -> Any:
+    """The user's input script read (``--bagnold-input``), or None; read once, at collection:
+    reading is cheap (no engine runs) and a refusal is a usage error."""
+    from bagnold.check.user_input import CheckInputError, read_check_input
+
+    path = config.getoption("--bagnold-input")
+    variables = tuple(tuple(v) for v in config.getoption("--bagnold-var") or [])
+    if path is None:
+        if variables:
+            raise pytest.UsageError("--bagnold-var gives a variable of --bagnold-input's "
+                                    "script; no --bagnold-input given")
+        return None
+    key = (config.getoption("--bagnold-engine"), path, variables)
+    if key not in _SETUPS:
+        try:
+            _SETUPS[key] = read_check_input(path, _engine(config).name, dict(variables))
+        except CheckInputError as exc:
+            raise pytest.UsageError(f"--bagnold-input {path}: cannot check it: {exc}"
+                                    ) from None
+    return _SETUPS[key]
+
+
 def _group_results(config: pytest.Config, group: Any) -> dict[str, Any]:
     """The results of one group of cases, run once (in the test phase) and kept by name."""
     from bagnold.check.suite import run_group
 
     key = (config.getoption("--bagnold-engine"), config.getoption("--bagnold-executable"),
-           group.label)
+           config.getoption("--bagnold-input"),
+           tuple(tuple(v) for v in config.getoption("--bagnold-var") or []), group.label)
     if key not in _GROUP_RESULTS:
         with tempfile.TemporaryDirectory(prefix="bagnold-check-") as scratch:
             results = run_group(_engine(config), group, Path(scratch))
@@ -106,7 +140,7 @@ class BagnoldSuiteCollector(pytest.Collector):
         suite = self.config.getoption("--bagnold-suite")
         engine = _engine(self.config).name
         return [BagnoldGroupCollector.from_parent(self, name=g.label, group=g)
-                for g in planned_groups(suite, engine)]
+                for g in planned_groups(suite, engine, _setup(self.config))]
 
 
 def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config,
@@ -115,6 +149,7 @@ def pytest_collection_modifyitems(session: pytest.Session, config: pytest.Config
     if not engine:
         return
     _engine(config)  # an unknown or missing engine is a usage error, before anything runs
+    _setup(config)  # so is an input script bagnold cannot map
     name = f"bagnold_check/{engine}"  # no "[": JUnit would read the rest as parameters
     suite = BagnoldSuiteCollector.from_parent(session, name=name, nodeid=name)
     # through the session's own item generator: each collector's report is fired as for a

@@ -6,6 +6,11 @@ Impacts run with the paper's two laws on every engine, and with each engine's ow
 (:data:`ENGINE_OWN_LAWS`: ``hertz-mindlin-yade``, YADE's Hertz-Mindlin) on every engine that
 runs it: the reference engine and YADE, which is then judged against the law it really runs.
 
+With a user's input script (``setup``, :func:`bagnold.check.user_input.read_check_input`)
+the groups are those of :func:`bagnold.check.user_input.input_groups`: the impacts of the
+script's law, the clouds and (full) the piles at its constants and dt, and a ``paper
+conformance`` group comparing those constants with Table I.
+
 Contract: :func:`run_suite` runs every case of a suite on one engine in a scratch directory
 and returns a :class:`SuiteResult` (``passed`` only when every case passed); a case that
 cannot run (engine failure) is a failed case with the reason, never an exception.
@@ -61,11 +66,17 @@ def _impact_group(label: str, law: str) -> PlannedGroup:
                         tuple(cases.impact_case_names(law)))
 
 
-def planned_groups(suite: str, engine: str | None = None) -> list[PlannedGroup]:
+def planned_groups(suite: str, engine: str | None = None, setup: Any = None
+                   ) -> list[PlannedGroup]:
     """The groups of ``suite`` for engine ``engine`` (its own laws' impacts included where
-    it runs them; None: the paper's laws only)."""
+    it runs them; None: the paper's laws only); with ``setup`` (an ``InputSetup``), the
+    groups at a user's input script's constants and dt."""
     if suite not in SUITES:
         raise ValueError(f"--suite {suite!r}: allowed {list(SUITES)}")
+    if setup is not None:
+        from bagnold.check.user_input import input_groups
+
+        return input_groups(suite, setup)
     linear, hertz = laws.LINEAR.name, laws.HERTZ.name
     fast = [
         _impact_group("linear impacts", linear),
@@ -107,23 +118,32 @@ class SuiteResult:
     suite: str
     results: list[CaseResult] = field(default_factory=list)
     seconds: float = 0.0
+    source: dict[str, Any] | None = None  # the user's input (InputSetup.to_dict), if any
 
     @property
     def passed(self) -> bool:
         return bool(self.results) and all(r.passed for r in self.results)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"engine": self.engine, "engine_version": self.engine_version,
-                "executable": self.executable, "suite": self.suite, "passed": self.passed,
-                "seconds": self.seconds, "cases": [r.to_dict() for r in self.results]}
+        out: dict[str, Any] = {"engine": self.engine, "engine_version": self.engine_version,
+                               "executable": self.executable, "suite": self.suite,
+                               "passed": self.passed, "seconds": self.seconds,
+                               "cases": [r.to_dict() for r in self.results]}
+        if self.source is not None:
+            out["input"] = self.source
+        return out
 
 
 def run_suite(engine: Any, suite: str = "fast", workdir: str | Path | None = None,
-              progress: Callable[[str], None] | None = None) -> SuiteResult:
-    """Run ``suite`` on ``engine`` (:func:`bagnold.check.engines.engine_under_test`)."""
-    chosen = planned_groups(suite, engine.name)
+              progress: Callable[[str], None] | None = None, setup: Any = None
+              ) -> SuiteResult:
+    """Run ``suite`` on ``engine`` (:func:`bagnold.check.engines.engine_under_test`), at a
+    user's input script's constants and dt when ``setup`` is given
+    (:func:`bagnold.check.user_input.read_check_input`)."""
+    chosen = planned_groups(suite, engine.name, setup)
     executable = getattr(engine, "executable_path", lambda: None)()
-    result = SuiteResult(engine.name, engine.version(), executable, suite)
+    result = SuiteResult(engine.name, engine.version(), executable, suite,
+                         source=setup.to_dict() if setup is not None else None)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="bagnold-check-") as scratch:
         root = Path(workdir) if workdir is not None else Path(scratch)
