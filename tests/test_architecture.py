@@ -20,17 +20,19 @@ PACKAGE = Path(bagnold.__file__).parent
 # writers (engines) and readers (analysis) share them without knowing each other.
 ALLOWED: dict[str, set[str]] = {
     "provenance": {"__init__"},
+    # scipy's routines imported on first call (importing bagnold stays fast)
+    "_lazy": set(),
     "safefs": set(),
     # the progress record and display every engine's run_scene reports through
     "progress": set(),
     "manifest": {"safefs"},
     # study.json, written by every study and read by every report
     "records": {"safefs"},
-    "scene": {"__init__"},
+    "scene": {"__init__", "_lazy"},
     "rundir": {"scene", "safefs", "manifest"},
     "reference_engine": {"__init__", "scene", "rundir", "manifest", "provenance", "progress"},
-    "adapters": {"__init__", "scene", "rundir", "manifest", "provenance", "reference_engine",
-                 "progress"},
+    "adapters": {"__init__", "_lazy", "scene", "rundir", "manifest", "provenance",
+                 "reference_engine", "progress"},
     # beside the adapters; the exporter also writes the analysis' profiles
     "interop": {"__init__", "scene", "rundir", "manifest", "provenance", "adapters",
                 "analysis"},

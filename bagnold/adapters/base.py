@@ -27,8 +27,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.spatial import cKDTree
 
+from bagnold._lazy import cKDTree
 from bagnold.manifest import refuse_existing_run
 from bagnold.progress import Progress, ProgressMeter
 from bagnold.provenance import provenance

@@ -42,8 +42,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
 
-from scipy.optimize import brentq
-
+from bagnold._lazy import brentq
 from bagnold.scene import contact_physics, laws
 from bagnold.scene.model import Contact, Scene, SceneError
 from bagnold.scene.state_file import read_state_csv

@@ -28,7 +28,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.integrate import solve_ivp
+
+from bagnold._lazy import solve_ivp
 
 # Undamped Hertz collision, m_eff delta'' = -k delta^(3/2): energy conservation gives the
 # largest overlap delta_max = (5 m_eff v^2/(4 k))^(2/5) and the contact time

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
+from bagnold._lazy import cKDTree
 from bagnold.scene import contact_physics
 from bagnold.scene.model import Scene, SceneError
 from bagnold.scene.state_file import read_state_csv

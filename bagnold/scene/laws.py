@@ -32,8 +32,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from scipy.optimize import brentq
-
+from bagnold._lazy import brentq
 from bagnold.scene import contact_physics
 
 # Impact speed (units of sqrt(g d)) at which a speed-dependent contact time is quoted
