@@ -30,4 +30,8 @@ fi
 PYTHON=${PYTHON:-python3}
 "$PYTHON" -m pip install -q --upgrade pip >/dev/null 2>&1 || true
 "$PYTHON" -m pip install -q -e ".[test,docs]"
+# OVITO's Python module (a large wheel) lets the export tests read the extxyz back as OVITO
+# users do; without it those tests skip, saying so
+"$PYTHON" -m pip install -q "ovito>=3.10" >/dev/null 2>&1 \
+  || echo "setup: ovito not installable here: the OVITO read-back tests will skip" >&2
 "$PYTHON" -c "import bagnold.reference_engine._core as c; print('setup: reference engine built, OpenMP:', c.openmp)"
