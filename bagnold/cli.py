@@ -146,15 +146,54 @@ def _cmd_analyze(args: argparse.Namespace) -> int:
         raise SceneError(f"bagnold analyze {run_dir}: not a run directory")
     if not (math.isfinite(args.bin_width) and args.bin_width > 0):
         raise SceneError(f"--bin-width {args.bin_width}: must be a finite number > 0 (d)")
-    result = analyze_run_dir(run_dir, bin_width=args.bin_width)
+    _check_field_options(args)
+    result = analyze_run_dir(run_dir, bin_width=args.bin_width, kernel=args.kernel,
+                             width=args.width)
+    fields = None
+    if args.grid or args.window or args.last or args.stride:  # the field files
+        from bagnold.analysis.coarse_grain import write_fields
+
+        window = args.window if args.window or args.last else result.window
+        fields = write_fields(run_dir, kernel=args.kernel, width=args.width,
+                              bin_width=args.bin_width, grid=args.grid or "z", dx=args.dx,
+                              window=None if window is None else tuple(window),
+                              last=args.last, stride=args.stride)
     for warning in result.warnings:  # also in bulk.json
         if warning.startswith("series file"):  # a damaged file is not only a footnote
             print(f"bagnold: warning: {warning}", file=sys.stderr)
     if args.json:
-        print(json.dumps(result.to_dict(), indent=2, default=str))
+        record = result.to_dict()
+        if fields is not None:
+            record["fields"] = dict(fields.metadata)
+        print(json.dumps(record, indent=2, default=str))
     else:
         print("\n".join(analysis_summary(result)))
+        if fields is not None:
+            meta = fields.metadata
+            kernel = meta["kernel"]
+            print(f"fields ({meta['grid']}, {kernel['kind']} kernel, width {kernel['width']} d, "
+                  f"t = {meta['window']['time_first']:.4g} to "
+                  f"{meta['window']['time_last']:.4g}): "
+                  + ", ".join(str(path) for path in fields.paths))
     return 0
+
+
+def _check_field_options(args: argparse.Namespace) -> None:
+    """The coarse-graining options of ``bagnold analyze``, refused with the flag named."""
+    for flag, value in (("--width", args.width), ("--dx", args.dx)):
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise SceneError(f"{flag} {value}: must be a finite number > 0 (d)")
+    _positive_option("--stride", args.stride)
+    _positive_option("--last", args.last)
+    if args.window is not None:
+        t0, t1 = args.window
+        if not (math.isfinite(t0) and math.isfinite(t1) and t1 >= t0):
+            raise SceneError(f"--window {t0} {t1}: must be two finite times with T0 <= T1")
+        if args.last is not None:
+            raise SceneError("--window and --last: give the window one way, as times or as "
+                             "the last N snapshots")
+    if args.dx is not None and args.grid != "xz":
+        raise SceneError("--dx: the x spacing of the x-z grid; give it with --grid xz")
 
 
 def analysis_summary(result: Any) -> list[str]:
@@ -297,6 +336,24 @@ def build_parser() -> argparse.ArgumentParser:
     analyze = sub.add_parser("analyze", help="profiles.csv and bulk.json of a run directory")
     analyze.add_argument("run_dir")
     analyze.add_argument("--bin-width", type=float, default=1.0)
+    analyze.add_argument("--kernel", choices=["slab", "gaussian", "lucy"], default="slab",
+                         help="coarse-graining kernel (default slab; lucy: MercuryCG's)")
+    analyze.add_argument("--width", type=float, default=None, metavar="W",
+                         help="kernel width in d: slab width, Gaussian standard deviation, "
+                         "Lucy cutoff (default from --bin-width: 1, 1/2, 2 times it)")
+    analyze.add_argument("--window", type=float, nargs=2, default=None, metavar=("T0", "T1"),
+                         help="average the field files over T0 <= t <= T1 (default: the "
+                         "analysis' steady window)")
+    analyze.add_argument("--last", type=int, default=None, metavar="N",
+                         help="average the field files over the last N snapshots")
+    analyze.add_argument("--grid", choices=["z", "xz"], default=None,
+                         help="field files: depth profiles (z, fields_z) or an x-z grid "
+                         "(xz, fields_xz)")
+    analyze.add_argument("--dx", type=float, default=None, metavar="DX",
+                         help="x spacing of the x-z grid in d (default: the z spacing)")
+    analyze.add_argument("--stride", type=int, default=None, metavar="N",
+                         help="time-resolved fields (fields_time): a frame every N snapshots, "
+                         "each the average of N")
     analyze.add_argument("--json", action="store_true",
                          help="print the whole analysis record (bulk.json) instead of the "
                               "short summary")

@@ -4,9 +4,10 @@ Contract: :func:`write_manifest` takes a finished (or failed) run directory -- a
 written by :mod:`bagnold.rundir` -- and writes ``manifest.json``: the sha256 and size of
 every file in it (``manifest.json`` itself excluded, and the files that later stages write
 beside the run, which the manifest declares by name in ``written_later``: the analysis'
-``profiles.csv`` and ``bulk.json``, the study runner's ``job.json`` and ``job_error.txt``, the
-stability study's ``outcome.json`` and ``settled.json``),
-the provenance already in ``summary.json`` (scene hash, engine
+``profiles.csv`` and ``bulk.json`` and its coarse-grained field files (``fields.json``,
+``fields_z``, ``fields_xz``, ``fields_time`` as ``.csv`` and ``.parquet``), the study
+runner's ``job.json`` and ``job_error.txt``, the stability study's ``outcome.json`` and
+``settled.json``), the provenance already in ``summary.json`` (scene hash, engine
 and its version, bagnold version and commit, seed, threads, command) and the environment
 (host CPU, platform, Python, numpy), plus the initial state's hash (``initial_state_hash``
 of summary.json) and, when it comes from a state file, that file's sha256.
@@ -46,11 +47,17 @@ from bagnold.safefs import (
 
 MANIFEST = "manifest.json"
 MANIFEST_FORMAT = 2  # 2: ``written_later`` declared; format 1 (no such key) still verifies
-# Files written beside a run by later stages, after the engine's manifest: the analysis, the
-# study runner's job record and the stability study's cached classification of the run.
+# Files written beside a run by later stages, after the engine's manifest: the analysis (and
+# its field files, bagnold.analysis.coarse_grain.FIELD_FILES), the study runner's job record
+# and the stability study's cached classification of the run.
 # Declared in every manifest as ``written_later``; the runner checks them against job.json.
-WRITTEN_LATER = ("bulk.json", "job.json", "job_error.txt", "outcome.json", "profiles.csv",
-                 "settled.json")
+# What the analysis writes beside a run (bagnold.analysis: profiles, bulk and the
+# coarse-grained field files); a fresh start or a resume removes them (rundir.RUN_FILES).
+ANALYSIS_FILES = ("profiles.csv", "bulk.json", "fields.json", "fields_time.csv",
+                  "fields_time.parquet", "fields_xz.csv", "fields_xz.parquet", "fields_z.csv",
+                  "fields_z.parquet")
+WRITTEN_LATER = tuple(sorted((*ANALYSIS_FILES, "job.json", "job_error.txt", "outcome.json",
+                              "settled.json")))
 # What a format-1 manifest (bagnold before WRITTEN_LATER) left out.
 FORMAT1_NOT_RECORDED = ("bulk.json", "profiles.csv")
 NOT_RECORDED = frozenset({MANIFEST, *WRITTEN_LATER})

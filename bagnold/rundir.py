@@ -47,6 +47,7 @@ from typing import Any
 
 import numpy as np
 
+from bagnold.manifest import ANALYSIS_FILES as MANIFEST_ANALYSIS_FILES
 from bagnold.manifest import write_manifest
 from bagnold.safefs import (  # noqa: F401 (re-exported: the run directory's safety rules)
     UnsafePathError,
@@ -523,7 +524,7 @@ SCENE_FILE = "scene.toml"
 INITIAL_STATE_FILE = "initial_state.csv"  # a scene's [init] state_file, as the run read it
 # Files that later stages write beside a run (the analysis; the study runner's job record):
 # never part of a run's own record, so a fresh run or a resume removes the analysis' ones.
-ANALYSIS_FILES = ("profiles.csv", "bulk.json")
+ANALYSIS_FILES = MANIFEST_ANALYSIS_FILES
 # Every file a run writes; a fresh start removes all of them first, so nothing of an earlier
 # run in the same directory stays beside the new data.
 RUN_FILES = ("series.csv", "final_state.csv", INITIAL_STATE_FILE, "summary.json", FAILURE_FILE,

@@ -12,7 +12,12 @@ without its error bar. Reduced units d = m = g = 1; stresses compressive positiv
 Modules (Ertas et al. 2000 equation numbers in their docstrings):
 
 * :mod:`~bagnold.analysis.profiles` -- depth profiles phi, rho, v, temperature, shear rate and
-  the stress tensor (kinetic + contact) by slabs or a Gaussian kernel (:func:`compute_profiles`);
+  the stress tensor (kinetic + contact) by slabs, a Gaussian or the Lucy polynomial (MercuryCG's
+  default kernel) (:func:`compute_profiles`, :class:`LucyKernel`, :func:`make_kernel`);
+* :mod:`~bagnold.analysis.coarse_grain` -- the same fields on an x-z grid
+  (:func:`compute_xz_fields`), time-resolved at a stride (:func:`time_resolved_fields`), over
+  a chosen window (:func:`select_window`), and the field files ``fields_z``, ``fields_xz``,
+  ``fields_time`` (CSV, Parquet) and ``fields.json`` (:func:`write_fields`);
 * :mod:`~bagnold.analysis.statistics` -- autocorrelation, block averaging, jackknife;
 * :mod:`~bagnold.analysis.steady_state` -- plateau start and the steady / transient /
   accelerating / stopped verdict (:func:`detect_steady_state`);
@@ -38,6 +43,15 @@ from bagnold.analysis.bulk import (
     analyze_run_dir,
     find_bulk_region,
     summary_table,
+)
+from bagnold.analysis.coarse_grain import (
+    TimeResolvedFields,
+    XZFields,
+    XZGrid,
+    compute_xz_fields,
+    select_window,
+    time_resolved_fields,
+    write_fields,
 )
 from bagnold.analysis.fits import (
     AngleOfRepose,
@@ -69,9 +83,11 @@ from bagnold.analysis.profiles import (
     FIELD_NAMES,
     DepthProfiles,
     GaussianKernel,
+    LucyKernel,
     SlabKernel,
     compute_profiles,
     fields_from_moments,
+    make_kernel,
     snapshot_moments,
 )
 from bagnold.analysis.statistics import (
@@ -109,11 +125,15 @@ __all__ = [
     "FitResult",
     "FlowRegime",
     "GaussianKernel",
+    "LucyKernel",
     "PackingFractionFit",
     "PlateauAssessment",
     "RunAnalysis",
     "SlabKernel",
     "SteadyState",
+    "TimeResolvedFields",
+    "XZFields",
+    "XZGrid",
     "analyze_profiles",
     "analyze_run_dir",
     "assess_plateau",
@@ -126,6 +146,7 @@ __all__ = [
     "check_eq10",
     "check_eq11",
     "compute_profiles",
+    "compute_xz_fields",
     "detect_steady_state",
     "estimate_angle_of_repose",
     "fields_from_moments",
@@ -137,15 +158,19 @@ __all__ = [
     "fit_phi_tilt_2d",
     "fit_phi_tilt_3d",
     "jackknife",
+    "make_kernel",
     "mean_with_error",
     "normal_stress_anomaly",
     "normal_stress_eq10",
     "phi_tilt_2d",
     "phi_tilt_3d",
+    "select_window",
     "series_from_snapshots",
     "shear_stress_eq11",
     "snapshot_moments",
     "statistical_inefficiency",
     "summary_table",
+    "time_resolved_fields",
     "transverse_stress_deficit",
+    "write_fields",
 ]

@@ -48,9 +48,11 @@ from bagnold.analysis.ordering import Layering, assess_layering
 from bagnold.analysis.profiles import (
     DepthProfiles,
     GaussianKernel,
+    Kernel,
     SlabKernel,
     compute_profiles,
     height_range,
+    make_kernel,
 )
 from bagnold.analysis.statistics import (
     DEFAULT_BLOCK_FACTOR,
@@ -831,6 +833,7 @@ def analyze_run_dir(
     bin_width: float = 1.0,
     kernel: str = "slab",
     gaussian_width: float | None = None,
+    width: float | None = None,
     block_length: int | None = None,
     confidence: float = 0.95,
     steady_state_confidence: float | None = None,
@@ -848,7 +851,10 @@ def analyze_run_dir(
     bulk.json, and the last half of the snapshots is analysed (or ``ValueError`` with
     ``require_steady=True``). ``kernel`` is ``"slab"`` (slices of ``bin_width`` d) or
     ``"gaussian"`` (width ``gaussian_width``, default ``bin_width / 2``, stations every half
-    width).
+    width) or ``"lucy"`` (MercuryCG's Lucy polynomial of cutoff ``width``, default
+    ``2 bin_width``, stations every quarter cutoff; :class:`~bagnold.analysis.profiles.
+    LucyKernel`). ``width``, when given, is the kernel's width for any kind (slab width,
+    Gaussian standard deviation, Lucy cutoff).
 
     A plateau of the series is steady only if the window passes two more tests, or the verdict
     is refused (``transient``, with the reason; :func:`~bagnold.analysis.steady_state.refuse`):
@@ -859,8 +865,9 @@ def analyze_run_dir(
     """
     run_dir = Path(run_dir)
     require_in_range("bin_width", bin_width, low=0.0, low_inclusive=False)
-    if kernel not in ("slab", "gaussian"):
-        raise ValueError(f"kernel={kernel!r}; allowed values are 'slab' and 'gaussian'")
+    if kernel not in ("slab", "gaussian", "lucy"):
+        raise ValueError(f"kernel={kernel!r}; allowed values are 'slab', 'gaussian' and "
+                         "'lucy'")
     snapshots = rundir.read_snapshots(run_dir)
     if not snapshots:
         raise ValueError(f"run_dir={str(run_dir)!r} holds no snapshots in "
@@ -884,8 +891,10 @@ def analyze_run_dir(
     if not stress_contributions["contact"]:
         warnings.append(f"stress is kinetic only: {stress_contributions['reason']}")
     z_min, z_max = height_range(window)
-    if kernel == "slab":
-        chosen: SlabKernel | GaussianKernel = SlabKernel.uniform(z_min, z_max, bin_width)
+    if width is not None or kernel == "lucy":
+        chosen: Kernel = make_kernel(kernel, z_min, z_max, width, bin_width=bin_width)
+    elif kernel == "slab":
+        chosen = SlabKernel.uniform(z_min, z_max, bin_width)
     else:
         width = 0.5 * bin_width if gaussian_width is None else gaussian_width
         require_in_range("gaussian_width", width, low=0.0, low_inclusive=False)

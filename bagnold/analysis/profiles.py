@@ -7,11 +7,15 @@ temporally and spatially over slices of constant z" (Ertas et al. 2000); two ker
 
 * :class:`SlabKernel` -- slices ``[z_k, z_{k+1})`` of any widths;
 * :class:`GaussianKernel` -- a normalised Gaussian of width ``w`` (standard deviation) centred on
-  each station, the 1D version of MercuryDPM's / Goldhirsch's coarse graining.
+  each station, the 1D version of MercuryDPM's / Goldhirsch's coarse graining;
+* :class:`LucyKernel` -- the Lucy polynomial of cutoff ``c`` (MercuryCG's default), in
+  MercuryCG's 1D form ``5/(4c) (1 + 3t)(1 - t)^3`` or as the 3D Lucy integrated over ``x-y``.
 
-Both are applied through four exact operations: a particle centre (mass, momentum), a segment
-(a contact's branch vector), a particle's volume, and the step "centre above z". Fields, per unit
-area of the ``x-y`` plane (``A = Lx Ly`` in 3D, ``A = Lx`` in 2D, where volumes are areas):
+:func:`make_kernel` builds any of them by name. All are applied through four exact operations:
+a particle centre (mass, momentum), a segment (a contact's branch vector), a particle's volume,
+and the step "centre above z". The x-z grid and time-resolved fields built on the same sums are
+in :mod:`bagnold.analysis.coarse_grain`. Fields, per unit area of the ``x-y`` plane
+(``A = Lx Ly`` in 3D, ``A = Lx`` in 2D, where volumes are areas):
 
 ``phi``
     packing fraction from the exact volume of each sphere inside each slice (spherical caps in
@@ -422,7 +426,227 @@ def _disk_gaussian_profile(offset: np.ndarray, radius: np.ndarray, w: float) -> 
     return result
 
 
-Kernel = SlabKernel | GaussianKernel
+# ------------------------------------------------------------------------------ Lucy kernel
+
+# The Lucy polynomial (Lucy 1977), MercuryCG's default coarse-graining function, of cutoff c:
+# P(t) = (1 + 3t)(1 - t)^3 = 1 - 6t^2 + 8t^3 - 3t^4 for t = r / c < 1, zero beyond. Normalised
+# in D dimensions, w_D(r) = N_D P(r / c) / c^D with N_1 = 5/4, N_2 = 5/pi, N_3 = 105/(16 pi).
+LUCY_POLYNOMIAL: tuple[float, ...] = (1.0, 0.0, -6.0, 8.0, -3.0)
+LUCY_NORMALISATION: Mapping[int, float] = MappingProxyType(
+    {1: 5.0 / 4.0, 2: 5.0 / math.pi, 3: 105.0 / (16.0 * math.pi)})
+# c psi(u) as a polynomial in t = |u| / c, for the two 1D forms a depth profile can use:
+# "1d" -- MercuryCG's Lucy in the one coarse-grained coordinate (its CG<Z, Lucy>):
+#     psi(u) = (5 / 4c) (1 - 6t^2 + 8t^3 - 3t^4);
+# "projected" -- the 3D Lucy w_3 integrated over the x-y plane, 2 pi int_{|u|}^c w_3(r) r dr:
+#     psi(u) = (21 / 16c) (1 - 5t^2 + 15t^4 - 16t^5 + 5t^6).
+# Both integrate to 1 over u; their standard deviations are c sqrt(2/21) and c / sqrt(12).
+LUCY_1D_COEFFICIENTS: Mapping[str, tuple[float, ...]] = MappingProxyType({
+    "1d": tuple(1.25 * a for a in LUCY_POLYNOMIAL),
+    "projected": tuple(21.0 / 16.0 * a for a in (1.0, 0.0, -5.0, 0.0, 15.0, -16.0, 5.0)),
+})
+LUCY_FORMS = tuple(LUCY_1D_COEFFICIENTS)
+_LUCY_VOLUME_NODES = np.polynomial.legendre.leggauss(8)   # exact for the 3D integrand
+_LUCY_AREA_NODES = np.polynomial.legendre.leggauss(24)    # smooth 2D integrand, per piece
+
+
+def lucy(r: np.ndarray, cutoff: float, dimension: int = 3) -> np.ndarray:
+    """The Lucy function normalised in ``dimension`` (1, 2 or 3) dimensions, at distance r."""
+    t = np.abs(np.asarray(r, dtype=float)) / cutoff
+    value = np.where(t < 1.0, (1.0 + 3.0 * t) * (1.0 - np.minimum(t, 1.0)) ** 3, 0.0)
+    return LUCY_NORMALISATION[dimension] * value / cutoff**dimension
+
+
+def _polynomial(coefficients: Sequence[float], t: np.ndarray) -> np.ndarray:
+    value = np.zeros_like(t)
+    for a in reversed(coefficients):
+        value = value * t + a
+    return value
+
+
+@dataclass(frozen=True, eq=False)
+class LucyKernel:
+    """The Lucy polynomial of cutoff ``width`` = ``c`` (MercuryCG's default) at ``stations``.
+
+    ``form="1d"`` (default) is MercuryCG's depth coarse graining, the Lucy polynomial in ``z``
+    normalised in one dimension: ``psi(u) = 5/(4c) (1 + 3t)(1 - t)^3``, ``t = |u|/c < 1``.
+    ``form="projected"`` is the 3D Lucy ``w(r) = 105/(16 pi c^3) (1 + 3r/c)(1 - r/c)^3``
+    integrated over ``x`` and ``y``: ``psi(u) = 21/(16c) (1 - 5t^2 + 15t^4 - 16t^5 + 5t^6)``,
+    what a full 3D Lucy coarse graining averaged over the periodic plane gives. Both integrate
+    to 1. Like :class:`GaussianKernel` every operation is exact: branch segments through the
+    antiderivative of ``psi``, particle volumes by Gauss-Legendre quadrature on the pieces
+    between the kernel's breakpoints (exact for spheres, to rounding for disks). The support
+    is compact: no weight reaches farther than ``c``.
+    """
+
+    stations: np.ndarray
+    width: float
+    form: str = "1d"
+    kind: ClassVar[str] = "lucy"
+
+    def __post_init__(self) -> None:
+        stations = np.array(self.stations, dtype=float)
+        if stations.ndim != 1 or stations.size < 2:
+            raise ValueError(
+                f"stations must be a 1D array of at least 2 heights, got {stations.shape}"
+            )
+        if not np.all(np.isfinite(stations)) or not np.all(np.diff(stations) > 0):
+            raise ValueError("stations must be finite and strictly increasing")
+        require_in_range("width", self.width, low=0.0, low_inclusive=False)
+        if self.form not in LUCY_FORMS:
+            raise ValueError(f"form={self.form!r}; allowed values are "
+                             + " and ".join(repr(f) for f in LUCY_FORMS))
+        stations.flags.writeable = False
+        object.__setattr__(self, "stations", stations)
+        object.__setattr__(self, "width", float(self.width))
+
+    @classmethod
+    def uniform(cls, z_min: float, z_max: float, width: float, spacing: float | None = None,
+                form: str = "1d") -> LucyKernel:
+        """Stations every ``spacing`` (default ``width / 4``) from ``z_min`` to ``z_max``."""
+        require_in_range("width", width, low=0.0, low_inclusive=False)
+        spacing = 0.25 * width if spacing is None else spacing
+        stations = GaussianKernel.uniform(z_min, z_max, width, spacing).stations
+        return cls(stations, width, form)
+
+    @property
+    def size(self) -> int:
+        return self.stations.size
+
+    @property
+    def coefficients(self) -> tuple[float, ...]:
+        """``c psi`` as polynomial coefficients in ``t = |u| / c`` (constant term first)."""
+        return LUCY_1D_COEFFICIENTS[self.form]
+
+    @property
+    def standard_deviation(self) -> float:
+        second = sum(2.0 * a / (n + 3) for n, a in enumerate(self.coefficients))
+        return self.width * math.sqrt(second)
+
+    def describe(self) -> dict[str, Any]:
+        spacing = float(np.diff(self.stations).mean())
+        return {"kind": self.kind, "width": self.width, "spacing": spacing,
+                "stations": self.size, "form": self.form,
+                "standard_deviation": self.standard_deviation}
+
+    def psi(self, u: np.ndarray) -> np.ndarray:
+        """``psi(u)``, zero for ``|u| >= c``."""
+        t = np.abs(np.asarray(u, dtype=float)) / self.width
+        return np.where(t < 1.0, _polynomial(self.coefficients, np.minimum(t, 1.0)),
+                        0.0) / self.width
+
+    def integral(self, u: np.ndarray) -> np.ndarray:
+        """``int_0^u psi`` (odd in u, +-1/2 beyond the cutoff)."""
+        u = np.asarray(u, dtype=float)
+        t = np.minimum(np.abs(u) / self.width, 1.0)
+        primitive = [a / (n + 1) for n, a in enumerate(self.coefficients)]
+        return np.sign(u) * t * _polynomial(primitive, t)
+
+    def _second_derivative(self, u: np.ndarray) -> np.ndarray:
+        t = np.abs(np.asarray(u, dtype=float)) / self.width
+        curvature = [n * (n - 1) * a for n, a in enumerate(self.coefficients)][2:]
+        return np.where(t < 1.0, _polynomial(curvature, np.minimum(t, 1.0)),
+                        0.0) / self.width**3
+
+    def deposit_points(self, z: np.ndarray, values: np.ndarray) -> np.ndarray:
+        z = np.asarray(z, dtype=float)
+        values = _as_column_values(values, z.size)
+        return self.psi(self.stations[:, None] - z[None, :]) @ values
+
+    def deposit_segments(self, z_start: np.ndarray, z_end: np.ndarray,
+                         values: np.ndarray) -> np.ndarray:
+        """``sum_c values_c * (psi averaged along segment c)`` -> ``(K, C)``."""
+        z_start = np.asarray(z_start, dtype=float)
+        z_end = np.asarray(z_end, dtype=float)
+        values = _as_column_values(values, z_start.size)
+        low = np.minimum(z_start, z_end)[None, :]
+        high = np.maximum(z_start, z_end)[None, :]
+        length = high - low
+        station = self.stations[:, None]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            exact = (self.integral(station - low) - self.integral(station - high)) / length
+        middle = station - 0.5 * (low + high)
+        # Short segments: midpoint and its curvature correction, good to O((h/c)^4) ~ 1e-12
+        # where the antiderivative difference would lose digits.
+        series = self.psi(middle) + length**2 / 24.0 * self._second_derivative(middle)
+        weights = np.where(length / self.width < _TAYLOR_SEGMENT, series, exact)
+        return weights @ values
+
+    def deposit_volumes(self, z: np.ndarray, radius: np.ndarray, dimension: int,
+                        values: np.ndarray) -> np.ndarray:
+        """``sum_i values_i (psi convolved with particle i's cross-section)`` -> ``(K, C)``."""
+        z = np.asarray(z, dtype=float)
+        radius = np.broadcast_to(np.asarray(radius, dtype=float), z.shape)
+        values = _as_column_values(values, z.size)
+        result = np.zeros((self.size, values.shape[1]))
+        step = max(1, _CHUNK_ELEMENTS // (self.size * 4 * 24))
+        for start in range(0, z.size, step):
+            stop = start + step
+            offset = self.stations[:, None] - z[None, start:stop]
+            density = self._volume_profile(offset, radius[None, start:stop], dimension)
+            result += density @ values[start:stop]
+        return result
+
+    def _volume_profile(self, offset: np.ndarray, radius: np.ndarray,
+                        dimension: int) -> np.ndarray:
+        """``int A(s) psi(t - s) ds`` over ``|s| < R`` (``A`` the cross-section at height
+        ``s``: ``pi (R^2 - s^2)`` or ``2 sqrt(R^2 - s^2)``), split where ``psi`` has its
+        breakpoints (``s = t`` and ``s = t +- c``), Gauss-Legendre on each piece; 2D pieces
+        in the angle ``s = R sin(a)``, where the integrand is smooth."""
+        c = self.width
+        radius = np.broadcast_to(radius, offset.shape)
+        points = np.stack([-radius, radius, offset - c, offset, offset + c], axis=-1)
+        points = np.sort(np.clip(points, -radius[..., None], radius[..., None]), axis=-1)
+        if dimension == 3:
+            nodes, weights = _LUCY_VOLUME_NODES
+        else:
+            nodes, weights = _LUCY_AREA_NODES
+            with np.errstate(invalid="ignore", divide="ignore"):
+                points = np.arcsin(np.clip(points / radius[..., None], -1.0, 1.0))
+        low, high = points[..., :-1], points[..., 1:]
+        half = 0.5 * (high - low)
+        variable = 0.5 * (high + low)[..., None] + half[..., None] * nodes
+        if dimension == 3:
+            s = variable
+            integrand = math.pi * (radius[..., None, None] ** 2 - s**2)
+        else:
+            s = radius[..., None, None] * np.sin(variable)
+            integrand = 2.0 * radius[..., None, None] ** 2 * np.cos(variable) ** 2
+        integrand = integrand * self.psi(offset[..., None, None] - s)
+        return np.sum((integrand @ weights) * half, axis=-1)
+
+    def deposit_above(self, z: np.ndarray, values: np.ndarray) -> np.ndarray:
+        z = np.asarray(z, dtype=float)
+        values = _as_column_values(values, z.size)
+        return (0.5 + self.integral(z[None, :] - self.stations[:, None])) @ values
+
+
+Kernel = SlabKernel | GaussianKernel | LucyKernel
+KERNEL_KINDS = ("slab", "gaussian", "lucy")
+
+
+def default_width(kind: str, bin_width: float = 1.0) -> float:
+    """The width a kernel of ``kind`` gets from ``bin_width`` when none is given: the slab
+    width itself, a Gaussian of standard deviation ``bin_width / 2``, a Lucy of cutoff
+    ``2 bin_width`` (standard deviation 0.62 ``bin_width``)."""
+    factors = {"slab": 1.0, "gaussian": 0.5, "lucy": 2.0}
+    if kind not in factors:
+        raise ValueError(f"kernel={kind!r}; allowed values are "
+                         + ", ".join(repr(k) for k in KERNEL_KINDS))
+    return factors[kind] * bin_width
+
+
+def make_kernel(kind: str, z_min: float, z_max: float, width: float | None = None, *,
+                bin_width: float = 1.0) -> Kernel:
+    """A depth kernel of ``kind`` (``"slab"``, ``"gaussian"``, ``"lucy"``) covering
+    ``z_min`` to ``z_max``: slices of ``width`` aligned on 0, or Gaussian / Lucy stations every
+    half standard deviation / quarter cutoff. ``width=None``: :func:`default_width`."""
+    chosen = default_width(kind, bin_width) if width is None else width
+    require_in_range("width", chosen, low=0.0, low_inclusive=False)
+    if kind == "slab":
+        return SlabKernel.uniform(z_min, z_max, chosen)
+    if kind == "gaussian":
+        return GaussianKernel.uniform(z_min, z_max, chosen)
+    return LucyKernel.uniform(z_min, z_max, chosen)
 
 
 # ------------------------------------------------------------------------- per-snapshot sums
@@ -678,10 +902,13 @@ class DepthProfiles:
 
         The reaction of a fixed particle above the plane is not part of the balance; slices
         must start above the highest fixed centre, Gaussian stations lie ``8 w`` above it
-        (its weight there, ``Phi(-8) ~ 6e-16``, is below rounding).
+        (its weight there, ``Phi(-8) ~ 6e-16``, is below rounding), Lucy stations a cutoff
+        ``c`` above it.
         """
         if isinstance(self.kernel, SlabKernel):
             return self.kernel.edges[:-1] >= self.fixed_top
+        if isinstance(self.kernel, LucyKernel):
+            return self.kernel.stations - self.kernel.width >= self.fixed_top
         return self.kernel.stations - 8.0 * self.kernel.width >= self.fixed_top
 
     def to_csv(self, path: str | Path) -> Path:
