@@ -84,6 +84,7 @@ from bagnold.analysis.statistics import (
     statistical_inefficiency,
 )
 from bagnold.rundir import Snapshot
+from bagnold.scene.model import Gravity
 
 # Most slices a profile may have: the analysis keeps about 30 arrays of this length per
 # snapshot window (densities, velocities, stress components, their errors), 8 bytes each,
@@ -806,7 +807,8 @@ def fields_from_moments(
         temperature = np.where(
             occupied, sum(kinetic[..., a, a] for a in axes) / (dimension * count), np.nan
         )
-    theta = math.radians(tilt_deg)
+    # Eq 7's vector, one formula for every stage (bagnold.scene.Gravity)
+    g_x, _, g_z = Gravity(gravity, tilt_deg).vector
     fields: dict[str, np.ndarray] = {
         "phi": moments["volume"],
         "rho": moments["number_volume"],
@@ -820,8 +822,8 @@ def fields_from_moments(
         "wz": spin[..., 2],
         "temperature": temperature,
         "shear_rate": np.gradient(velocity[..., 0], stations, axis=-1),
-        "szz_weight": gravity * math.cos(theta) * moments["mass_above"],
-        "sxz_weight": -gravity * math.sin(theta) * moments["mass_above"],
+        "szz_weight": -g_z * moments["mass_above"],
+        "sxz_weight": -g_x * moments["mass_above"],
     }
     for name in STRESS_COMPONENTS:
         a, b = _AXIS[name[0]], _AXIS[name[1]]

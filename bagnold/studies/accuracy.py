@@ -422,9 +422,10 @@ def chute_quantities(run_dir: Path, tilt_deg: float, dimension: int) -> dict[str
     state = read_state_file(run_dir / "final_state.csv")
     mobile = ~np.asarray(state.fixed, dtype=bool)
     mass = float(state.masses(dimension, inertia)[mobile].sum())
-    theta = math.radians(tilt_deg)
-    # work of gravity (Eq 7) on the centre of mass, trapezoid over the series
-    power = mass * (math.sin(theta) * vx - math.cos(theta) * vz)
+    g_x, _, g_z = snapshots[0].gravity_vector
+    # work of gravity (Eq 7, with its magnitude) on the centre of mass, trapezoid over the
+    # series
+    power = mass * (g_x * vx + g_z * vz)
     work = float(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(t)))
     span = float(t[-1] - t[0])
     dissipated = work - float(energy[-1] - energy[0])
