@@ -1313,13 +1313,16 @@ def _installed(engines: Sequence[str] | None, preset: str) -> set[str]:
 
 # ---- the plan: jobs, core-hours, wall time for W workers --------------------------------------
 # Particle-steps per second of one job on one core when no study of the preset has run yet:
-# benchmarks/RESULTS.md (2 000 particles, this 2-core machine, 2026-12-13); 2D LIGGGHTS and
-# YADE are not benchmarked there and take LAMMPS's. A study directory with results.csv
+# benchmarks/RESULTS.md (2 000 particles, this 2-core machine, 2026-12-13); the other
+# engines' 2D rates are not benchmarked and take LAMMPS's. A study directory with results.csv
 # replaces them by what its own runs measured (steps x particles / wall seconds, analysis and
 # snapshots included).
 BENCHMARK_THROUGHPUT: dict[tuple[str, int], float] = {
     ("reference", 3): 10.76e6, ("lammps", 3): 8.25e6,
     ("reference", 2): 20.72e6, ("lammps", 2): 14.62e6,
+    # 3D Hertz on one core, measured on this machine (issue 22): LIGGGHTS about 0.75 x
+    # LAMMPS, YADE (Mindlin) about 0.85 M particle-steps/s
+    ("liggghts", 3): 0.75 * 8.25e6, ("yade", 3): 0.85e6,
 }
 
 
