@@ -26,6 +26,14 @@ i.e. a layering amplitude of 0.32), far above a liquid's ``~3 / N`` (0.013 for t
 of a 6 d slab of the quick cross-section) and below the ordered piles measured (0.13 at the
 onset, 0.7-1.0 when crystalline). Slabs of fewer than ``MIN_SLAB_GRAINS`` grains are not
 judged (a liquid's noise 3/N would approach the threshold).
+
+In 2D the threshold is 0.3 (``LAYERED_POWER_2D``). Monodisperse disks at the paper's flowing
+phi ~ 0.81 lie above the hard-disk freezing fraction (~0.72) and layer even while they flow:
+the quick preset's flowing 2D pile (18.5-19 deg, phi 0.808-0.811) gives S_z/N = 0.14-0.16,
+while the pile that compacted to the paper's "polycrystalline triangular lattice" (phi
+0.85-0.88, stopping) gives 0.50-0.52. 0.3 lies between the two (their geometric mean is 0.28),
+so a 2D run is labelled layered only once it has compacted towards the crystal, as the paper
+describes below theta_r.
 """
 
 from __future__ import annotations
@@ -40,7 +48,13 @@ import numpy as np
 from bagnold.analysis.statistics import require_in_range
 from bagnold.rundir import Snapshot
 
-LAYERED_POWER = 0.1
+LAYERED_POWER = 0.1      # 3D
+LAYERED_POWER_2D = 0.3   # 2D: flowing dense disks layer a little (see the module)
+
+
+def layered_power(dimension: int) -> float:
+    """The S_z / N above which a slab of a ``dimension``-D pile is layered."""
+    return LAYERED_POWER_2D if dimension == 2 else LAYERED_POWER
 MIN_SLAB_GRAINS = 60
 SPACINGS = np.linspace(0.70, 1.0, 61)
 
@@ -55,6 +69,7 @@ class SlabLayering:
     grains: float
     structure_factor: float
     spacing: float
+    threshold: float = LAYERED_POWER
 
     @property
     def power(self) -> float:
@@ -66,7 +81,7 @@ class SlabLayering:
 
     @property
     def layered(self) -> bool:
-        return self.judged and self.power >= LAYERED_POWER
+        return self.judged and self.power >= self.threshold
 
     def to_dict(self) -> dict[str, Any]:
         return {"z_low": self.z_low, "z_high": self.z_high, "grains": self.grains,
@@ -81,6 +96,7 @@ class Layering:
     slabs: tuple[SlabLayering, ...]
     n_snapshots: int
     reason: str
+    threshold: float = LAYERED_POWER
 
     @property
     def layered(self) -> bool:
@@ -93,7 +109,7 @@ class Layering:
 
     def to_dict(self) -> dict[str, Any]:
         return {"layered": self.layered, "max_power": self.max_power,
-                "threshold_power": LAYERED_POWER, "n_snapshots": self.n_snapshots,
+                "threshold_power": self.threshold, "n_snapshots": self.n_snapshots,
                 "reason": self.reason, "slabs": [s.to_dict() for s in self.slabs]}
 
 
@@ -135,6 +151,7 @@ def assess_layering(window: Sequence[Snapshot], *, slab_thickness: float = 6.0,
         return Layering((), len(window),
                         f"pile too thin for a {slab_thickness:g} d slab between {skip:g} d "
                         "above the bottom and below the surface: layering not assessed")
+    threshold = layered_power(window[0].dimension)
     slabs = []
     for z_low, z_high in edges:
         factors, counts = [], []
@@ -145,23 +162,23 @@ def assess_layering(window: Sequence[Snapshot], *, slab_thickness: float = 6.0,
             if inside.size:
                 factors.append(structure_factor_z(inside))
         if not factors:
-            slabs.append(SlabLayering(z_low, z_high, 0.0, math.nan, math.nan))
+            slabs.append(SlabLayering(z_low, z_high, 0.0, math.nan, math.nan, threshold))
             continue
         mean = np.mean(factors, axis=0)
         peak = int(np.nanargmax(mean))
         slabs.append(SlabLayering(float(z_low), float(z_high), float(np.mean(counts)),
-                                  float(mean[peak]), float(SPACINGS[peak])))
+                                  float(mean[peak]), float(SPACINGS[peak]), threshold))
     layered = [s for s in slabs if s.layered]
     if layered:
         worst = max(layered, key=lambda s: s.power)
         reason = (f"ordered into layers parallel to the bottom: S_z/N = {worst.power:.2f} "
-                  f"(>= {LAYERED_POWER}) at spacing {worst.spacing:.3f} d in z = "
+                  f"(>= {threshold}) at spacing {worst.spacing:.3f} d in z = "
                   f"{worst.z_low:.1f}-{worst.z_high:.1f} ({len(layered)} of {len(slabs)} "
                   "slabs): a sliding crystal, not the paper's disordered flow")
     else:
         judged = [s for s in slabs if s.judged]
         top = max((s.power for s in judged), default=math.nan)
-        reason = (f"disordered: S_z/N at most {top:.3f} < {LAYERED_POWER} in "
+        reason = (f"disordered: S_z/N at most {top:.3f} < {threshold} in "
                   f"{len(judged)} slab(s)" if judged else
                   f"no slab holds {MIN_SLAB_GRAINS} grains: layering not assessed")
-    return Layering(tuple(slabs), len(window), reason)
+    return Layering(tuple(slabs), len(window), reason, threshold)

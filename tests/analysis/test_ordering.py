@@ -95,3 +95,26 @@ def test_thin_piles_and_sparse_slabs_are_not_judged() -> None:
     assert all(s.grains < MIN_SLAB_GRAINS for s in sparse.slabs)
     assert not sparse.layered
     assert assess_layering([]).reason.startswith("no snapshots")
+
+
+def test_2d_judges_against_its_own_threshold() -> None:
+    """Dense flowing disks layer a little (S_z/N ~ 0.15 measured); only a compacted,
+    crystal-like pile (~0.5) is layered in 2D."""
+    from bagnold.analysis.ordering import LAYERED_POWER_2D, layered_power
+
+    assert layered_power(2) == LAYERED_POWER_2D > layered_power(3) == LAYERED_POWER
+    rng = np.random.default_rng(21)
+
+    def pile(jitter: float) -> Snapshot:
+        z = _layered(rng, 36.0, 30, math.sqrt(3) / 2, jitter)
+        snap = _snapshot(z, rng, box=(30.0, 0.0))
+        return Snapshot(snap.step, snap.time, 2, snap.box, snap.tilt_deg, snap.gravity,
+                        snap.ids, snap.positions, snap.velocities, snap.angular_velocities,
+                        snap.diameters, snap.masses, snap.fixed)
+
+    # a jitter of 0.2 d gives |A|^2 = exp(-(2 pi 0.2 / 0.866)^2) ~ 0.12: a 2D flow's level
+    loose = assess_layering([pile(0.2) for _ in range(5)])
+    assert 0.05 < loose.max_power < LAYERED_POWER_2D and not loose.layered
+    # a jitter of 0.1 d gives ~0.59: a compacted, crystal-like pile
+    tight = assess_layering([pile(0.1) for _ in range(5)])
+    assert tight.layered and tight.max_power > LAYERED_POWER_2D
