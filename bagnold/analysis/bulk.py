@@ -54,6 +54,7 @@ from bagnold.analysis.profiles import (
     height_range,
     make_kernel,
 )
+from bagnold.analysis.profiles import json_safe as _json_safe
 from bagnold.analysis.statistics import (
     DEFAULT_BLOCK_FACTOR,
     DEFAULT_MIN_BLOCKS,
@@ -700,20 +701,6 @@ class RunAnalysis:
 def summary_table(analyses: Sequence[RunAnalysis | BulkAnalysis]) -> pd.DataFrame:
     """One row per analysis (:meth:`RunAnalysis.to_row` / :meth:`BulkAnalysis.to_row`)."""
     return pd.DataFrame([a.to_row() for a in analyses])
-
-
-def _json_safe(value: Any) -> Any:
-    if isinstance(value, Mapping):
-        return {str(k): _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, Path):
-        return str(value)
-    return value
 
 
 def _steady_state_of(run_dir: Path, snapshots: Sequence[rundir.Snapshot],

@@ -86,6 +86,7 @@ from bagnold.analysis.profiles import (
     particle_volume,
     snapshot_moments,
 )
+from bagnold.analysis.profiles import json_safe as _json_safe
 from bagnold.analysis.statistics import (
     DEFAULT_BLOCK_FACTOR,
     DEFAULT_MIN_BLOCKS,
@@ -935,20 +936,6 @@ def _write_table(run_dir: Path, stem: str, table: pd.DataFrame,
     parquet_path = rundir.member_path(run_dir, f"{stem}.parquet")
     rundir.replace_atomically(parquet_path, lambda tmp: pq.write_table(arrow, tmp))
     return [csv_path, parquet_path]
-
-
-def _json_safe(value: Any) -> Any:
-    if isinstance(value, Mapping):
-        return {str(k): _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, Path):
-        return str(value)
-    return value
 
 
 def read_field_metadata(path: str | Path) -> dict[str, Any]:

@@ -122,6 +122,33 @@ _CHUNK_ELEMENTS = 4_000_000
 # ----------------------------------------------------------------------------- exact geometry
 
 
+def _checked_stations(values: Any) -> np.ndarray:
+    """A kernel's stations: a 1D array of at least two finite, strictly increasing heights."""
+    stations = np.array(values, dtype=float)
+    if stations.ndim != 1 or stations.size < 2:
+        raise ValueError(
+            f"stations must be a 1D array of at least 2 heights, got {stations.shape}")
+    if not np.all(np.isfinite(stations)) or not np.all(np.diff(stations) > 0):
+        raise ValueError("stations must be finite and strictly increasing")
+    return stations
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` as plain JSON: mappings and sequences recursively, numpy scalars as numbers,
+    NaN and inf as null, paths as strings."""
+    if isinstance(value, Mapping):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
 def sphere_volume_below(
     plane_z: np.ndarray, centre_z: np.ndarray, radius: np.ndarray
 ) -> np.ndarray:
@@ -312,13 +339,7 @@ class GaussianKernel:
     kind: ClassVar[str] = "gaussian"
 
     def __post_init__(self) -> None:
-        stations = np.array(self.stations, dtype=float)
-        if stations.ndim != 1 or stations.size < 2:
-            raise ValueError(
-                f"stations must be a 1D array of at least 2 heights, got {stations.shape}"
-            )
-        if not np.all(np.isfinite(stations)) or not np.all(np.diff(stations) > 0):
-            raise ValueError("stations must be finite and strictly increasing")
+        stations = _checked_stations(self.stations)
         require_in_range("width", self.width, low=0.0, low_inclusive=False)
         stations.flags.writeable = False
         object.__setattr__(self, "stations", stations)
@@ -485,13 +506,7 @@ class LucyKernel:
     kind: ClassVar[str] = "lucy"
 
     def __post_init__(self) -> None:
-        stations = np.array(self.stations, dtype=float)
-        if stations.ndim != 1 or stations.size < 2:
-            raise ValueError(
-                f"stations must be a 1D array of at least 2 heights, got {stations.shape}"
-            )
-        if not np.all(np.isfinite(stations)) or not np.all(np.diff(stations) > 0):
-            raise ValueError("stations must be finite and strictly increasing")
+        stations = _checked_stations(self.stations)
         require_in_range("width", self.width, low=0.0, low_inclusive=False)
         if self.form not in LUCY_FORMS:
             raise ValueError(f"form={self.form!r}; allowed values are "
