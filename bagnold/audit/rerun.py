@@ -775,6 +775,12 @@ def _audit_import(report: AuditReport, run_dir: Path, manifest: dict[str, Any],
     if no_verdict is not None:
         report.problems.append(f"the rerun is inconclusive: {no_verdict}")
         return
+    _judge_observables(report)
+
+
+def _judge_observables(report: AuditReport) -> None:
+    """Reproduced when every observable estimated in both runs agrees; inconclusive (a
+    problem) when none could be."""
     compared = [c for c in report.observables if c.agree is not None]
     if not compared:
         report.reproduced = False
@@ -876,16 +882,11 @@ def audit_run(run_dir: str | Path, verify_only: bool = False, timeout: float | N
                       f"v_x and the stress ratio must agree within the {CONFIDENCE:.0%} "
                       "interval of their combined error")
         report.observables = compare_statistically(run_dir, out)
-        compared = [c for c in report.observables if c.agree is not None]
         if report.bitwise_identical:
             report.reproduced = True
             report.why += "; the rerun is in fact bitwise identical"
-        elif not compared:
-            report.reproduced = False
-            report.problems.append("no observable could be estimated in both runs (too few "
-                                   "series rows or snapshots): the rerun is inconclusive")
         else:
-            report.reproduced = all(c.agree for c in compared)
+            _judge_observables(report)
     return report
 
 
