@@ -196,6 +196,8 @@ class LiggghtsAdapter(LammpsFamilyAdapter):
         series, sample, thermo, steps = self._cadence(scene, total)
 
         def table(name: str, values: list[float]) -> str:
+            # the property name is a fixed LIGGGHTS word, checked as one all the same
+            name = lammps_word(name, "LIGGGHTS property/global name")
             numbers = " ".join(lammps_numbers(values, f"LIGGGHTS {name} (mapped from "
                                                       "[contact])"))
             return f"fix coeff_{name} all property/global {name} peratomtypepair 2 {numbers}"
