@@ -254,11 +254,19 @@ def _mean_bulk_vx(result: Any) -> float | None:
 
 
 def _cmd_engines(_args: argparse.Namespace) -> int:
-    from bagnold.adapters import list_engines
+    from bagnold.adapters import capabilities, list_engines
 
+    caps = capabilities(deviations=True)
     for info in list_engines():
         status = info["version"] if info["available"] else f"not installed ({info['reason']})"
         print(f"{info['name']:<10} {status}")
+        engine = caps[info["name"]]
+        systems = "; ".join(
+            f"{key.upper()} runs {s['law']}" if "unsupported" not in s
+            else f"{key.upper()} unsupported" for key, s in engine["systems"].items())
+        print(f"    laws: {', '.join(engine['laws'])}; paper systems: {systems}; "
+              f"integrators: {', '.join(engine['integrators']) or 'its own'}"
+              f"{'; MPI' if engine['mpi'] else ''}")
         for dev in info.get("deviations", []):
             print(f"    - {dev['id']}: {dev['description']}")
     return 0

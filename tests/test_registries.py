@@ -53,3 +53,37 @@ def test_engines_resolve_in_the_registry_and_the_command_line() -> None:
 
 def test_every_study_has_a_renderer_and_a_record_name() -> None:
     assert set(STUDIES) == set(RENDERERS) == set(records.STUDIES)
+
+
+def test_engine_laws_own_laws_and_paper_systems_resolve() -> None:
+    """Every law an engine claims is registered and mapped; an own law is one it can
+    express, standing in for one of the paper's laws; each paper system names the law the
+    engine runs there, with deviation ids its adapter really lists for that scene, or an
+    engine's reason for refusing it."""
+    from bagnold.adapters import get_adapter, mapping, own_law
+    from bagnold.scene import laws, paper
+
+    caps = capabilities(deviations=True)
+    assert set(caps) == set(ENGINE_NAMES)
+    for name, engine in caps.items():
+        for law in engine["laws"]:
+            assert laws.get(law).cpp_policy, (name, law)  # the reference engine can run it
+            if name != "reference":
+                assert law in mapping.ENGINE_MAPPINGS[name].laws, (name, law)
+        for stands_for, runs in engine["own_laws"].items():
+            assert stands_for in paper.PAPER_LAWS and runs in engine["laws"], (name, runs)
+            assert own_law(name, stands_for) == runs
+        for key, support in engine["systems"].items():
+            system = paper.system(int(key[0]))
+            assert support["law"] == own_law(name, system.law)
+            assert ("deviations" in support) != ("unsupported" in support), (name, key)
+    # the reference engine runs every law with a C++ policy, exactly
+    assert set(caps["reference"]["laws"]) == {n for n in laws.names() if laws.get(n).cpp_policy}
+    assert all(s["deviations"] == [] for s in caps["reference"]["systems"].values())
+    # measured facts of the adapters, read back through the registry
+    assert caps["yade"]["systems"]["3d"]["law"] == laws.HERTZ_MINDLIN_YADE.name
+    assert "unsupported" in caps["liggghts"]["systems"]["2d"]  # disks: spheres only
+    assert "half-step-velocities" in caps["lammps"]["systems"]["3d"]["deviations"]
+    with pytest.raises(Exception, match="unknown"):
+        get_adapter("no-such-engine")
+    assert own_law("no-such-engine", laws.HERTZ.name) == laws.HERTZ.name

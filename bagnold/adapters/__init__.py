@@ -33,7 +33,8 @@ from bagnold.adapters.liggghts import LiggghtsAdapter
 from bagnold.adapters.yade import YadeAdapter
 from bagnold.progress import Progress
 from bagnold.rundir import RunSummary
-from bagnold.scene import ParticleState, Scene, integrators, laws
+from bagnold.scene import ParticleState, Scene, integrators, laws, paper
+from bagnold.scene.model import SceneError
 
 __all__ = [
     "Adapter",
@@ -59,6 +60,12 @@ class ReferenceAdapter:
     name = "reference"
     integrators = integrators.NAMES  # both of the paper's schemes, exactly
     mpi = False  # OpenMP threads instead
+    own_laws: dict[str, str] = {}  # it runs every registered law as written
+
+    @classmethod
+    def expressible_laws(cls) -> tuple[str, ...]:
+        """Every registered law with a C++ policy."""
+        return tuple(name for name in laws.names() if laws.get(name).cpp_policy)
 
     def available(self) -> bool:
         return self.unavailable_reason() is None
@@ -124,12 +131,54 @@ def engine_names() -> tuple[str, ...]:
     return tuple(_ADAPTERS)
 
 
-def capabilities() -> dict[str, dict[str, Any]]:
-    """The engine registry: per engine, the Scene integrators it can express and whether it
-    runs MPI ranks (read from each adapter class; adding an adapter is its module plus one
-    entry in ``_ADAPTERS``)."""
-    return {name: {"integrators": tuple(cls.integrators), "mpi": bool(cls.mpi)}
-            for name, cls in _ADAPTERS.items()}
+def capabilities(*, deviations: bool = False) -> dict[str, dict[str, Any]]:
+    """The engine registry, read from each adapter class (adding an adapter is its module
+    plus one entry in ``_ADAPTERS``). Per engine:
+
+    * ``integrators``: the Scene integrators it can express; ``mpi``: whether it runs MPI
+      ranks;
+    * ``laws``: the registered laws it can express; ``own_laws``: system law -> the law it
+      runs (and is compared under) in its place, where it cannot express the system's;
+    * with ``deviations``, ``systems``: for each of the paper's systems (``"3d"``, ``"2d"``:
+      :mod:`bagnold.scene.paper`), the law it runs there and the ids of its listed
+      deviations, or ``unsupported`` with the engine's reason (the engine need not be
+      installed: this reads the adapter, runs nothing).
+    """
+    out: dict[str, dict[str, Any]] = {}
+    for name, cls in _ADAPTERS.items():
+        caps: dict[str, Any] = {"integrators": tuple(cls.integrators), "mpi": bool(cls.mpi),
+                                "laws": tuple(cls.expressible_laws()),
+                                "own_laws": dict(getattr(cls, "own_laws", {}))}
+        if deviations:
+            caps["systems"] = {f"{d}d": _system_support(cls, system)
+                               for d, system in sorted(paper.SYSTEMS.items(), reverse=True)}
+        out[name] = caps
+    return out
+
+
+def own_law(engine: str, law: str) -> str:
+    """The law ``engine`` runs where a scene asks for ``law``: its own (``own_laws``) where it
+    cannot express ``law``, else ``law``. A study compares the engine under that law."""
+    cls = _ADAPTERS.get(engine)
+    return dict(getattr(cls, "own_laws", {})).get(law, law) if cls is not None else law
+
+
+def _system_support(cls: type, system: paper.PaperSystem) -> dict[str, Any]:
+    law = dict(getattr(cls, "own_laws", {})).get(system.law, system.law)
+    scene = Scene.from_dict({
+        "name": f"paper-{system.dimension}d", "dimension": system.dimension,
+        "box": system.box(), "contact": system.contact(law),
+        "bottom": system.bottom.as_dict(), "fill": {"count": 10},
+    })
+    adapter = cls()
+    if law not in cls.expressible_laws():
+        return {"law": law, "unsupported": f"no mapping of law {law!r}"}
+    try:
+        if hasattr(adapter, "check_scene"):
+            adapter.check_scene(scene, None)
+    except SceneError as exc:
+        return {"law": law, "unsupported": str(exc)}
+    return {"law": law, "deviations": [d["id"] for d in adapter.deviations(scene)]}
 
 
 def get_adapter(name: str) -> Any:

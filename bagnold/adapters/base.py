@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from bagnold._lazy import cKDTree
+from bagnold.adapters import mapping
 from bagnold.manifest import refuse_existing_run
 from bagnold.progress import Progress, ProgressMeter
 from bagnold.provenance import provenance
@@ -407,6 +408,11 @@ class Adapter(ABC):
     # integrators this engine can express, and whether it runs MPI ranks.
     integrators: tuple[str, ...] = (integrators.VELOCITY_VERLET.name,)
     mpi: bool = False
+    # The laws it can express (None: the keys of its mapping table,
+    # bagnold.adapters.mapping.ENGINE_MAPPINGS), and the law it runs in place of a law it
+    # cannot express (system law -> its own law; a study compares it under its own law)
+    laws: tuple[str, ...] | None = None
+    own_laws: dict[str, str] = {}
     executable: str = ""
     install_hint: str = ""
     # seconds each engine invocation may take; None: :func:`default_timeout` of its size
@@ -444,6 +450,15 @@ class Adapter(ABC):
                                         self.version_pattern)
             Adapter._versions[self.name] = f"{self.version_prefix}{found}" if found else None
         return Adapter._versions[self.name]
+
+    @classmethod
+    def expressible_laws(cls) -> tuple[str, ...]:
+        """The registered laws this engine can express: :attr:`laws`, else its mapping
+        table's."""
+        if cls.laws is not None:
+            return tuple(cls.laws)
+        table = mapping.ENGINE_MAPPINGS.get(cls.name)
+        return table.laws if table is not None else ()
 
     @abstractmethod
     def deviations(self, scene: Scene) -> list[dict[str, str]]:

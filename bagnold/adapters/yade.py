@@ -69,6 +69,9 @@ class YadeAdapter(Adapter):
 
     name = "yade"
     integrators = ()  # YADE's NewtonIntegrator is its own leapfrog scheme: none of the Scene's
+    # YADE cannot express the paper's Hertz damping (Eq 5 with f = sqrt(delta)): in a Hertz
+    # scene it runs its own Hertz-Mindlin law, and is compared under that law
+    own_laws = {laws.HERTZ.name: laws.HERTZ_MINDLIN_YADE.name}
     executable = "yade"
     install_hint = "apt-get install yade"
     version_arguments = ("--version",)

@@ -17,6 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from bagnold.analysis.fits import normal_stress_eq10
 from bagnold.records import read_study_record
 from bagnold.report.common import (  # noqa: E402
     ENGINE_COLOURS,
@@ -64,10 +65,10 @@ def _figure(scene: str, runs: list[tuple[str, pd.DataFrame, dict[str, Any]]]) ->
         if engine == "reference" and surface.get("z_top"):
             z_top = surface["z_top"]["value"]
             rho_m = surface["mass_density"]["value"]
-            tilt = math.radians(bulk.get("tilt_deg", 0.0))
             zz = np.linspace(prof["z"].min(), z_top, 50)
-            axes[2].plot(rho_m * math.cos(tilt) * (z_top - zz), zz, "k--", lw=0.8,
-                         label="Eq 10")
+            # the fit's own Eq 10 (g = 1), not a re-derivation
+            axes[2].plot(normal_stress_eq10(zz, z_top, rho_m, bulk.get("tilt_deg", 0.0)), zz,
+                         "k--", lw=0.8, label="Eq 10")
     axes[0].set_ylabel("height z / d")
     axes[1].set_xlabel("velocity v_x / √(gd)")
     dimension = next((bulk.get("dimension") for _, _, bulk in runs if bulk.get("dimension")), 3)

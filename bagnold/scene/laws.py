@@ -100,6 +100,8 @@ class ForceLaw:
     about the normal with the mean spin (w1 + w2) . n / 2; the Coulomb test takes F_e
     against mu |F_n|, and the tangential damping, the normal damping's form with (ks, tau_s)
     for (kn, tau_n), is dropped while the contact slides.
+    ``runs_clamped`` (default False) says the engine whose law it is always clips the normal
+    force at zero: a study runs it with ``clamp_attractive = true`` on every engine alike.
     """
 
     name: str
@@ -113,6 +115,7 @@ class ForceLaw:
     closed_form: Callable[..., contact_physics.HeadOnCollision] | None = None
     speed_dependent_restitution: bool = False
     incremental_shear: bool = False
+    runs_clamped: bool = False
 
     def collision(self, kn: float, tau_n: float, m_eff: float, impact_speed: float,
                   d_eff: float = 1.0, clamp_attractive: bool = False
@@ -347,6 +350,7 @@ HERTZ_MINDLIN_YADE = register(ForceLaw(
     time_scale=lambda kn, tau_n, m_eff, v, d_eff: contact_physics.hertz_undamped_contact_time(
         kn, m_eff, v, d_eff),
     incremental_shear=True,
+    runs_clamped=True,  # YADE always clamps; MINDLIN_YADE_TAU_N is the clamped match
 ))
 
 _BUILT_IN = frozenset({LINEAR.name, HERTZ.name, HOOKE_MASS_DAMPED.name,

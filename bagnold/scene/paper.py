@@ -20,6 +20,8 @@ from typing import Any
 from bagnold.scene import laws
 
 PAPER_DT = 1e-4
+# The paper's two laws (Eqs 5-6 with f = 1 and f = sqrt(delta/d)), which take Table I's rows
+PAPER_LAWS = (laws.LINEAR.name, laws.HERTZ.name)
 
 
 @dataclass(frozen=True)
@@ -45,10 +47,19 @@ class PaperSystem:
     dt: float = PAPER_DT
 
     def contact(self, law: str | None = None) -> dict[str, Any]:
-        """The ``[contact]`` table: ``law`` (default the system's) with this system's Table I
-        row. The paper's 3D linear runs keep "all other parameters fixed", so a 3D scene with
-        the linear law keeps the 3D row."""
-        return {"law": laws.get(law or self.law).name, **self.table_i.as_dict()}
+        """The ``[contact]`` table of ``law`` (default the system's) in this system.
+
+        One of the paper's laws gets this system's Table I row: the paper's 3D linear runs
+        keep "all other parameters fixed", so a 3D scene with the linear law keeps the 3D
+        row. Another law (an engine's own, ``hertz-mindlin-yade``) keeps its registry
+        defaults, Table I's with the tau_n that matches the paper's restitution, and is
+        clamped where the law's engine always clamps (:attr:`laws.ForceLaw.runs_clamped`)."""
+        force_law = laws.get(law or self.law)
+        row = self.table_i if force_law.name in PAPER_LAWS else force_law.defaults
+        contact: dict[str, Any] = {"law": force_law.name, **row.as_dict()}
+        if force_law.runs_clamped:
+            contact["clamp_attractive"] = True
+        return contact
 
     def box(self, lx: float | None = None, ly: float | None = None) -> dict[str, float]:
         """The ``[box]`` table: the paper's, or another cross-section."""

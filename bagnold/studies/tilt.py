@@ -28,7 +28,7 @@ Laws: every engine the study is given is judged against the reference engine run
 *same law* (:func:`engine_law`). LAMMPS and LIGGGHTS run the system's law (the paper's: Hertz
 in 3D, linear in 2D), with the deviations their adapters list (each run's ``summary.json``)
 shown beside the verdict. YADE cannot express the paper's Hertz damping; in 3D it runs its
-own law, ``hertz-mindlin-yade`` (:data:`ENGINE_OWN_LAWS`), and the reference engine then runs
+own law, ``hertz-mindlin-yade`` (its adapter's ``own_laws``), and the reference engine then runs
 that law too, on the same protocol (angles, realisations and seeds, run policy), so that a
 difference of law never reads as a difference of engine. Each law has its own fit
 (``fits.json``: ``ENGINE/SYSTEM`` for the system's law, ``ENGINE/SYSTEM/LAW`` for another)
@@ -60,6 +60,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from bagnold import adapters
 from bagnold.analysis.bulk import FIG3_SURFACE_LAYERS
 from bagnold.analysis.failure import FailureFront, failure_front
 from bagnold.analysis.statistics import (
@@ -86,15 +87,6 @@ PAPER = {"phi_max_2d": (0.81, 0.01), "phi_max_3d": (0.60, 0.01), "offset_2d": 1.
          # ~100 in 2D)
          "depth_independent_layers": 20, "deep_layers_3d": 40, "deep_layers_2d": 100}
 
-# The law an engine runs where a system's law is the paper's Hertz law and the engine cannot
-# express it: YADE's Hertz-Mindlin damping grows as delta^(1/4), so its adapter can only match
-# the paper's restitution at one impact speed (deviation ``hertz-damping-exponent``). YADE
-# runs its own law, registered as ``hertz-mindlin-yade`` (mapped exactly), and is judged
-# against the reference engine running that law.
-# (engine, the system's law) -> the law that engine really runs: YADE cannot express the
-# paper's Hertz damping, so in a Hertz system it runs its own law
-ENGINE_OWN_LAWS: dict[tuple[str, str], str] = {
-    ("yade", laws.HERTZ.name): laws.HERTZ_MINDLIN_YADE.name}
 REFERENCE = "reference"
 UNSUPPORTED = "unsupported"
 
@@ -106,10 +98,11 @@ def system_law(dimension: int) -> str:
 
 def engine_law(engine: str, law: str) -> str:
     """The law ``engine`` runs (and is compared under) in a system of law ``law``: its own
-    law (:data:`ENGINE_OWN_LAWS`) where the system's is the paper's Hertz law, else the
-    system's law."""
-    # a table keyed by (engine, system law): no branch on a law name outside the registry
-    return ENGINE_OWN_LAWS.get((engine, law), law)
+    law where it cannot express the system's (the adapter's ``own_laws``,
+    :func:`bagnold.adapters.own_law`: YADE's Hertz-Mindlin damping grows as delta^(1/4), so
+    in a Hertz system YADE runs ``hertz-mindlin-yade``, mapped exactly, and is judged
+    against the reference engine running that law), else the system's law."""
+    return adapters.own_law(engine, law)
 
 
 def sweep_laws(laws_seen: Sequence[str] | set[str], dimension: int) -> list[str]:
@@ -271,22 +264,11 @@ def regime_caveat(p: SystemPreset) -> str | None:
 
 
 def _contact(law: str, dimension: int) -> dict[str, Any]:
-    """Table I: the 2D linear row in 2D, the 3D Hertz row in 3D. The paper's 3D linear runs
-    keep "all other parameters fixed", so a 3D scene with the linear law keeps the 3D row.
-    A law that is not the paper's (an engine's own, ``hertz-mindlin-yade``) keeps its
-    registry defaults: Table I's, with the tau_n that gives the paper's Hertz restitution at
-    the matched impact speed. ``hertz-mindlin-yade`` is run as YADE runs it, with the normal
-    force clamped at zero (YADE always clamps; that tau_n is the clamped match), on every
-    engine alike."""
-    force_law = laws.get(law)
-    if force_law in (laws.LINEAR, laws.HERTZ):
-        row = paper.system(dimension).table_i
-    else:
-        row = force_law.defaults
-    contact: dict[str, Any] = {"law": force_law.name, **row.as_dict()}
-    if force_law is laws.HERTZ_MINDLIN_YADE:
-        contact["clamp_attractive"] = True
-    return contact
+    """The ``[contact]`` table of ``law`` in the paper's system of ``dimension``
+    (:meth:`bagnold.scene.paper.PaperSystem.contact`: Table I for the paper's laws; an
+    engine's own law with its registry defaults, clamped as its engine runs it, on every
+    engine alike)."""
+    return paper.system(dimension).contact(law)
 
 
 def _scene(p: SystemPreset, tilt: float, law: str, name: str, state_file: Path | None,

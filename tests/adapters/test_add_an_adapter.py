@@ -125,7 +125,11 @@ def test_a_toy_adapter_runs_through_every_shared_part(toy_registered: None,
                                                       tmp_path: Path) -> None:
     assert "toy" in adapters.engine_names()
     assert adapters.capabilities()["toy"] == {"integrators": ("velocity-verlet",),
-                                              "mpi": False}
+                                              "mpi": False, "laws": (), "own_laws": {}}
+    # the toy has no mapping table: it expresses no law, so each paper system says why
+    systems = adapters.capabilities(deviations=True)["toy"]["systems"]
+    assert set(systems) == {"3d", "2d"}
+    assert all("no mapping of law" in s["unsupported"] for s in systems.values())
     parser = cli.build_parser()
     args = parser.parse_args(["run", "scene.toml", "--engine", "toy"])
     assert args.engine == "toy"
