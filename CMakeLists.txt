@@ -11,8 +11,27 @@ find_package(Python 3.11 REQUIRED COMPONENTS Interpreter Development.Module)
 find_package(nanobind CONFIG REQUIRED)
 find_package(OpenMP COMPONENTS CXX)
 
-# Pure C++ core (no Python includes), linked into the extension module.
-add_library(bagnold_core STATIC bagnold/reference_engine/core/simulation.cpp)
+# Pure C++ core (no Python includes), linked into the extension module. The mixed-precision
+# batch kernel is compiled twice: portably (with the run-time dispatch) and, on x86_64,
+# with -mavx2 (8 float lanes; no FMA, so both builds give the same bits), chosen at run time.
+add_library(bagnold_core STATIC bagnold/reference_engine/core/simulation.cpp
+  bagnold/reference_engine/core/mixed_kernel.cpp)
+# -fno-trapping-math lets the compiler if-convert the kernel's selects into SIMD blends (it
+# assumes no floating-point trap is enabled; no result changes).
+set_source_files_properties(bagnold/reference_engine/core/mixed_kernel.cpp PROPERTIES
+  COMPILE_DEFINITIONS "BAGNOLD_KERNEL_NAMESPACE=portable;BAGNOLD_KERNEL_DISPATCH"
+  COMPILE_OPTIONS "$<$<CXX_COMPILER_ID:GNU,Clang>:-fno-trapping-math>")
+if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64|amd64")
+  add_library(bagnold_kernel_avx2 OBJECT bagnold/reference_engine/core/mixed_kernel_avx2.cpp)
+  target_include_directories(bagnold_kernel_avx2 PRIVATE bagnold/reference_engine/core)
+  set_target_properties(bagnold_kernel_avx2 PROPERTIES POSITION_INDEPENDENT_CODE ON)
+  target_compile_definitions(bagnold_kernel_avx2 PRIVATE BAGNOLD_KERNEL_NAMESPACE=avx2)
+  target_compile_options(bagnold_kernel_avx2 PRIVATE
+    $<$<CXX_COMPILER_ID:GNU,Clang>:-O3 -fno-math-errno -fno-trapping-math -mavx2
+      -ffp-contract=off -Wall -Wextra>)
+  target_sources(bagnold_core PRIVATE $<TARGET_OBJECTS:bagnold_kernel_avx2>)
+  target_compile_definitions(bagnold_core PRIVATE BAGNOLD_HAVE_AVX2_BUILD)
+endif()
 target_include_directories(bagnold_core PUBLIC bagnold/reference_engine)
 set_target_properties(bagnold_core PROPERTIES POSITION_INDEPENDENT_CODE ON)
 # -O3 without -ffast-math: the force law must stay IEEE-exact (NaN detection, determinism).

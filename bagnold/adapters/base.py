@@ -51,7 +51,7 @@ from bagnold.rundir import (
 from bagnold.rundir import series_row as rundir_series_row
 from bagnold.scene import ParticleState, Scene, build_initial_state, integrators
 from bagnold.scene.generate import read_state_file
-from bagnold.scene.model import SceneError
+from bagnold.scene.model import DEFAULT_PRECISION, SceneError
 
 ENGINE_LOG = "engine.log"
 ENGINE_OUTPUT = "engine_output"  # the engine's raw dumps, inside the run directory
@@ -745,17 +745,26 @@ def run_version_command(command: list[str], pattern: str, timeout: float = 30.0)
     return match.group(1).strip() if match else None
 
 
-def require_integrator_note(scene: Scene, engine_integrator: str) -> list[Deviation]:
-    """A deviation when the scene asks for an integrator the engine does not have."""
+def run_setting_notes(scene: Scene, engine_integrator: str) -> list[Deviation]:
+    """Deviations when the scene asks for an integrator the engine does not have, or for the
+    reference engine's mixed-precision kernel (an engine runs its own double arithmetic)."""
+    out = []
     verlet = integrators.VELOCITY_VERLET.name
-    if scene.run.integrator == verlet and engine_integrator in (verlet, "leapfrog"):
-        return []
-    return [Deviation(
-        "integrator", "Eqs 5-7 (time integration)",
-        f"the scene asks for {scene.run.integrator!r}; this engine integrates with "
-        f"{engine_integrator}",
-        "trajectories differ at O(dt^2) per step; time averages agree within their errors",
-    )]
+    if not (scene.run.integrator == verlet and engine_integrator in (verlet, "leapfrog")):
+        out.append(Deviation(
+            "integrator", "Eqs 5-7 (time integration)",
+            f"the scene asks for {scene.run.integrator!r}; this engine integrates with "
+            f"{engine_integrator}",
+            "trajectories differ at O(dt^2) per step; time averages agree within their errors",
+        ))
+    if scene.run.precision != DEFAULT_PRECISION:
+        out.append(Deviation(
+            "precision", "Eqs 1-6 (arithmetic)",
+            f"the scene asks for precision {scene.run.precision!r} (the reference engine's "
+            "float batch kernel); this engine computes every contact in double",
+            "none beyond the float kernel's own error, which the accuracy study prices",
+        ))
+    return out
 
 
 def unsupported(key: str, value: Any, engine: str, why: str) -> SceneError:

@@ -42,7 +42,7 @@ from bagnold.adapters.base import (
     ProcessOutcome,
     engine_environment,
     mpi_prefix,
-    require_integrator_note,
+    run_setting_notes,
 )
 from bagnold.adapters.input_text import (
     LAMMPS_COMMANDS,
@@ -433,7 +433,7 @@ class LammpsAdapter(LammpsFamilyAdapter):
                 "one gamma_n = kn tau_n/m_eff: the paper's mass-independent damping is exact "
                 f"only for pairs with m_eff = {scales.effective_mass:g}",
                 "damping of other pairs scaled by their m_eff / reference m_eff"))
-        out += require_integrator_note(scene, integrators.VELOCITY_VERLET.name)
+        out += run_setting_notes(scene, integrators.VELOCITY_VERLET.name)
         return out
 
     def check_scene(self, scene: Scene, mpi_ranks: int | None) -> None:

@@ -30,7 +30,7 @@ from bagnold.adapters.base import (
     EngineJob,
     engine_environment,
     mpi_prefix,
-    require_integrator_note,
+    run_setting_notes,
     unsupported,
 )
 from bagnold.adapters.input_text import (
@@ -130,7 +130,7 @@ class LiggghtsAdapter(LammpsFamilyAdapter):
                 "all mobile particles share type 1: per-pair Hertz factors are those of the "
                 f"most common mobile diameter {scales.mobile_diameter:g}",
                 "forces between other sizes scaled by the ratio of effective diameters"))
-        out += require_integrator_note(scene, integrators.VELOCITY_VERLET.name)
+        out += run_setting_notes(scene, integrators.VELOCITY_VERLET.name)
         return [d.to_dict() for d in out]
 
     def check_scene(self, scene: Scene, mpi_ranks: int | None) -> None:

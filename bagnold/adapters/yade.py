@@ -35,7 +35,7 @@ from bagnold.adapters.base import (
     EngineJob,
     ProcessOutcome,
     engine_environment,
-    require_integrator_note,
+    run_setting_notes,
     unsupported,
 )
 from bagnold.adapters.input_text import write_input_file, yade_integer, yade_spec_text
@@ -152,7 +152,7 @@ class YadeAdapter(Adapter):
                     "Mindlin's stiffness grows as sqrt(R_eff), the paper's as 1/sqrt(d_eff): "
                     "E is set for the mobile pair's size only",
                     "contacts between other sizes scaled by d_eff/d_ref"))
-        out += require_integrator_note(scene, "leapfrog")
+        out += run_setting_notes(scene, "leapfrog")
         return [d.to_dict() for d in out]
 
     def check_scene(self, scene: Scene, mpi_ranks: int | None) -> None:

@@ -137,6 +137,17 @@ NB_MODULE(_core, m) {
                 else throw std::invalid_argument("integrator '" + name +
                                                  "' is not 'velocity-verlet' or 'gear3'");
             })
+        .def_prop_rw(
+            "precision",
+            [](const EngineSettings& s) {
+                return s.precision == bagnold::Precision::mixed ? "mixed" : "double";
+            },
+            [](EngineSettings& s, const std::string& name) {
+                if (name == "double") s.precision = bagnold::Precision::double_;
+                else if (name == "mixed") s.precision = bagnold::Precision::mixed;
+                else throw std::invalid_argument("precision '" + name +
+                                                 "' is not 'double' or 'mixed'");
+            })
         .def_rw("threads", &EngineSettings::threads)
         .def_rw("max_overlap_bound", &EngineSettings::max_overlap_bound)
         .def_rw("sort_every", &EngineSettings::sort_every)
@@ -329,6 +340,11 @@ NB_MODULE(_core, m) {
 
     // The force laws compiled in (force_laws.hpp): the values `Engine(settings, law)` takes.
     m.attr("force_laws") = nb::tuple(nb::cast(bagnold::force_law_names()));
+    // which build of the mixed-precision batch kernel runs here: "avx2" or "portable"
+    m.def("mixed_kernel_build", []() {
+        return bagnold::mixed::avx2_in_use() && !bagnold::mixed::portable_requested()
+                   ? "avx2" : "portable";
+    });
 
     m.attr("openmp") =
 #ifdef _OPENMP

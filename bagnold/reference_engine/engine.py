@@ -89,6 +89,7 @@ def _settings(scene: Scene, threads: int) -> _core.EngineSettings:
     s.dt = scene.run.dt
     s.skin = scene.run.skin
     s.integrator = scene.run.integrator
+    s.precision = scene.run.precision
     s.threads = threads
     s.max_overlap_bound = scene.run.max_overlap
     s.sort_every = scene.run.sort_every

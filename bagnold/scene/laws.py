@@ -100,6 +100,8 @@ class ForceLaw:
     about the normal with the mean spin (w1 + w2) . n / 2; the Coulomb test takes F_e
     against mu |F_n|, and the tangential damping, the normal damping's form with (ks, tau_s)
     for (kn, tau_n), is dropped while the contact slides.
+    ``mixed_kernel`` (default False) says the reference engine has a float batch kernel for
+    it (``[run] precision = "mixed"``; the C++ law's ``mixed_factor_is_sqrt``).
     ``runs_clamped`` (default False) says the engine whose law it is always clips the normal
     force at zero: a study runs it with ``clamp_attractive = true`` on every engine alike.
     """
@@ -116,6 +118,7 @@ class ForceLaw:
     speed_dependent_restitution: bool = False
     incremental_shear: bool = False
     runs_clamped: bool = False
+    mixed_kernel: bool = False
 
     def collision(self, kn: float, tau_n: float, m_eff: float, impact_speed: float,
                   d_eff: float = 1.0, clamp_attractive: bool = False
@@ -245,6 +248,7 @@ LINEAR = register(ForceLaw(
     time_scale=lambda kn, tau_n, m_eff, v, d_eff: contact_physics.linear_collision(
         kn, tau_n, m_eff).contact_time,
     closed_form=_linear_closed_form,
+    mixed_kernel=True,
 ))
 
 HERTZ = register(ForceLaw(
@@ -261,6 +265,7 @@ HERTZ = register(ForceLaw(
     closed_form=lambda kn, tau_n, m_eff, v, d_eff, clamp: contact_physics.hertz_collision(
         kn, tau_n, m_eff, v, d_eff, clamp),
     speed_dependent_restitution=True,
+    mixed_kernel=True,
 ))
 
 

@@ -29,6 +29,11 @@ from bagnold.scene import contact_physics, integrators, laws, stability
 
 BOTTOM_KINDS = ("rough-rcp", "regular-array", "none")
 INTEGRATORS = integrators.NAMES
+# The pair loop's arithmetic ([run] precision): "double" throughout, or "mixed", the float
+# batch kernel of the reference engine (positions, velocities, accumulation and u_t double;
+# docs/reference_engine.md). The accuracy study prices "mixed" against "double".
+PRECISIONS = ("double", "mixed")
+DEFAULT_PRECISION = "double"
 INERTIAS = ("sphere", "disk")
 # Integer keys the engine stores as C int (2^31 - 1), and the most threads a scene may ask
 # for (more than any one node has cores; OpenMP would try to start them all).
@@ -247,6 +252,7 @@ class Run:
     dt: float = 1e-4
     steps: int = 1000
     integrator: str = integrators.DEFAULT
+    precision: str = DEFAULT_PRECISION
     sample_every: int = 1000
     series_every: int | None = None  # default: min(sample_every, 1000)
     checkpoint_every: int | None = None  # default: 10 samples
@@ -413,6 +419,7 @@ class Scene:
             dt=_positive("[run] dt", _number(run_t, "run", "dt", 1e-4)),
             steps=_integer(run_t, "run", "steps", 1000),
             integrator=_choice(run_t, "run", "integrator", INTEGRATORS, integrators.DEFAULT),
+            precision=_choice(run_t, "run", "precision", PRECISIONS, DEFAULT_PRECISION),
             sample_every=_integer(run_t, "run", "sample_every", 1000),
             series_every=(None if "series_every" not in run_t else
                           _integer(run_t, "run", "series_every")),
@@ -430,6 +437,11 @@ class Scene:
             value = getattr(run, key)
             if value is not None and value < 1:
                 _fail(f"[run] {key}", value, "must be >= 1")
+        if run.precision != DEFAULT_PRECISION and not contact.force_law.mixed_kernel:
+            with_kernel = [n for n in laws.names() if laws.get(n).mixed_kernel]
+            _fail("[run] precision", run.precision,
+                  f"needs a law with a float kernel ({with_kernel}); [contact] law = "
+                  f"{contact.law!r} runs with precision = 'double' only")
         if not 1 <= run.threads <= MAX_THREADS:
             _fail("[run] threads", run.threads,
                   f"must be in [1, {MAX_THREADS}] (OpenMP would start every one of them)")
@@ -622,7 +634,10 @@ class Scene:
             "contact": asdict(self.contact),
             "bottom": {k: v for k, v in asdict(self.bottom).items() if v is not None},
             "fill": {k: v for k, v in asdict(self.fill).items() if v is not None},
-            "run": {k: v for k, v in asdict(self.run).items() if v is not None},
+            "run": {k: v for k, v in asdict(self.run).items() if v is not None
+                    # the default precision is not written, so every scene written before
+                    # the option keeps its text and its hash (job keys, run directories)
+                    and not (k == "precision" and v == DEFAULT_PRECISION)},
         }
         if self.state_file is not None and state_file_as is not None:
             out["init"] = {"state_file": state_file_as}

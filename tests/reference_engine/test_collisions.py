@@ -16,8 +16,8 @@ TABLE_I_3D = {"law": laws.HERTZ.name, **laws.TABLE_I_HERTZ.as_dict()}
 KN, TAU_LINEAR, TAU_HERTZ = laws.TABLE_I_KN, laws.TABLE_I_LINEAR.tau_n, laws.TABLE_I_HERTZ.tau_n
 
 
-def head_on(contact: dict, speed: float, dt: float, integrator: str = "velocity-verlet"
-            ) -> tuple[float, float]:
+def head_on(contact: dict, speed: float, dt: float, integrator: str = "velocity-verlet",
+            precision: str = "double") -> tuple[float, float]:
     """Restitution and contact duration of two unit spheres approaching at ``speed``.
 
     The spheres touch at t = 0 so that the start of the contact lies on the step grid; the
@@ -26,7 +26,7 @@ def head_on(contact: dict, speed: float, dt: float, integrator: str = "velocity-
     scene = particle_scene(
         [{"x": 5.0, "y": 5.0, "z": 5.0, "vx": speed / 2},
          {"x": 6.0, "y": 5.0, "z": 5.0, "vx": -speed / 2}],
-        contact=contact, run={"dt": dt, "integrator": integrator},
+        contact=contact, run={"dt": dt, "integrator": integrator, "precision": precision},
     )
     engine = ReferenceEngine(scene)
     a, b = row_of(engine, 0), row_of(engine, 1)

@@ -64,6 +64,7 @@ struct ContactParameters {
 // f(x) = 1: damped linear springs.
 struct LinearLaw {
     static constexpr const char* name = "linear";
+    static constexpr bool mixed_factor_is_sqrt = false;  // float kernel: f = 1
     static double factor(double /*overlap*/, double /*inv_deff*/) { return 1.0; }
     // Elastic energy of the normal spring: integral of kn delta.
     static double normal_energy(double kn, double overlap, double /*inv_deff*/) {
@@ -74,6 +75,7 @@ struct LinearLaw {
 // f(x) = sqrt(x), x = delta / d_eff: Hertzian contacts.
 struct HertzLaw {
     static constexpr const char* name = "hertz";
+    static constexpr bool mixed_factor_is_sqrt = true;  // float kernel: f = sqrt(x)
     static double factor(double overlap, double inv_deff) { return std::sqrt(overlap * inv_deff); }
     // integral of kn sqrt(delta/d) delta = (2/5) kn delta^2 sqrt(delta/d)
     static double normal_energy(double kn, double overlap, double inv_deff) {

@@ -15,6 +15,13 @@
 // Threads (OpenMP): contiguous ranges of rows per thread. Thread 0 accumulates into F, T
 // themselves, threads 1..T-1 into their own buffers (each zeroes its own), summed
 // afterwards in thread order, so results are bitwise reproducible for a fixed thread count.
+//
+// Mixed precision (`[run] precision = "mixed"`, the Mixed template flag): each thread's rows
+// are walked in double to find the touching pairs, which are compacted, in list order, into
+// a float batch (mixed_kernel.hpp); the batch kernel runs Eqs 1-6 in SIMD lanes, and its
+// forces, torques and u_t are scattered back in double in the same order, so the reduction
+// order, and so the bits, are fixed for a thread count. Only laws and tangential models with
+// a float kernel (mixed_kernel_law, Tangential::mixed_kind) are compiled with it.
 #pragma once
 
 #include <algorithm>
@@ -29,6 +36,7 @@
 #include "contact_history.hpp"
 #include "contact_law.hpp"
 #include "integrators.hpp"
+#include "mixed_kernel.hpp"
 #include "neighbor_list.hpp"
 #include "particles.hpp"
 #include "vec.hpp"
@@ -72,9 +80,32 @@ struct ForceInputs {
     int threads;
 };
 
-template <int D, class Law, class Tangential>
+// Whether a law has a float kernel (mixed_kernel.cpp): it says which factor it uses,
+// `mixed_factor_is_sqrt` (false: f = 1).
+template <class Law, class = void>
+struct mixed_kernel_law : std::false_type {};
+template <class Law>
+struct mixed_kernel_law<Law, std::void_t<decltype(Law::mixed_factor_is_sqrt)>>
+    : std::true_type {};
+// Whether a tangential model has one (it gives its batch kind, `mixed_kind`).
+template <class Tangential, class = void>
+struct mixed_kernel_tangential : std::false_type {};
+template <class Tangential>
+struct mixed_kernel_tangential<Tangential, std::void_t<decltype(Tangential::mixed_kind)>>
+    : std::true_type {};
+template <class Law, class Tangential>
+inline constexpr bool has_mixed_kernel =
+    mixed_kernel_law<Law>::value && mixed_kernel_tangential<Tangential>::value;
+
+// Touching pairs per mixed batch: the batch's float streams stay in the L1/L2 caches.
+inline constexpr std::size_t MIXED_BATCH_PAIRS = 512;
+
+template <int D, class Law, class Tangential, bool Mixed = false>
 class ForceLoop {
     static constexpr bool has_history = Tangential::has_history;
+    static_assert(!Mixed || has_mixed_kernel<Law, Tangential>,
+                  "precision 'mixed' is compiled only for laws and tangential models with a "
+                  "float kernel");
 
 public:
     // Fills p.force, p.torque; with Record, also `records`.
@@ -92,9 +123,13 @@ public:
             p.torque[3 * i] = p.torque[3 * i + 1] = p.torque[3 * i + 2] = 0.0;
         }
         if constexpr (Record) records.clear();
+        if constexpr (Mixed) {
+            if (batches_.size() != static_cast<size_t>(nthreads)) batches_.resize(nthreads);
+            if (kernel_ == nullptr) kernel_ = mixed_batch_function();
+        }
         if (nthreads == 1)
-            return pair_range<Record>(p, list, history, in, 0, n, p.force.data(),
-                                      p.torque.data(), records);
+            return ranges<Record>(p, list, history, in, 0, n, p.force.data(), p.torque.data(),
+                                  records, 0);
         StepStats total;
 #ifdef _OPENMP
         const long n3 = 3 * n;
@@ -117,8 +152,8 @@ public:
                 std::fill(f_out, f_out + n3, 0.0);
                 std::fill(t_out, t_out + n3, 0.0);
             }
-            stats[t] = pair_range<Record>(p, list, history, in, begin, end, f_out, t_out,
-                                          thread_records[t]);
+            stats[t] = ranges<Record>(p, list, history, in, begin, end, f_out, t_out,
+                                      thread_records[t], t);
         }
 #pragma omp parallel for num_threads(nthreads) schedule(static)
         for (long k = 0; k < n3; ++k) {
@@ -143,6 +178,7 @@ public:
     void release_buffers() {
         thread_force_.clear();
         thread_torque_.clear();
+        batches_.clear();
     }
 
     // Elastic energy stored in the contacts: normal springs and, with history, the
@@ -175,6 +211,211 @@ public:
 
 private:
     std::vector<double> thread_force_, thread_torque_;  // threads 1..T-1
+
+    // Mixed precision: one batch per thread, and the kernel of this build's processor.
+    struct MixedScratch {
+        mixed::Batch batch;
+        std::vector<long> entry;                 // list entry k of each batch pair
+        std::vector<std::int32_t> first, second;  // rows i, j
+    };
+    std::vector<MixedScratch> batches_;
+    mixed::BatchFunction kernel_ = nullptr;
+
+    static mixed::BatchFunction mixed_batch_function() {
+        if constexpr (Mixed) {
+            return mixed::batch_function(D, Law::mixed_factor_is_sqrt,
+                                         static_cast<mixed::Tangential>(Tangential::mixed_kind),
+                                         mixed::portable_requested());
+        } else {
+            return nullptr;
+        }
+    }
+
+    template <bool Record>
+    StepStats ranges(const Particles& p, const NeighborList<D>& list, ContactHistory<D>& hist,
+                     const ForceInputs& in, long begin, long end, double* f_out, double* t_out,
+                     ContactRecords& records, int thread) {
+        if constexpr (Mixed)
+            return mixed_range<Record>(p, list, hist, in, begin, end, f_out, t_out, records,
+                                       batches_[thread], kernel_);
+        else
+            return pair_range<Record>(p, list, hist, in, begin, end, f_out, t_out, records);
+    }
+
+    // The mixed-precision rows [begin, end): touching pairs gathered in double, rounded into
+    // the batch's float streams, run by `kernel`, scattered back in double in list order.
+    template <bool Record>
+    static StepStats mixed_range(const Particles& p, const NeighborList<D>& list,
+                                 ContactHistory<D>& hist, const ForceInputs& in, long begin,
+                                 long end, double* f_out, double* t_out, ContactRecords& records,
+                                 MixedScratch& scratch, mixed::BatchFunction kernel) {
+        using namespace mixed;
+        StepStats stats;
+        const ContactParameters& c = in.contact;
+        const Parameters params{static_cast<float>(c.kn),    static_cast<float>(c.ks),
+                                static_cast<float>(c.tau_n), static_cast<float>(c.tau_s),
+                                static_cast<float>(c.mu),    static_cast<float>(in.dt),
+                                c.clamp_attractive};
+        constexpr bool damped = Tangential::mixed_kind == ELASTIC_DAMPED;
+        const double lx = in.box.lx, ly = in.box.ly;
+        const double* x = p.position.data();
+        const double* rad = p.radius.data();
+        const double* inv_rad = p.inv_radius.data();
+        const long* offsets = list.offsets.data();
+        const std::int32_t* partner = list.partner.data();
+        const std::int8_t* shift_x = list.shift_x.data();
+        const std::int8_t* shift_y = list.shift_y.data();
+        const double* v_now = in.velocities.velocity_now;
+        const double* w_now = in.velocities.omega_now;
+        const double* v_avg = in.velocities.velocity_step_mean;
+        const double* w_avg = in.velocities.omega_step_mean;
+        Vec<D>* history = hist.displacement.data();
+        Batch& b = scratch.batch;
+        b.count = 0;
+
+        auto flush = [&]() {
+            if (b.count == 0) return;
+            kernel(b, params);
+            const float* fx = b.stream(FX);
+            const float* fy = b.stream(FY);
+            const float* fz = b.stream(FZ);
+            const float* tx = b.stream(TX);
+            const float* ty = b.stream(TY);
+            const float* tz = b.stream(TZ);
+            const float* ux = b.stream(UX);
+            const float* uy = b.stream(UY);
+            const float* uz = b.stream(UZ);
+            const float* ov = b.stream(OVERLAP);
+            long row = -1;
+            Vec<D> force_i{};
+            Spin<D> torque_i{};
+            for (size_t e = 0; e < b.count; ++e) {
+                const long i = scratch.first[e], j = scratch.second[e];
+                if (i != row) {  // pairs come grouped by row, in list order
+                    if (row >= 0) {
+                        force_i.add_to(f_out, row);
+                        torque_i.add_to(t_out, row);
+                    }
+                    row = i;
+                    force_i = Vec<D>{};
+                    torque_i = Spin<D>{};
+                }
+                Vec<D> f12;
+                f12.x = fx[e];
+                f12.z = fz[e];
+                if constexpr (D == 3) f12.y = fy[e];
+                force_i += f12;
+                f12.sub_from(f_out, j);
+                const double overlap = ov[e];
+                if constexpr (has_history) {
+                    Spin<D> n_cross_ft;
+                    n_cross_ft.y = ty[e];
+                    if constexpr (D == 3) {
+                        n_cross_ft.x = tx[e];
+                        n_cross_ft.z = tz[e];
+                    }
+                    torque_i += n_cross_ft * (-(rad[i] - 0.5 * overlap));
+                    (n_cross_ft * (-(rad[j] - 0.5 * overlap))).add_to(t_out, j);
+                    Vec<D>& u = history[scratch.entry[e]];
+                    u.x = ux[e];
+                    u.z = uz[e];
+                    if constexpr (D == 3) u.y = uy[e];
+                }
+                ++stats.contacts;
+                if (!(overlap <= stats.max_overlap)) stats.max_overlap = overlap;
+                if constexpr (Record) {
+                    records.i.push_back(i);
+                    records.j.push_back(j);
+                    const size_t m = records.overlap.size();
+                    records.overlap.push_back(overlap);
+                    records.force.resize(3 * (m + 1), 0.0);
+                    records.branch.resize(3 * (m + 1), 0.0);
+                    f12.store(records.force.data(), static_cast<long>(m));
+                    Vec<D> r12;
+                    r12.x = b.stream(RX)[e];
+                    r12.z = b.stream(RZ)[e];
+                    if constexpr (D == 3) r12.y = b.stream(RY)[e];
+                    r12.store(records.branch.data(), static_cast<long>(m));
+                }
+            }
+            if (row >= 0) {
+                force_i.add_to(f_out, row);
+                torque_i.add_to(t_out, row);
+            }
+            b.count = 0;
+        };
+
+        for (long i = begin; i < end; ++i) {
+            const long k_begin = offsets[i], k_end = offsets[i + 1];
+            if (k_begin == k_end) continue;
+            const size_t row_length = static_cast<size_t>(k_end - k_begin);
+            if (b.count + row_length > b.capacity) {
+                flush();
+                b.reserve(std::max(MIXED_BATCH_PAIRS, row_length) + MIXED_BATCH_PAIRS / 8);
+                scratch.entry.resize(b.capacity);
+                scratch.first.resize(b.capacity);
+                scratch.second.resize(b.capacity);
+            }
+            const Vec<D> xi = Vec<D>::load(x, i);
+            const double ri_radius = rad[i], inv_ri = inv_rad[i];
+            for (long k = k_begin; k < k_end; ++k) {
+                const long j = partner[k];
+                Vec<D> r12 = xi - Vec<D>::load(x, j);
+                r12.x += shift_x[k] * lx;
+                if constexpr (D == 3) r12.y += shift_y[k] * ly;
+                const double sum_r = ri_radius + rad[j];
+                if (norm2(r12) >= sum_r * sum_r) {
+                    if constexpr (has_history) history[k] = Vec<D>{};  // contact ended
+                    continue;
+                }
+                const size_t e = b.count++;
+                scratch.entry[e] = k;
+                scratch.first[e] = static_cast<std::int32_t>(i);
+                scratch.second[e] = static_cast<std::int32_t>(j);
+                auto put = [&](int stream, double value) {
+                    b.stream(stream)[e] = static_cast<float>(value);
+                };
+                put(RX, r12.x);
+                put(RZ, r12.z);
+                if constexpr (D == 3) put(RY, r12.y);
+                put(SUM_R, sum_r);
+                put(INV_DEFF, 0.25 * (inv_ri + inv_rad[j]));
+                const Vec<D> v12 = Vec<D>::load(v_now, i) - Vec<D>::load(v_now, j);
+                put(VX, v12.x);
+                put(VZ, v12.z);
+                if constexpr (D == 3) put(VY, v12.y);
+                if constexpr (has_history) {
+                    const Vec<D> a12 = Vec<D>::load(v_avg, i) - Vec<D>::load(v_avg, j);
+                    put(AX, a12.x);
+                    put(AZ, a12.z);
+                    if constexpr (D == 3) put(AY, a12.y);
+                    // S = (d1/2) w1 + (d2/2) w2 and W = w1 + w2 (mixed_kernel.hpp)
+                    auto spins = [&](const double* w, int s_first, int w_first) {
+                        const Spin<D> w1 = Spin<D>::load(w, i), w2 = Spin<D>::load(w, j);
+                        const Spin<D> s = w1 * ri_radius + w2 * rad[j];
+                        const Spin<D> sum = w1 + w2;
+                        put(s_first + 1, s.y);
+                        put(w_first + 1, sum.y);
+                        if constexpr (D == 3) {
+                            put(s_first, s.x);
+                            put(s_first + 2, s.z);
+                            put(w_first, sum.x);
+                            put(w_first + 2, sum.z);
+                        }
+                    };
+                    spins(w_avg, SX, WX);
+                    if constexpr (damped) spins(w_now, NSX, NWX);
+                    const Vec<D>& u = history[k];
+                    put(UX, u.x);
+                    put(UZ, u.z);
+                    if constexpr (D == 3) put(UY, u.y);
+                }
+            }
+            if (b.count >= MIXED_BATCH_PAIRS) flush();
+        }
+        flush();
+        return stats;
+    }
 
     template <bool Record>
     static StepStats pair_range(const Particles& p, const NeighborList<D>& list,

@@ -8,11 +8,29 @@ namespace bagnold {
 
 namespace {
 
+template <int D, class Law, class Tangential, bool Mixed>
+std::unique_ptr<SimulationBase> make_with_precision(const EngineSettings& s) {
+    if (s.integrator == Integrator::gear3)
+        return std::make_unique<Simulation<D, Law, Tangential, GearFourValue, Mixed>>(s);
+    return std::make_unique<Simulation<D, Law, Tangential, VelocityVerlet, Mixed>>(s);
+}
+
+// precision = mixed exists for the laws and tangential models with a float kernel
+// (force_loop.hpp, has_mixed_kernel); any other is refused by name.
 template <int D, class Law, class Tangential>
 std::unique_ptr<SimulationBase> make_with_tangential(const EngineSettings& s) {
-    if (s.integrator == Integrator::gear3)
-        return std::make_unique<Simulation<D, Law, Tangential, GearFourValue>>(s);
-    return std::make_unique<Simulation<D, Law, Tangential, VelocityVerlet>>(s);
+    if (s.precision == Precision::mixed) {
+        if constexpr (has_mixed_kernel<Law, Tangential>) {
+            return make_with_precision<D, Law, Tangential, true>(s);
+        } else {
+            throw std::invalid_argument(
+                std::string("engine setting precision = 'mixed': no float kernel for contact "
+                            "law '") + Law::name + "' with tangential model '" +
+                Tangential::name + "'; allowed: the laws 'linear' and 'hertz' (Eqs 4 and 6), "
+                "or precision = 'double'");
+        }
+    }
+    return make_with_precision<D, Law, Tangential, false>(s);
 }
 
 // The tangential policy follows from the constants and the law: no force without both mu

@@ -50,6 +50,9 @@
 namespace bagnold {
 
 enum class Integrator : int { velocity_verlet = 0, gear3 = 1 };
+// The arithmetic of the pair loop: double throughout, or the float batch kernel of
+// mixed_kernel.hpp (positions, velocities, accumulation and u_t stay double).
+enum class Precision : int { double_ = 0, mixed = 1 };
 
 struct EngineSettings {
     int dimension = 3;
@@ -58,6 +61,7 @@ struct EngineSettings {
     double dt = 1e-4;
     double skin = 0.3;
     Integrator integrator = Integrator::velocity_verlet;
+    Precision precision = Precision::double_;
     int threads = 1;
     double max_overlap_bound = 0.1;  // in units of d; beyond it a run is stopped
     int sort_every = 20;             // spatial re-sort every this many list builds (0: never)
@@ -204,7 +208,8 @@ enum class RebuildTrigger { always, when_moved_beyond_half_skin };
 // leaves the trajectory unchanged.
 enum class SortCounting { counts, does_not_count };
 
-template <int D, class Law, class Tangential, template <int> class Integrator>
+template <int D, class Law, class Tangential, template <int> class Integrator,
+          bool Mixed = false>
 class Simulation final : public SimulationBase {
     static constexpr bool has_history = Tangential::has_history;
 
@@ -354,7 +359,7 @@ protected:
     }
 
 private:
-    using Forces = ForceLoop<D, Law, Tangential>;
+    using Forces = ForceLoop<D, Law, Tangential, Mixed>;
 
     NeighborList<D> neighbors_;
     ContactHistory<D> history_;

@@ -43,6 +43,7 @@ namespace bagnold {
 // No tangential force (mu = 0 or ks = 0): nothing is stored, transferred or added.
 struct Frictionless {
     static constexpr bool has_history = false;
+    static constexpr int mixed_kind = 0;  // mixed_kernel.hpp: NONE
     static constexpr const char* name = "frictionless";
 
     template <int D>
@@ -59,6 +60,7 @@ struct Frictionless {
 template <bool Damped>
 struct ElasticFriction {
     static constexpr bool has_history = true;
+    static constexpr int mixed_kind = Damped ? 2 : 1;  // mixed_kernel.hpp: ELASTIC(_DAMPED)
     static constexpr const char* name = Damped ? "elastic-damped" : "elastic";
 
     // f: the law's factor f(delta/d_eff); normal_magnitude: signed |F_n| of Eq 5 (with its
