@@ -214,14 +214,17 @@ def run_lammps(script: Path) -> dict:
             "version": version.group(1) if version else None}
 
 
-def run_reference(case_name: str, steps: int, quick: bool) -> dict:
-    """The reference engine in a fresh process: 500 warm-up steps, then timed steps."""
+def run_reference(case_name: str, steps: int, quick: bool, precision: str = "double"
+                  ) -> dict:
+    """The reference engine in a fresh process: 500 warm-up steps, then timed steps, with
+    the pair loop's ``precision`` ("double" or "mixed", ``[run] precision``)."""
     code = textwrap.dedent(f"""
         import json, resource, sys, time
         sys.path.insert(0, {str(ROOT)!r})
         from benchmarks.bench_throughput import build_case
         case = build_case({case_name!r}, {quick!r})
-        from bagnold.reference_engine import ReferenceEngine
+        from bagnold.reference_engine import ReferenceEngine, _core
+        case["scene"] = case["scene"].with_run(precision={precision!r})
         def vm_rss_mb():
             for line in open("/proc/self/status"):
                 if line.startswith("VmRSS:"):
@@ -236,7 +239,8 @@ def run_reference(case_name: str, steps: int, quick: bool) -> dict:
         print(json.dumps({{"seconds": seconds, "steps": {steps}, "particles": engine.count,
                           "max_rss_mb": rss / 1024, "engine_rss_mb": vm_rss_mb() - before,
                           "contacts": engine.contact_count,
-                          "variant": engine.description}}))
+                          "variant": engine.description, "precision": {precision!r},
+                          "kernel_build": _core.mixed_kernel_build()}}))
     """)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          env=dict(os.environ, OMP_NUM_THREADS="1"))
@@ -289,6 +293,9 @@ def main() -> None:
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results.json"))
     parser.add_argument("--quick", action="store_true", help="fewer steps")
     parser.add_argument("--cases", nargs="*", default=list(CASES))
+    parser.add_argument("--precision", nargs="+", default=["double"],
+                        choices=["double", "mixed"],
+                        help="the reference engine's pair-loop precision(s), each timed")
     parser.add_argument("--repeat", type=int, default=3,
                         help="runs per engine, alternating; the fastest counts (noisy host)")
     args = parser.parse_args()
@@ -300,18 +307,32 @@ def main() -> None:
         steps = int(max(1000, min(20000, 4e7 / n))) // (4 if args.quick else 1)
         row = {"case": name, "particles": n, "steps": steps, "dt": case["scene"].run.dt,
                "skin": SKIN}
-        ref_runs, lmp_runs = [], []
+        ref_runs: dict[str, list[dict]] = {p: [] for p in args.precision}
+        lmp_runs = []
         for _ in range(args.repeat):  # alternate the engines so both see the same host noise
-            ref_runs.append(run_reference(name, steps, args.quick))
+            for precision in args.precision:
+                ref_runs[precision].append(run_reference(name, steps, args.quick, precision))
             if have_lammps:
                 with tempfile.TemporaryDirectory() as tmp:
                     lmp_runs.append(run_lammps(write_lammps(case, Path(tmp), steps)))
-        ref = min(ref_runs, key=lambda r: r["seconds"])
-        row["reference_pss"] = ref["particles"] * ref["steps"] / ref["seconds"]
-        row["reference_pss_all"] = [r["particles"] * r["steps"] / r["seconds"] for r in ref_runs]
-        row["reference_max_rss_mb"] = ref["max_rss_mb"]
-        row["reference_engine_rss_mb"] = ref["engine_rss_mb"]
-        row["reference_contacts"] = ref["contacts"]
+        for precision in args.precision:
+            if precision == "double":
+                continue
+            runs = ref_runs[precision]
+            best = min(runs, key=lambda r: r["seconds"])
+            row[f"reference_{precision}_pss"] = best["particles"] * best["steps"] / best["seconds"]
+            row[f"reference_{precision}_pss_all"] = [r["particles"] * r["steps"] / r["seconds"]
+                                                     for r in runs]
+            row[f"reference_{precision}_kernel_build"] = best["kernel_build"]
+            row[f"reference_{precision}_max_rss_mb"] = best["max_rss_mb"]
+        if "double" in ref_runs:
+            ref = min(ref_runs["double"], key=lambda r: r["seconds"])
+            row["reference_pss"] = ref["particles"] * ref["steps"] / ref["seconds"]
+            row["reference_pss_all"] = [r["particles"] * r["steps"] / r["seconds"]
+                                        for r in ref_runs["double"]]
+            row["reference_max_rss_mb"] = ref["max_rss_mb"]
+            row["reference_engine_rss_mb"] = ref["engine_rss_mb"]
+            row["reference_contacts"] = ref["contacts"]
         if lmp_runs:
             lmp = min(lmp_runs, key=lambda r: r["seconds"])
             row["lammps_pss"] = lmp["particles"] * lmp["steps"] / lmp["seconds"]
@@ -319,7 +340,10 @@ def main() -> None:
                                      for r in lmp_runs]
             row["lammps_max_rss_mb"] = lmp["max_rss_mb"]
             row["lammps_version"] = lmp["version"]
-            row["ratio"] = row["reference_pss"] / row["lammps_pss"]
+            for precision in args.precision:
+                key = "reference_pss" if precision == "double" else f"reference_{precision}_pss"
+                ratio = "ratio" if precision == "double" else f"{precision}_ratio"
+                row[ratio] = row[key] / row["lammps_pss"]
         print(json.dumps(row), flush=True)
         results.append(row)
     meta = {"machine": platform.machine(), "processor": platform.processor(),

@@ -98,7 +98,7 @@ inline constexpr bool has_mixed_kernel =
     mixed_kernel_law<Law>::value && mixed_kernel_tangential<Tangential>::value;
 
 // Touching pairs per mixed batch: the batch's float streams stay in the L1/L2 caches.
-inline constexpr std::size_t MIXED_BATCH_PAIRS = 512;
+inline constexpr std::size_t MIXED_BATCH_PAIRS = 256;
 
 template <int D, class Law, class Tangential, bool Mixed = false>
 class ForceLoop {
