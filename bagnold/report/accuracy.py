@@ -1,7 +1,8 @@
 """The accuracy study's report: per system, the Pareto plot (each setting's error against
 its cost, per quantity, the chaotic spread drawn as a band, the budget as a line), the
 error-vs-dt convergence plot with each integrator's nominal order (Richardson's observed order
-in the table), the recommendation as a verdict, and the results table.
+in the table), mixed precision against double at the same dt (where the study ran mixed), the
+recommendation as a verdict, and the results table.
 
 Reads ``results.csv``, ``recommendation.json`` and ``study.json``; imports neither engines
 nor studies.
@@ -41,6 +42,9 @@ VERDICT_STYLE = {"inside the budget": "#1a7f37", "none inside the budget": "#b42
                  "unresolved by the spread": "#9a6700", "agrees": "#1a7f37",
                  "inside the budget by the trend": "#1a7f37",
                  "differs beyond the spread": "#b42318"}
+# mixed against double (bagnold.studies.accuracy.precision_verdict's words)
+PRECISION_STYLE = {"within the chaotic spread": "#1a7f37", "beyond the spread": "#b42318",
+                   "unresolved": "#9a6700"}
 
 
 def _log_axes(ax: Any) -> bool:
@@ -75,7 +79,10 @@ def _restitution_worst(table: pd.DataFrame) -> pd.DataFrame:
 def _pareto(table: pd.DataFrame, system: str, budget: dict[str, Any]) -> bytes | None:
     """|error| against the cost of each setting: its chute run's steps times the median
     measured wall time per step of its engine and integrator."""
-    rows = table[(table["system"] == system) & (table["sweep"] != "replica")]
+    # mixed runs share integrator, dt and k_n with double ones: they are priced in their own
+    # table (_precision_section), not drawn over the double settings
+    rows = table[(table["system"] == system) & (table["sweep"] != "replica")
+                 & (table["sweep"] != "precision")]
     if rows.empty:
         return None
     panels = [("restitution", "max |Δe|/e over impact speeds")] + [
@@ -233,6 +240,35 @@ def _verdicts(recommendation: dict[str, Any]) -> list[list[str]]:
     return rows
 
 
+def _precision_section(entry: dict[str, Any]) -> tuple[list[str], list[str]]:
+    """Mixed against double at the same dt for one system: its one-sentence summary and a
+    table (restitution: e and its relative error against the oracle, Δe/e mixed − double, no
+    spread: it is deterministic; phi, v_x, stress ratio: mixed − double against the chaotic
+    spread, with the verdict)."""
+    header = ["dt", "quantity", "double", "mixed", "mixed − double", "chaotic spread",
+              "verdict"]
+    rows = []
+    for r in entry.get("restitution", []):
+        rows.append([f"{r['dt']:.4g}", f"{r['quantity']} (e; error vs oracle)",
+                     f"{fmt(r['double'], None, 6)} ({fmt(r['double_error'], None, 2)})",
+                     f"{fmt(r['mixed'], None, 6)} ({fmt(r['mixed_error'], None, 2)})",
+                     f"Δe/e = {fmt(r['relative_difference'], None, 2)}", "—",
+                     "— (deterministic)"])
+    for r in entry.get("rows", []):
+        rows.append([f"{r['dt']:.4g}", str(r["quantity"]), fmt(r["double"], None, 5),
+                     fmt(r["mixed"], None, 5), fmt(r["difference"], None, 2),
+                     fmt(r["spread"], None, 2), str(r["verdict"])])
+    title = f"mixed against double ({entry['engine']})"
+    summary = str(entry.get("summary", ""))
+    md = [f"### {title}", "", summary, ""] + markdown_table(header, rows) + [""]
+    table_html = sortable_table(header, rows)
+    for verdict, colour in PRECISION_STYLE.items():
+        table_html = table_html.replace(
+            f"<td>{verdict}</td>", f"<td style='color:{colour};font-weight:bold'>{verdict}</td>")
+    parts = [f"<h3>{html.escape(title)}</h3>", f"<p>{html.escape(summary)}</p>", table_html]
+    return md, parts
+
+
 def _results_rows(table: pd.DataFrame) -> list[list[str]]:
     rows = []
     for _, r in table.iterrows():
@@ -301,6 +337,11 @@ def render_accuracy_report(study_dir: str | Path) -> tuple[Path, Path]:
             md += [f"![{system} {label}]({name})", ""]
             parts.append(f"<img class='{label}' alt='{html.escape(system)} {label}' "
                          f"src='data:image/png;base64,{base64.b64encode(png).decode()}'>")
+        for entry in recommendation.get("precision", []):  # absent in older studies
+            if entry["system"] == system:
+                pmd, pparts = _precision_section(entry)
+                md += pmd
+                parts += pparts
     header = ["system", "engine", "integrator", "dt", "k_n", "sweep", "quantity", "value",
               "reference", "error", "spread", "within spread", "observed order", "status",
               "wall s", "M p-steps/s", "reason"]

@@ -28,6 +28,17 @@ error on top. Every setting is measured against independent truths:
   looked for where it can be resolved: in a first-order trend pooled over the whole dt sweep,
   its error from the replicas' scatter (:func:`dt_trends`).
 
+Precision. The reference engine's ``[run] precision = "mixed"`` (the pair loop in a float batch
+kernel; only laws with ``mixed_kernel``) is a swept factor too: the ``precision`` sweep runs
+velocity Verlet at Table I's k_n in mixed precision at the dts of the velocity-Verlet dt sweep
+(``SystemPreset.precision_dts`` narrows them; the paper's dt is always among them), and
+:func:`mixed_against_double` compares each with the double run AT THE SAME dt: restitution
+against the oracle for both (and their difference), and phi, mean v_x and the stress ratio
+mixed - double against the chaotic spread (:func:`precision_verdict`). Other engines compute in
+double only: their mixed settings are ``unsupported`` rows with the reason. Mixed settings are
+left out of the budget recommendation (it ranks the double settings, as before); their job
+names carry ``-mixed``, so the double jobs keep their names and resume keys.
+
 Cost: wall seconds and particle-steps/s of each run (its summary.json); a setting's cost is
 its chute run's steps times the median wall time per step of its engine and integrator. Each
 budget quantity passes (inside the limit, the spread too), fails (beyond the limit and the
@@ -35,7 +46,8 @@ spread) or is unresolved (chaos hides it). Outputs in
 ``OUT/accuracy-PRESET/``: ``results.csv`` (one row per setting x quantity), ``recommendation.json``
 (per system and engine: the cheapest setting inside :data:`BUDGET`, by single runs and by
 the pooled trend, and how much cheaper than the paper's dt = 1e-4 it is; the trends; LAMMPS
-against the reference engine at the paper's setting), ``study.json``.
+against the reference engine at the paper's setting; mixed against double per system),
+``study.json``.
 """
 
 from __future__ import annotations
@@ -55,6 +67,7 @@ from scipy import stats as scipy_stats
 
 from bagnold.records import StudyRecord, write_study_record
 from bagnold.scene import Scene, integrators, laws, paper
+from bagnold.scene.model import DEFAULT_PRECISION, PRECISIONS
 from bagnold.studies.runner import UNSUPPORTED, Job, JobResult, RunPolicy, run_jobs
 
 STUDY = "accuracy"
@@ -72,6 +85,13 @@ BUDGET: dict[str, dict[str, Any]] = {
     "phi": {"limit": 0.002, "relative": False, "text": "bulk phi within 0.002"},
 }
 CHUTE_QUANTITIES = ("phi", "mean_vx", "stress_ratio", "dissipation_rate")
+MIXED = "mixed"
+PRECISION_SWEEP = "precision"
+# What mixed is held to against double at the same dt (the dissipation is inferred from the
+# energy budget and not part of the comparison the issue asks for).
+PRECISION_QUANTITIES = ("phi", "mean_vx", "stress_ratio")
+PRECISION_NAMES = {"phi": "phi", "mean_vx": "v_x", "stress_ratio": "the stress ratio"}
+WITHIN, BEYOND, UNRESOLVED = "within the chaotic spread", "beyond the spread", "unresolved"
 
 
 @dataclass(frozen=True)
@@ -94,6 +114,19 @@ class SystemPreset:
     phases: int = 32
     engines: tuple[str, ...] = ("reference", "lammps")
     series_interval: float = 0.01
+    # dts of the mixed-precision sweep (velocity Verlet, Table I k_n); None: every dt of the
+    # dt sweep. Each needs its double twin in ``dts``.
+    precision_dts: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        if self.precision_dts is None:
+            return
+        missing = [dt for dt in self.precision_dts
+                   if not any(math.isclose(dt, d, rel_tol=1e-9) for d in self.dts)]
+        if missing or not any(math.isclose(dt, PAPER_DT) for dt in self.precision_dts):
+            raise ValueError(f"precision_dts = {self.precision_dts!r}: must be a subset of the "
+                             f"dt sweep {self.dts!r} (the double twins) that holds the "
+                             f"paper's dt {PAPER_DT:g}")
 
 
 _DTS = (2.5e-5, 5e-5, 1e-4, 2e-4, 4e-4, 8e-4, 1.6e-3)
@@ -102,17 +135,18 @@ PRESETS: dict[str, dict[str, SystemPreset]] = {
     "smoke": {
         "2d-linear": SystemPreset(2, laws.LINEAR.name, 20.0, 0.0, 150, 20.0, 20000, 0.5, 0.1,
                                   (5e-5, 1e-4, 4e-4), (2e4, 2e5), 1, speeds=(0.5,), phases=4,
-                                  engines=("reference",)),
+                                  engines=("reference",), precision_dts=(1e-4, 4e-4)),
         "3d-hertz": SystemPreset(3, laws.HERTZ.name, 6.2, 5.3, 150, 23.0, 20000, 0.5, 0.1,
                                  (5e-5, 1e-4, 4e-4), (2e4, 2e5), 1, speeds=(0.5,), phases=4,
-                                 engines=("reference",)),
+                                 engines=("reference",), precision_dts=(1e-4, 4e-4)),
     },
     # Measured on the 2-core machine (README): 10 time units per chute run of ~300 grains.
     "quick": {
+        # mixed precision at the paper's dt, the deep tilt preset's and near the limit
         "2d-linear": SystemPreset(2, laws.LINEAR.name, 20.0, 0.0, 300, 20.0, 200000, 10.0,
-                                  0.5, _DTS, _KNS, 5),
+                                  0.5, _DTS, _KNS, 5, precision_dts=(1e-4, 4e-4, 1.6e-3)),
         "3d-hertz": SystemPreset(3, laws.HERTZ.name, 6.2, 5.3, 300, 23.0, 200000, 10.0, 0.5,
-                                 _DTS + (3.2e-3,), _KNS, 5),
+                                 _DTS + (3.2e-3,), _KNS, 5, precision_dts=(1e-4, 4e-4, 1.6e-3)),
     },
     "paper": {
         "2d-linear": SystemPreset(2, laws.LINEAR.name, 100.0, 0.0, 10000, 20.0, 2_000_000,
@@ -131,11 +165,19 @@ class Setting:
     dt: float
     kn: float
     tau_n: float
-    sweep: str   # "dt" or "kn"
+    sweep: str   # "dt", "kn" or "precision"
+    precision: str = DEFAULT_PRECISION
+
+    def __post_init__(self) -> None:
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision = {self.precision!r}: must be one of {PRECISIONS}")
 
     @property
     def label(self) -> str:
-        return f"{self.integrator}-dt{self.dt:.4g}-kn{self.kn:.3g}"
+        # double settings keep the label they had before precision was swept: job names,
+        # run directories and so resume keys stay what they were
+        base = f"{self.integrator}-dt{self.dt:.4g}-kn{self.kn:.3g}"
+        return base if self.precision == DEFAULT_PRECISION else f"{base}-{self.precision}"
 
 
 # ---- the contact at fixed restitution --------------------------------------------------------
@@ -173,9 +215,15 @@ def tau_n_for_restitution(law: str, kn: float, restitution: float, m_eff: float 
     return math.exp(optimize.brentq(miss, low, high, xtol=1e-12, rtol=1e-12))
 
 
+def precision_dts(p: SystemPreset) -> tuple[float, ...]:
+    """The dts of the mixed-precision sweep: ``p.precision_dts``, or the whole dt sweep."""
+    return p.dts if p.precision_dts is None else p.precision_dts
+
+
 def settings(p: SystemPreset) -> list[Setting]:
-    """The dt sweep (both integrators, Table I) and the k_n sweep (velocity Verlet, e fixed,
-    dt scaled with the contact time)."""
+    """The dt sweep (both integrators, Table I), the k_n sweep (velocity Verlet, e fixed,
+    dt scaled with the contact time) and, for a law with a float kernel, the precision sweep
+    (velocity Verlet, Table I, mixed, at :func:`precision_dts`)."""
     table = _contact(p.law, p.dimension)
     kn0, tau0 = table["kn"], table["tau_n"]
     out = [Setting(integrator, dt, kn0, tau0, "dt") for integrator in (VERLET, GEAR)
@@ -189,6 +237,8 @@ def settings(p: SystemPreset) -> list[Setting]:
         tau = tau_n_for_restitution(p.law, kn, e0)
         dt = PAPER_DT * entry.contact_time(kn, tau, 0.5) / t0
         out.append(Setting(VERLET, float(f"{dt:.4g}"), kn, tau, "kn"))
+    if entry.mixed_kernel:  # a law without one is refused by the Scene
+        out += [Setting(VERLET, dt, kn0, tau0, PRECISION_SWEEP, MIXED) for dt in precision_dts(p)]
     return out
 
 
@@ -196,6 +246,8 @@ def _run_table(p: SystemPreset, s: Setting, steps: int, interval: float) -> dict
     run: dict[str, Any] = {"dt": s.dt, "steps": steps, "integrator": s.integrator,
                            "sample_every": max(1, round(interval / s.dt)),
                            "series_every": max(1, round(p.series_interval / s.dt))}
+    if s.precision != DEFAULT_PRECISION:  # the default is left out, as Scene.to_dict does
+        run["precision"] = s.precision
     return run
 
 
@@ -231,12 +283,15 @@ def restitution_scene(p: SystemPreset, s: Setting, name: str) -> Scene:
             particles += [{"x": 2.0, "y": 0.0, "z": z, "vx": speed / 2},
                           {"x": 3.0 + gap, "y": 0.0, "z": z, "vx": -speed / 2}]
     steps = int(math.ceil(duration / s.dt)) + 2
+    run: dict[str, Any] = {"dt": s.dt, "steps": steps, "integrator": s.integrator,
+                           "sample_every": steps, "series_every": steps}
+    if s.precision != DEFAULT_PRECISION:
+        run["precision"] = s.precision
     return _with_dt_check({
         "name": name, "dimension": p.dimension, "seed": 1,
         "box": {"lx": 6.0} if p.dimension == 2 else {"lx": 6.0, "ly": 3.0},
         "gravity": {"g": 0.0}, "contact": _contact(p.law, p.dimension, s.kn, s.tau_n),
-        "particles": particles, "run": {"dt": s.dt, "steps": steps, "integrator": s.integrator,
-                                        "sample_every": steps, "series_every": steps}})
+        "particles": particles, "run": run})
 
 
 def measured_restitution(run_dir: Path, speeds: Sequence[float], phases: int
@@ -294,6 +349,13 @@ def _unsupported(engine: str, scene: Scene) -> str | None:
         if deviation["id"] == "integrator":  # it would run another integrator instead
             return (f"{engine} cannot integrate with {scene.run.integrator}: "
                     f"{deviation['description']}")
+        if deviation["id"] == "precision":  # it would compute in double instead
+            return (f"{engine} cannot run precision = {scene.run.precision!r}: "
+                    f"{deviation['description']}")
+    if scene.run.precision != DEFAULT_PRECISION and engine != "reference":
+        # an adapter that does not list the deviation still computes in double only
+        return (f"{engine} cannot run precision = {scene.run.precision!r}: only the reference "
+                "engine has the float batch kernel")
     return None
 
 
@@ -314,7 +376,8 @@ def accuracy_jobs(preset: str, study_dir: Path, engines: Sequence[str]
             for s in settings(p):
                 labels = {"system": system, "dimension": p.dimension, "law": p.law,
                           "engine": engine, "integrator": s.integrator, "dt": s.dt,
-                          "kn": s.kn, "tau_n": s.tau_n, "sweep": s.sweep}
+                          "kn": s.kn, "tau_n": s.tau_n, "sweep": s.sweep,
+                          "precision": s.precision}
                 root = study_dir / system / engine
                 name = f"{system}/{engine}/{s.label}"
                 rest = restitution_scene(p, s, f"{system}-{engine}-restitution-{s.label}")
@@ -370,7 +433,7 @@ def replica_jobs(preset: str, study_dir: Path, engines: Sequence[str],
                 labels = {"system": system, "dimension": p.dimension, "law": p.law,
                           "engine": engine, "integrator": s.integrator, "dt": s.dt,
                           "kn": s.kn, "tau_n": s.tau_n, "sweep": "replica", "replica": k,
-                          "kind": "chute"}
+                          "precision": s.precision, "kind": "chute"}
                 jobs.append(Job(f"{system}/{engine}/replica-{k}", engine, scene,
                                 study_dir / system / engine / f"replica-{k}",
                                 RunPolicy(scene.run.steps, scene.run.steps, 0, False),
@@ -463,7 +526,8 @@ def observed_orders(dts: Sequence[float], errors: Sequence[float]) -> list[float
 
 
 RESULT_COLUMNS = (
-    "system", "law", "engine", "integrator", "dt", "kn", "tau_n", "sweep", "quantity", "value",
+    "system", "law", "engine", "integrator", "dt", "kn", "tau_n", "sweep", "precision",
+    "quantity", "value",
     "value_err", "reference_value", "error", "relative_error", "max_phase_error", "spread",
     "within_spread", "observed_order", "nominal_order", "status", "reason", "steps",
     "wall_seconds", "particle_steps_per_second", "chute_wall_seconds", "cost_seconds",
@@ -484,6 +548,7 @@ def results_table(preset: str, results: Sequence[JobResult], refused: Sequence[d
         p = PRESETS[preset][system]
         base = {k: r.labels.get(k) for k in ("system", "law", "engine", "integrator", "dt",
                                              "kn", "tau_n", "sweep", "replica")}
+        base["precision"] = r.labels.get("precision", DEFAULT_PRECISION)
         cost = {"status": r.status, "reason": r.reason if r.status != "done" else "",
                 "steps": r.steps, "wall_seconds": r.row.get("run_wall_seconds", r.wall_seconds),
                 "particle_steps_per_second": r.row.get("particle_steps_per_second"),
@@ -530,8 +595,10 @@ def results_table(preset: str, results: Sequence[JobResult], refused: Sequence[d
 
 
 def _is_paper(frame: pd.DataFrame) -> pd.Series:
+    """The paper's setting: velocity Verlet, dt = 1e-4, Table I, double (the dt sweep's run
+    and the replicas; a mixed run is not a realisation of it)."""
     return ((frame["integrator"] == VERLET) & np.isclose(frame["dt"], PAPER_DT)
-            & (frame["sweep"] != "kn"))
+            & ~frame["sweep"].isin(("kn", PRECISION_SWEEP)))
 
 
 def _against_finest(table: pd.DataFrame) -> pd.DataFrame:
@@ -563,11 +630,13 @@ def _against_finest(table: pd.DataFrame) -> pd.DataFrame:
                                             or not math.isfinite(spread)
                                             or not math.isfinite(error)
                                             else bool(abs(error) <= spread))
-    # every row of a setting learns what its chute run cost
+    # every row of a setting learns what its chute run cost (precision is part of the
+    # setting: a mixed run shares its integrator, dt and k_n with a double one)
+    table["precision"] = table["precision"].fillna(DEFAULT_PRECISION)
+    setting = ["system", "engine", "integrator", "dt", "kn", "precision"]
     costs = table[(table["quantity"] == "phi") & (table["sweep"] != "replica")].set_index(
-        ["system", "engine", "integrator", "dt", "kn"])["wall_seconds"]
-    keys = list(zip(table["system"], table["engine"], table["integrator"], table["dt"],
-                    table["kn"]))
+        setting)["wall_seconds"]
+    keys = list(zip(*(table[c] for c in setting)))
     table["chute_wall_seconds"] = [costs.get(k, math.nan) if k in costs.index else math.nan
                                    for k in keys]
     # Cost of a setting: its chute steps x the median wall time per step of its engine and
@@ -576,12 +645,14 @@ def _against_finest(table: pd.DataFrame) -> pd.DataFrame:
     chute_runs = table[(table["quantity"] == "phi") & (table["status"] == "done")
                        & (table["steps"] > 0)]
     per_step = (chute_runs["wall_seconds"] / chute_runs["steps"]).groupby(
-        [chute_runs["system"], chute_runs["engine"], chute_runs["integrator"]]).median()
+        [chute_runs["system"], chute_runs["engine"], chute_runs["integrator"],
+         chute_runs["precision"]]).median()
     steps = table[(table["quantity"] == "phi") & (table["sweep"] != "replica")].set_index(
-        ["system", "engine", "integrator", "dt", "kn"])["steps"]
+        setting)["steps"]
+    kinds = [(k[0], k[1], k[2], k[5]) for k in keys]  # engine, integrator and precision
     table["cost_seconds"] = [
-        float(steps[k]) * float(per_step[k[:3]]) if k in steps.index and k[:3] in per_step.index
-        else math.nan for k in keys]
+        float(steps[k]) * float(per_step[kind]) if k in steps.index and kind in per_step.index
+        else math.nan for k, kind in zip(keys, kinds)]
     return table
 
 
@@ -663,7 +734,9 @@ def recommend(table: pd.DataFrame, budget: dict[str, dict[str, Any]] | None = No
     trend_by = {(t["system"], t["engine"], t["integrator"], t["quantity"]): t
                 for t in dt_trends(table)}
     out = []
-    main = table[(table["sweep"] != "replica")]
+    # the budget ranks the double settings; mixed is priced against double at its own dt
+    # (mixed_against_double)
+    main = table[(table["sweep"] != "replica") & (table["sweep"] != PRECISION_SWEEP)]
     for (system, engine), group in main.groupby(["system", "engine"]):
         candidates = []
         for key, setting in group.groupby(["integrator", "dt", "kn"]):
@@ -771,6 +844,122 @@ def engines_agree(table: pd.DataFrame) -> list[dict[str, Any]]:
     return out
 
 
+# ---- mixed against double ----------------------------------------------------------------------
+def precision_verdict(difference: float, spread: float | None) -> str:
+    """Mixed - double at one dt against the chaotic spread of two realisations (a mixed and a
+    double run from one state are two realisations once chaos has decorrelated them):
+    :data:`WITHIN` when |difference| <= spread, :data:`BEYOND` otherwise, :data:`UNRESOLVED`
+    when there is no spread (fewer than two realisations) or no difference (a run missing)."""
+    if spread is None or difference is None or not (math.isfinite(spread)
+                                                   and math.isfinite(difference)):
+        return UNRESOLVED
+    return WITHIN if abs(difference) <= spread else BEYOND
+
+
+def _twin(double: pd.DataFrame, row: Any) -> pd.Series | None:
+    """The double run's row of the same quantity, integrator, dt and k_n as ``row``."""
+    match = double[(double["quantity"] == row.quantity) & (double["integrator"] == row.integrator)
+                   & np.isclose(double["dt"], row.dt, rtol=1e-9, atol=0.0)
+                   & np.isclose(double["kn"], row.kn, rtol=1e-9, atol=0.0)]
+    return match.iloc[0] if len(match) else None
+
+
+def _at_dts(dts: Sequence[float]) -> str:
+    return "dt = " + ", ".join(f"{dt:g}" for dt in sorted(dts))
+
+
+def _precision_summary(chute: list[dict[str, Any]], restitution: list[dict[str, Any]],
+                       wall_ratio: float) -> str:
+    """One sentence: at which dts mixed is within the spread for which quantities, where it is
+    beyond it or unresolved, and how far its restitution is from double's."""
+    clauses = []
+    for verdict, text in ((WITHIN, "mixed is within the chaotic spread"),
+                          (BEYOND, "beyond the spread"), (UNRESOLVED, "unresolved")):
+        by_quantities: dict[tuple[str, ...], list[float]] = {}
+        for dt in sorted({r["dt"] for r in chute}):
+            names = tuple(PRECISION_NAMES[r["quantity"]] for r in chute
+                          if r["dt"] == dt and r["verdict"] == verdict)
+            if names:
+                by_quantities.setdefault(names, []).append(dt)
+        if by_quantities:
+            parts = [f"for {', '.join(q[:-1]) + ' and ' + q[-1] if len(q) > 1 else q[0]} "
+                     f"at {_at_dts(dts)}" for q, dts in by_quantities.items()]
+            clauses.append(f"{text} {'; '.join(parts)}")
+    if not chute:
+        clauses.append("no chute run of mixed has a double twin")
+    differences = [abs(r["relative_difference"]) for r in restitution
+                   if r["relative_difference"] is not None
+                   and math.isfinite(r["relative_difference"])]
+    if differences:
+        worst = max(differences)
+        clauses.append(f"restitution differs from double by at most {worst:.2g} relative "
+                       f"(the budget is {BUDGET['restitution']['limit']:g})")
+    if math.isfinite(wall_ratio):
+        clauses.append(f"a mixed chute run took {1 / wall_ratio:.2g} x the wall time of its "
+                       "double twin (median over the dts, single runs)")
+    return "; ".join(clauses) + "."
+
+
+def mixed_against_double(table: pd.DataFrame) -> list[dict[str, Any]]:
+    """Per system and engine that ran mixed: each mixed setting against the double run at the
+    SAME integrator, dt and k_n. ``restitution`` rows: both phase-mean e and their relative
+    errors against the closed form / ODE oracle, and mixed - double (deterministic: no
+    spread). ``rows``: phi, mean v_x and the stress ratio, mixed - double against that
+    quantity's chaotic spread (the ``spread`` column: :func:`chaotic_spread` of the paper
+    setting's realisations) with :func:`precision_verdict`. ``verdicts``: per quantity the
+    worst over the dts (beyond, then unresolved, then within). ``cost``: the two chute runs'
+    wall seconds per dt. ``summary``: one sentence."""
+    if "precision" not in table:
+        return []
+    table = table.assign(precision=table["precision"].fillna(DEFAULT_PRECISION))
+    done = table[table["status"] == "done"]
+    out = []
+    for (system, engine), mixed in done[done["precision"] == MIXED].groupby(["system",
+                                                                              "engine"]):
+        double = done[(done["system"] == system) & (done["engine"] == engine)
+                      & (done["precision"] == DEFAULT_PRECISION) & (done["sweep"] == "dt")]
+        restitution: list[dict[str, Any]] = []
+        chute: list[dict[str, Any]] = []
+        cost: list[dict[str, Any]] = []
+        # by dt, restitution first, then the quantities in PRECISION_QUANTITIES' order
+        order = {q: i for i, q in enumerate(PRECISION_QUANTITIES)}
+        mixed = mixed.assign(_order=[order.get(q, -1) for q in mixed["quantity"]])
+        for row in mixed.sort_values(["dt", "_order", "quantity"]).itertuples():
+            twin = _twin(double, row)
+            base = {"integrator": row.integrator, "dt": float(row.dt), "kn": float(row.kn),
+                    "quantity": row.quantity, "mixed": float(row.value),
+                    "double": math.nan if twin is None else float(twin["value"])}
+            difference = base["mixed"] - base["double"]
+            if row.quantity.startswith("restitution"):
+                oracle = float(row.reference_value)
+                restitution.append({
+                    **base, "oracle": oracle, "mixed_error": float(row.relative_error),
+                    "double_error": math.nan if twin is None else float(twin["relative_error"]),
+                    "difference": difference,
+                    "relative_difference": difference / oracle if oracle else math.nan})
+            elif row.quantity in PRECISION_QUANTITIES:
+                spread = float(row.spread) if twin is None else float(twin["spread"])
+                chute.append({**base, "difference": difference, "spread": spread,
+                              "verdict": precision_verdict(difference, spread)})
+                if row.quantity == "phi":
+                    double_wall = math.nan if twin is None else float(twin["wall_seconds"])
+                    cost.append({"dt": float(row.dt), "mixed_wall_seconds":
+                                 float(row.wall_seconds), "double_wall_seconds": double_wall,
+                                 "double_over_mixed": double_wall / float(row.wall_seconds)
+                                 if row.wall_seconds and row.wall_seconds > 0 else math.nan})
+        rank = {BEYOND: 2, UNRESOLVED: 1, WITHIN: 0}
+        verdicts = {q: max((r["verdict"] for r in chute if r["quantity"] == q),
+                           key=rank.__getitem__)
+                    for q in PRECISION_QUANTITIES if any(r["quantity"] == q for r in chute)}
+        ratios = [c["double_over_mixed"] for c in cost if math.isfinite(c["double_over_mixed"])]
+        wall_ratio = float(np.median(ratios)) if ratios else math.nan
+        out.append({"system": system, "engine": engine, "rows": chute,
+                    "restitution": restitution, "verdicts": verdicts, "cost": cost,
+                    "double_over_mixed_wall": wall_ratio,
+                    "summary": _precision_summary(chute, restitution, wall_ratio)})
+    return out
+
+
 # ---- the study ---------------------------------------------------------------------------------
 def run_accuracy_study(preset: str = "smoke", out_dir: str | Path = "out",
                        engines: Sequence[str] | None = None, workers: int | None = None,
@@ -799,7 +988,8 @@ def run_accuracy_study(preset: str = "smoke", out_dir: str | Path = "out",
     agreement = engines_agree(table)
     (study_dir / "recommendation.json").write_text(
         json.dumps(_finite({"budget": BUDGET, "systems": recommendation,
-                            "engines_agree": agreement, "dt_trends": dt_trends(table)}),
+                            "engines_agree": agreement, "dt_trends": dt_trends(table),
+                            "precision": mixed_against_double(table)}),
                    indent=2, default=_json) + "\n")
     write_study_record(study_dir, StudyRecord(
         study=STUDY, preset=preset, engines=tuple(chosen), jobs=len(jobs) + len(replicas),

@@ -1,6 +1,7 @@
 """The accuracy study: restitution errors against the closed forms converge at the integrator's
 order, the k_n sweep keeps the paper's restitution, the spread and order helpers can fail,
-the recommendation picks the cheapest setting inside the budget on a synthetic table, and the
+the recommendation picks the cheapest setting inside the budget on a synthetic table, mixed
+precision is swept only where it can run and is judged against double at the same dt, and the
 smoke preset runs end to end with its report."""
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import pandas as pd
 import pytest
 
 from bagnold.adapters import get_adapter
-from bagnold.scene import laws
+from bagnold.scene import Scene, SceneError, laws
 from bagnold.studies import accuracy
 from tests.reference_engine.helpers import order_tolerance
 
@@ -209,6 +210,130 @@ def test_the_pooled_trend_resolves_what_single_runs_cannot() -> None:
     assert entry["recommended_by_trend"]["dt"] == max(allowed)
 
 
+def test_precision_sweep_only_on_the_reference_engine_and_laws_with_a_float_kernel(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Mixed settings (velocity Verlet, Table I, the preset's precision dts) are jobs of the
+    reference engine only; LAMMPS gets them as unsupported rows naming precision; a law
+    without a float kernel has no precision sweep (its Scene would refuse it); the double
+    settings keep scenes without a precision key, so their names and resume keys stay."""
+    # the smoke systems with LAMMPS among their engines (the quick preset's many settings
+    # would take seconds to build); building jobs runs nothing
+    preset = {system: dataclasses.replace(p, engines=("reference", "lammps"))
+              for system, p in accuracy.PRESETS["smoke"].items()}
+    monkeypatch.setitem(accuracy.PRESETS, "two-engines", preset)
+    jobs, refused = accuracy.accuracy_jobs("two-engines", tmp_path, ["reference", "lammps"])
+    mixed = [j for j in jobs if j.labels.get("precision") == accuracy.MIXED]
+    for system, p in preset.items():
+        ours = [j for j in mixed if j.labels["system"] == system]
+        assert {j.engine for j in ours} == {"reference"}
+        assert sorted(j.labels["dt"] for j in ours if j.labels["kind"] == "chute") == sorted(
+            accuracy.precision_dts(p))
+        assert all(j.scene.run.precision == accuracy.MIXED
+                   and j.scene.run.integrator == accuracy.VERLET for j in ours)
+        lammps = [r for r in refused if r["system"] == system and r["engine"] == "lammps"
+                  and r["precision"] == accuracy.MIXED]
+        assert sorted(r["dt"] for r in lammps) == sorted(accuracy.precision_dts(p))
+        assert all("precision" in r["reason"] for r in lammps)
+    assert not [j for j in jobs if j.engine == "lammps"
+                and j.labels.get("precision") != "double"]
+    names = [j.name for j in jobs]
+    assert len(names) == len(set(names))  # a mixed job never takes a double job's name
+    for j in jobs:
+        if j.labels.get("precision") == "double":
+            assert "precision" not in j.scene.to_dict()["run"], j.name
+            assert "mixed" not in j.name
+    # a law without a float kernel: no precision sweep, and the Scene refuses mixed for it
+    assert not laws.HOOKE_MASS_DAMPED.mixed_kernel
+    p = dataclasses.replace(accuracy.PRESETS["smoke"]["3d-hertz"],
+                            law=laws.HOOKE_MASS_DAMPED.name)
+    plain = accuracy.settings(p)
+    assert plain and not [s for s in plain if s.sweep == accuracy.PRECISION_SWEEP]
+    data = accuracy.chute_scene(p, plain[0], "t", None).to_dict()
+    with pytest.raises(SceneError, match="precision"):
+        Scene.from_dict({**data, "run": {**data["run"], "precision": accuracy.MIXED}})
+    for p in accuracy.PRESETS["smoke"].values():
+        swept = [s for s in accuracy.settings(p) if s.sweep == accuracy.PRECISION_SWEEP]
+        assert swept and {s.precision for s in swept} == {accuracy.MIXED}
+        assert [s.dt for s in swept] == list(accuracy.precision_dts(p))
+
+
+def test_precision_dts_and_precision_are_checked() -> None:
+    p = accuracy.PRESETS["smoke"]["2d-linear"]
+    with pytest.raises(ValueError, match=r"precision_dts = \(0.0002,\)"):
+        dataclasses.replace(p, precision_dts=(2e-4,))     # no double twin at 2e-4
+    with pytest.raises(ValueError, match="precision_dts"):
+        dataclasses.replace(p, precision_dts=(4e-4,))     # the paper's dt is missing
+    with pytest.raises(ValueError, match="precision = 'half'"):
+        accuracy.Setting(accuracy.VERLET, 1e-4, 2e5, 1e-5, "precision", "half")
+
+
+def precision_table(differences: dict[str, tuple[float, float]], dt: float = 1e-4
+                    ) -> pd.DataFrame:
+    """A results table with a double and a mixed run at ``dt``: per chute quantity
+    (mixed - double, spread), the double value 0.5; restitution e 0.9 (1 + 1e-4) double and
+    0.9 (1 + 3e-4) mixed against an oracle of 0.9. A Gear run and a k_n-sweep run at the same
+    dt carry other values: the twin must be the velocity-Verlet run at Table I's k_n."""
+    rows = []
+    for precision, sweep, integrator, kn, shift in (  # the distractors come first
+            ("double", "dt", "gear3", 2e5, 7.0), ("double", "kn", "velocity-verlet", 2e4, 9.0),
+            ("double", "dt", "velocity-verlet", 2e5, 0.0),
+            ("mixed", "precision", "velocity-verlet", 2e5, 1.0)):
+        base = {"system": "3d-hertz", "engine": "reference", "integrator": integrator,
+                "dt": dt, "kn": kn, "sweep": sweep, "precision": precision, "status": "done",
+                "wall_seconds": 2.0 if precision == "double" else 1.0}
+        e = 0.9 * (1 + (3e-4 if precision == "mixed" else 1e-4 + shift * 1e-3))
+        rows.append({**base, "quantity": "restitution_v0.5", "value": e,
+                     "reference_value": 0.9, "relative_error": (e - 0.9) / 0.9, "spread": 0.0})
+        for quantity, (difference, spread) in differences.items():
+            rows.append({**base, "quantity": quantity, "spread": spread,
+                         "value": 0.5 + (difference if precision == "mixed" else shift)})
+    return pd.DataFrame(rows)
+
+
+def test_mixed_against_double_judges_each_difference_by_the_chaotic_spread() -> None:
+    assert accuracy.precision_verdict(0.001, 0.002) == accuracy.WITHIN
+    assert accuracy.precision_verdict(-0.002, 0.002) == accuracy.WITHIN   # on the edge
+    assert accuracy.precision_verdict(-0.003, 0.002) == accuracy.BEYOND
+    assert accuracy.precision_verdict(0.001, math.nan) == accuracy.UNRESOLVED
+    assert accuracy.precision_verdict(math.nan, 0.002) == accuracy.UNRESOLVED
+    table = precision_table({"phi": (0.001, 0.004), "mean_vx": (-0.05, 0.01),
+                             "stress_ratio": (0.002, math.nan)})
+    (entry,) = accuracy.mixed_against_double(table)
+    assert (entry["system"], entry["engine"]) == ("3d-hertz", "reference")
+    rows = {r["quantity"]: r for r in entry["rows"]}
+    assert set(rows) == set(accuracy.PRECISION_QUANTITIES)
+    assert rows["phi"]["difference"] == pytest.approx(0.001)
+    assert rows["mean_vx"]["difference"] == pytest.approx(-0.05)
+    assert rows["phi"]["spread"] == 0.004
+    assert {q: r["verdict"] for q, r in rows.items()} == {
+        "phi": accuracy.WITHIN, "mean_vx": accuracy.BEYOND, "stress_ratio": accuracy.UNRESOLVED}
+    assert entry["verdicts"] == {q: r["verdict"] for q, r in rows.items()}
+    (rest,) = entry["restitution"]
+    assert rest["double_error"] == pytest.approx(1e-4) and rest["mixed_error"] == pytest.approx(
+        3e-4)
+    assert rest["relative_difference"] == pytest.approx(2e-4)
+    assert entry["double_over_mixed_wall"] == pytest.approx(2.0)
+    summary = entry["summary"]
+    assert "within the chaotic spread for phi at dt = 0.0001" in summary
+    assert "beyond the spread for v_x" in summary and "unresolved for the stress ratio" in summary
+    assert "at most 0.0002" in summary
+
+
+def test_mixed_against_double_pairs_by_dt_and_takes_the_worst_verdict() -> None:
+    """At 1e-4 phi is within the spread, at 4e-4 beyond it: each row is judged against the
+    double run of its own dt, and the quantity's overall verdict is the worse."""
+    table = pd.concat([precision_table({"phi": (0.001, 0.004)}, dt=1e-4),
+                       precision_table({"phi": (0.006, 0.004)}, dt=4e-4)], ignore_index=True)
+    (entry,) = accuracy.mixed_against_double(table)
+    by_dt = {r["dt"]: r for r in entry["rows"]}
+    assert by_dt[1e-4]["difference"] == pytest.approx(0.001)
+    assert by_dt[4e-4]["difference"] == pytest.approx(0.006)
+    assert (by_dt[1e-4]["verdict"], by_dt[4e-4]["verdict"]) == (accuracy.WITHIN, accuracy.BEYOND)
+    assert entry["verdicts"] == {"phi": accuracy.BEYOND}
+    # no mixed run: nothing to say
+    assert accuracy.mixed_against_double(table[table["precision"] == "double"]) == []
+
+
 def test_smoke_preset_end_to_end(tmp_path: Path) -> None:
     from bagnold.report import render_report
     from bagnold.studies import run_study
@@ -220,10 +345,13 @@ def test_smoke_preset_end_to_end(tmp_path: Path) -> None:
     assert meta["study"] == "accuracy" and meta["engines"] == ["reference"]
     for system, p in accuracy.PRESETS["smoke"].items():
         rows = table[table["system"] == system]
-        labelled = {(r.integrator, round(r.dt, 12), r.kn) for r in rows.itertuples()
-                    if r.sweep != "replica"}
-        wanted = {(s.integrator, round(s.dt, 12), s.kn) for s in accuracy.settings(p)}
+        labelled = {(r.integrator, round(r.dt, 12), r.kn, r.precision)
+                    for r in rows.itertuples() if r.sweep != "replica"}
+        wanted = {(s.integrator, round(s.dt, 12), s.kn, s.precision)
+                  for s in accuracy.settings(p)}
         assert labelled == wanted
+        assert set(rows.loc[rows["precision"] == accuracy.MIXED, "sweep"]) == {
+            accuracy.PRECISION_SWEEP}
         assert (rows["status"] == "done").all(), rows[rows["status"] != "done"]
         rest = rows[rows["quantity"].str.startswith("restitution")]
         # every restitution error is finite and within 1 % at these steps (the budget)
@@ -240,10 +368,34 @@ def test_smoke_preset_end_to_end(tmp_path: Path) -> None:
     assert len(hashes) == 1
     recommendation = json.loads((study / "recommendation.json").read_text())
     assert {e["system"] for e in recommendation["systems"]} == set(accuracy.PRESETS["smoke"])
+    # the budget still ranks the double settings only
+    assert all(c["sweep"] != accuracy.PRECISION_SWEEP for e in recommendation["systems"]
+               for c in e["candidates"])
+    precision = {e["system"]: e for e in recommendation["precision"]}
+    assert set(precision) == set(accuracy.PRESETS["smoke"])
+    for system, p in accuracy.PRESETS["smoke"].items():
+        entry = precision[system]
+        assert entry["engine"] == "reference" and entry["summary"]
+        assert {(r["dt"], r["quantity"]) for r in entry["rows"]} == {
+            (dt, q) for dt in accuracy.precision_dts(p) for q in accuracy.PRECISION_QUANTITIES}
+        rows = table[(table["system"] == system) & (table["integrator"] == accuracy.VERLET)
+                     & np.isclose(table["kn"], 2e5)]
+        for r in entry["rows"]:  # mixed - double at the same dt, read back from results.csv
+            at = rows[np.isclose(rows["dt"], r["dt"]) & (rows["quantity"] == r["quantity"])]
+            mixed = at.loc[at["precision"] == accuracy.MIXED, "value"].item()
+            double = at.loc[(at["precision"] == "double") & (at["sweep"] == "dt"),
+                            "value"].item()
+            assert r["difference"] == pytest.approx(mixed - double, rel=1e-12, abs=1e-15)
+            assert r["verdict"] == accuracy.precision_verdict(r["difference"], r["spread"])
+        assert len(entry["restitution"]) == len(accuracy.precision_dts(p)) * len(p.speeds)
+        # the float kernel ran: restitution moves, though far inside the 1 % budget
+        differences = [abs(r["relative_difference"]) for r in entry["restitution"]]
+        assert 0.0 < max(differences) < accuracy.BUDGET["restitution"]["limit"]
     md, page = render_report(study)
     text = page.read_text()
     assert text.count("<img") == 2 * len(accuracy.PRESETS["smoke"])
     assert "Recommendation" in text and "Results" in text
+    assert text.count("mixed against double") == len(accuracy.PRESETS["smoke"])
     # a rerun finds every job done and re-tabulates the same numbers
     again = run_study("accuracy", preset="smoke", out_dir=tmp_path, engines=[], workers=2)
     assert json.loads((again / "study.json").read_text())["jobs_skipped"] == meta["jobs"]
