@@ -87,3 +87,26 @@ def test_engine_laws_own_laws_and_paper_systems_resolve() -> None:
     with pytest.raises(Exception, match="unknown"):
         get_adapter("no-such-engine")
     assert own_law("no-such-engine", laws.HERTZ.name) == laws.HERTZ.name
+
+
+def test_engines_command_prints_each_engines_laws_and_paper_systems(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """``bagnold engines`` says, per engine, what the registry says: its laws and what it
+    runs in each of the paper's systems (YADE its own law in 3D, LIGGGHTS no 2D disks)."""
+    assert cli.main(["engines"]) == 0
+    listing = capsys.readouterr().out
+    caps = capabilities(deviations=True)
+    lines = {line.split()[0]: line for line in listing.splitlines()
+             if line and not line.startswith(" ")}
+    assert set(lines) == set(caps)
+    summary = {name: next(line for line in listing.splitlines()[
+        listing.splitlines().index(lines[name]) + 1:] if line.strip().startswith("laws:"))
+        for name in caps}
+    for name, engine in caps.items():
+        assert ", ".join(engine["laws"]) in summary[name]
+        for key, support in engine["systems"].items():
+            said = (f"{key.upper()} unsupported" if "unsupported" in support
+                    else f"{key.upper()} runs {support['law']}")
+            assert said in summary[name], (name, said)
+    assert "3D runs hertz-mindlin-yade" in summary["yade"]
+    assert "2D unsupported" in summary["liggghts"]
