@@ -15,6 +15,9 @@
 // Threads (OpenMP): contiguous ranges of rows per thread. Thread 0 accumulates into F, T
 // themselves, threads 1..T-1 into their own buffers (each zeroes its own), summed
 // afterwards in thread order, so results are bitwise reproducible for a fixed thread count.
+// The list is a half list with partners j > i (neighbor_list.hpp), so thread t, whose rows
+// start at b_t, writes only particles j >= b_t: it zeroes, and the reduction reads, only
+// that window of its buffer (with two threads, half of the traffic of whole buffers).
 //
 // Mixed precision (`[run] precision = "mixed"`, the Mixed template flag): each thread's rows
 // are walked in double to find the touching pairs, which are compacted, in list order, into
@@ -146,19 +149,22 @@ public:
             const long begin = n * t / nthreads, end = n * (t + 1) / nthreads;
             double* f_out = p.force.data();
             double* t_out = p.torque.data();
-            if (t > 0) {
+            if (t > 0) {  // its window only: it never writes below its first row
                 f_out = &thread_force_[size_t(t - 1) * n3];
                 t_out = &thread_torque_[size_t(t - 1) * n3];
-                std::fill(f_out, f_out + n3, 0.0);
-                std::fill(t_out, t_out + n3, 0.0);
+                std::fill(f_out + 3 * begin, f_out + n3, 0.0);
+                std::fill(t_out + 3 * begin, t_out + n3, 0.0);
             }
             stats[t] = ranges<Record>(p, list, history, in, begin, end, f_out, t_out,
                                       thread_records[t], t);
         }
+        // Only [b_1, N) can have a buffered part, and particle j only from the threads
+        // whose first row b_t <= j: summed in thread order, as for every particle before.
+        const long first_buffered = 3 * (n / nthreads);
 #pragma omp parallel for num_threads(nthreads) schedule(static)
-        for (long k = 0; k < n3; ++k) {
+        for (long k = first_buffered; k < n3; ++k) {
             double fs = p.force[k], ts = p.torque[k];
-            for (int t = 1; t < nthreads; ++t) {
+            for (int t = 1; t < nthreads && 3 * (n * t / nthreads) <= k; ++t) {
                 fs += thread_force_[size_t(t - 1) * n3 + k];
                 ts += thread_torque_[size_t(t - 1) * n3 + k];
             }
