@@ -100,6 +100,29 @@ template <class Law, class Tangential>
 inline constexpr bool has_mixed_kernel =
     mixed_kernel_law<Law>::value && mixed_kernel_tangential<Tangential>::value;
 
+// The arrays a pair loop reads, unpacked once per call (structured bindings below keep them
+// as locals: force stores through double* could otherwise alias them and force a reload of
+// each on every contact).
+template <int D>
+struct PairLoopArrays {
+    const double *x, *rad, *inv_rad, *inv_m;
+    const long* offsets;
+    const std::int32_t* partner;
+    const std::int8_t *shift_x, *shift_y;
+    const double *v_now, *w_now, *v_avg, *w_avg;
+    Vec<D>* history;
+};
+
+template <int D>
+inline PairLoopArrays<D> pair_loop_arrays(const Particles& p, const NeighborList<D>& list,
+                                          ContactHistory<D>& hist, const ForceInputs& in) {
+    return {p.position.data(),  p.radius.data(),      p.inv_radius.data(),
+            p.inv_mass.data(),  list.offsets.data(),  list.partner.data(),
+            list.shift_x.data(), list.shift_y.data(), in.velocities.velocity_now,
+            in.velocities.omega_now, in.velocities.velocity_step_mean,
+            in.velocities.omega_step_mean, hist.displacement.data()};
+}
+
 // Touching pairs per mixed batch: the batch's float streams stay in the L1/L2 caches.
 inline constexpr std::size_t MIXED_BATCH_PAIRS = 256;
 
@@ -264,18 +287,8 @@ private:
                                 c.clamp_attractive};
         constexpr bool damped = Tangential::mixed_kind == ELASTIC_DAMPED;
         const double lx = in.box.lx, ly = in.box.ly;
-        const double* x = p.position.data();
-        const double* rad = p.radius.data();
-        const double* inv_rad = p.inv_radius.data();
-        const long* offsets = list.offsets.data();
-        const std::int32_t* partner = list.partner.data();
-        const std::int8_t* shift_x = list.shift_x.data();
-        const std::int8_t* shift_y = list.shift_y.data();
-        const double* v_now = in.velocities.velocity_now;
-        const double* w_now = in.velocities.omega_now;
-        const double* v_avg = in.velocities.velocity_step_mean;
-        const double* w_avg = in.velocities.omega_step_mean;
-        Vec<D>* history = hist.displacement.data();
+        // named, not bound: the batch's lambdas capture it (C++17 cannot capture a binding)
+        const PairLoopArrays<D> a = pair_loop_arrays(p, list, hist, in);
         Batch& b = scratch.batch;
         b.count = 0;
 
@@ -320,9 +333,9 @@ private:
                         n_cross_ft.x = tx[e];
                         n_cross_ft.z = tz[e];
                     }
-                    torque_i += n_cross_ft * (-(rad[i] - 0.5 * overlap));
-                    (n_cross_ft * (-(rad[j] - 0.5 * overlap))).add_to(t_out, j);
-                    Vec<D>& u = history[scratch.entry[e]];
+                    torque_i += n_cross_ft * (-(a.rad[i] - 0.5 * overlap));
+                    (n_cross_ft * (-(a.rad[j] - 0.5 * overlap))).add_to(t_out, j);
+                    Vec<D>& u = a.history[scratch.entry[e]];
                     u.x = ux[e];
                     u.z = uz[e];
                     if constexpr (D == 3) u.y = uy[e];
@@ -352,7 +365,7 @@ private:
         };
 
         for (long i = begin; i < end; ++i) {
-            const long k_begin = offsets[i], k_end = offsets[i + 1];
+            const long k_begin = a.offsets[i], k_end = a.offsets[i + 1];
             if (k_begin == k_end) continue;
             const size_t row_length = static_cast<size_t>(k_end - k_begin);
             if (b.count + row_length > b.capacity) {
@@ -362,16 +375,16 @@ private:
                 scratch.first.resize(b.capacity);
                 scratch.second.resize(b.capacity);
             }
-            const Vec<D> xi = Vec<D>::load(x, i);
-            const double ri_radius = rad[i], inv_ri = inv_rad[i];
+            const Vec<D> xi = Vec<D>::load(a.x, i);
+            const double ri_radius = a.rad[i], inv_ri = a.inv_rad[i];
             for (long k = k_begin; k < k_end; ++k) {
-                const long j = partner[k];
-                Vec<D> r12 = xi - Vec<D>::load(x, j);
-                r12.x += shift_x[k] * lx;
-                if constexpr (D == 3) r12.y += shift_y[k] * ly;
-                const double sum_r = ri_radius + rad[j];
+                const long j = a.partner[k];
+                Vec<D> r12 = xi - Vec<D>::load(a.x, j);
+                r12.x += a.shift_x[k] * lx;
+                if constexpr (D == 3) r12.y += a.shift_y[k] * ly;
+                const double sum_r = ri_radius + a.rad[j];
                 if (norm2(r12) >= sum_r * sum_r) {
-                    if constexpr (has_history) history[k] = Vec<D>{};  // contact ended
+                    if constexpr (has_history) a.history[k] = Vec<D>{};  // contact ended
                     continue;
                 }
                 const size_t e = b.count++;
@@ -385,20 +398,20 @@ private:
                 put(RZ, r12.z);
                 if constexpr (D == 3) put(RY, r12.y);
                 put(SUM_R, sum_r);
-                put(INV_DEFF, 0.25 * (inv_ri + inv_rad[j]));
-                const Vec<D> v12 = Vec<D>::load(v_now, i) - Vec<D>::load(v_now, j);
+                put(INV_DEFF, 0.25 * (inv_ri + a.inv_rad[j]));
+                const Vec<D> v12 = Vec<D>::load(a.v_now, i) - Vec<D>::load(a.v_now, j);
                 put(VX, v12.x);
                 put(VZ, v12.z);
                 if constexpr (D == 3) put(VY, v12.y);
                 if constexpr (has_history) {
-                    const Vec<D> a12 = Vec<D>::load(v_avg, i) - Vec<D>::load(v_avg, j);
+                    const Vec<D> a12 = Vec<D>::load(a.v_avg, i) - Vec<D>::load(a.v_avg, j);
                     put(AX, a12.x);
                     put(AZ, a12.z);
                     if constexpr (D == 3) put(AY, a12.y);
                     // S = (d1/2) w1 + (d2/2) w2 and W = w1 + w2 (mixed_kernel.hpp)
                     auto spins = [&](const double* w, int s_first, int w_first) {
                         const Spin<D> w1 = Spin<D>::load(w, i), w2 = Spin<D>::load(w, j);
-                        const Spin<D> s = w1 * ri_radius + w2 * rad[j];
+                        const Spin<D> s = w1 * ri_radius + w2 * a.rad[j];
                         const Spin<D> sum = w1 + w2;
                         put(s_first + 1, s.y);
                         put(w_first + 1, sum.y);
@@ -409,9 +422,9 @@ private:
                             put(w_first + 2, sum.z);
                         }
                     };
-                    spins(w_avg, SX, WX);
-                    if constexpr (damped) spins(w_now, NSX, NWX);
-                    const Vec<D>& u = history[k];
+                    spins(a.w_avg, SX, WX);
+                    if constexpr (damped) spins(a.w_now, NSX, NWX);
+                    const Vec<D>& u = a.history[k];
                     put(UX, u.x);
                     put(UZ, u.z);
                     if constexpr (D == 3) put(UY, u.y);
@@ -433,19 +446,8 @@ private:
         // a reload of each on every contact.
         const ContactParameters c = in.contact;
         const double dt = in.dt, lx = in.box.lx, ly = in.box.ly;
-        const double* x = p.position.data();
-        const double* rad = p.radius.data();
-        const double* inv_rad = p.inv_radius.data();
-        const double* inv_m = p.inv_mass.data();
-        const long* offsets = list.offsets.data();
-        const std::int32_t* partner = list.partner.data();
-        const std::int8_t* shift_x = list.shift_x.data();
-        const std::int8_t* shift_y = list.shift_y.data();
-        const double* v_now = in.velocities.velocity_now;
-        const double* w_now = in.velocities.omega_now;
-        const double* v_avg = in.velocities.velocity_step_mean;
-        const double* w_avg = in.velocities.omega_step_mean;
-        Vec<D>* history = hist.displacement.data();
+        const auto [x, rad, inv_rad, inv_m, offsets, partner, shift_x, shift_y, v_now, w_now,
+                    v_avg, w_avg, history] = pair_loop_arrays(p, list, hist, in);
         for (long i = begin; i < end; ++i) {
             const long k_begin = offsets[i], k_end = offsets[i + 1];
             if (k_begin == k_end) continue;

@@ -15,6 +15,29 @@
 namespace bagnold::mixed {
 namespace BAGNOLD_KERNEL_NAMESPACE {
 
+struct Float3 {
+    float x, y, z;
+};
+
+// Eq 3: v_t = v12 - (v12 . n) n - (a1 w1 + a2 w2) x n, with a1 w1 + a2 w2 = S - (delta/2) W
+// (mixed_kernel.hpp). In 2D the spins are (0, s_y, 0) and y stays 0.
+template <int D>
+inline Float3 surface_velocity(float v_x, float v_y, float v_z, float n_x, float n_y,
+                               float n_z, float s_x, float s_y, float s_z, float w_x,
+                               float w_y, float w_z, float half_overlap) {
+    const float vn = v_x * n_x + v_y * n_y + v_z * n_z;
+    const float l_y = s_y - w_y * half_overlap;
+    if constexpr (D == 3) {
+        const float l_x = s_x - w_x * half_overlap;
+        const float l_z = s_z - w_z * half_overlap;
+        return {v_x - n_x * vn - (l_y * n_z - l_z * n_y),
+                v_y - n_y * vn - (l_z * n_x - l_x * n_z),
+                v_z - n_z * vn - (l_x * n_y - l_y * n_x)};
+    } else {
+        return {v_x - n_x * vn - l_y * n_z, 0.0f, v_z - n_z * vn + l_y * n_x};
+    }
+}
+
 // One batch. Every line is the float twin of contact_law.hpp's contact_force and
 // tangential.hpp's ElasticFriction, in the same order, with the branches made selects.
 template <int D, bool Hertz, int T>
@@ -96,24 +119,13 @@ void run_batch(Batch& b, const Parameters& p) {
             u_x = turned ? p_x * applied : u_x;
             u_y = turned ? p_y * applied : u_y;
             u_z = turned ? p_z * applied : u_z;
-            // Eq 3 with the step-averaged velocities: v12 - v_n n - (a1 w1 + a2 w2) x n
-            const float a_x = ax[e], a_z = az[e];
+            // Eq 3 with the step-averaged velocities
             const float a_y = D == 3 ? ay[e] : 0.0f;
-            const float avg_vn = a_x * n_x + a_y * n_y + a_z * n_z;
-            float vt_x, vt_y, vt_z;
-            if constexpr (D == 3) {
-                const float l_x = sx[e] - wx[e] * half_overlap;
-                const float l_y = sy[e] - wy[e] * half_overlap;
-                const float l_z = sz[e] - wz[e] * half_overlap;
-                vt_x = a_x - n_x * avg_vn - (l_y * n_z - l_z * n_y);
-                vt_y = a_y - n_y * avg_vn - (l_z * n_x - l_x * n_z);
-                vt_z = a_z - n_z * avg_vn - (l_x * n_y - l_y * n_x);
-            } else {
-                const float l_y = sy[e] - wy[e] * half_overlap;
-                vt_x = a_x - n_x * avg_vn - l_y * n_z;
-                vt_y = 0.0f;
-                vt_z = a_z - n_z * avg_vn + l_y * n_x;
-            }
+            const float s_x = D == 3 ? sx[e] : 0.0f, s_z = D == 3 ? sz[e] : 0.0f;
+            const float w_x = D == 3 ? wx[e] : 0.0f, w_z = D == 3 ? wz[e] : 0.0f;
+            const Float3 vt = surface_velocity<D>(ax[e], a_y, az[e], n_x, n_y, n_z, s_x, sy[e],
+                                                  s_z, w_x, wy[e], w_z, half_overlap);
+            const float vt_x = vt.x, vt_y = vt.y, vt_z = vt.z;
             // Eq 4, step 2: the increment
             u_x += vt_x * dt;
             u_y += vt_y * dt;
@@ -123,19 +135,14 @@ void run_batch(Batch& b, const Parameters& p) {
             float ft_x = u_x * -ks_f, ft_y = u_y * -ks_f, ft_z = u_z * -ks_f;
             float now_x = 0.0f, now_y = 0.0f, now_z = 0.0f;
             if constexpr (damped) {
-                const float now_vn = normal_velocity;
-                if constexpr (D == 3) {
-                    const float l_x = nsx[e] - nwx[e] * half_overlap;
-                    const float l_y = nsy[e] - nwy[e] * half_overlap;
-                    const float l_z = nsz[e] - nwz[e] * half_overlap;
-                    now_x = v_x - n_x * now_vn - (l_y * n_z - l_z * n_y);
-                    now_y = v_y - n_y * now_vn - (l_z * n_x - l_x * n_z);
-                    now_z = v_z - n_z * now_vn - (l_x * n_y - l_y * n_x);
-                } else {
-                    const float l_y = nsy[e] - nwy[e] * half_overlap;
-                    now_x = v_x - n_x * now_vn - l_y * n_z;
-                    now_z = v_z - n_z * now_vn + l_y * n_x;
-                }
+                const float s_x = D == 3 ? nsx[e] : 0.0f, s_z = D == 3 ? nsz[e] : 0.0f;
+                const float w_x = D == 3 ? nwx[e] : 0.0f, w_z = D == 3 ? nwz[e] : 0.0f;
+                const Float3 now = surface_velocity<D>(v_x, v_y, v_z, n_x, n_y, n_z, s_x,
+                                                       nsy[e], s_z, w_x, nwy[e], w_z,
+                                                       half_overlap);
+                now_x = now.x;
+                now_y = now.y;
+                now_z = now.z;
                 const float c = ks_f * tau_s;
                 ft_x -= now_x * c;
                 ft_y -= now_y * c;
