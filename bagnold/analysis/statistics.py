@@ -385,6 +385,11 @@ class VerdictPolicy:
         eight blocks that make profile errors adequate. The profiles' own adequacy
         (``errors_adequate``: eight blocks of eight statistical inefficiencies of the
         snapshots) is required beside it, by :func:`bagnold.analysis.bulk.analyze_run_dir`.
+    ``flow_margin`` (0.05, relative)
+        equivalence margin between engines of a flow quantity other than phi (mean v_x, the
+        stress ratio, the dissipated power), as a fraction of the reference engine's mean:
+        the same 5 % as ``vx_drift``, the precision within which a window mean stands for
+        the flow.
     ``power`` (0.8)
         the probability with which the realisations an inconclusive verdict asks for would
         settle it, were the observed difference and spread the true ones.
@@ -395,6 +400,7 @@ class VerdictPolicy:
     phi_drift: float = 0.002
     vx_drift: float = 0.05
     kinetic_energy_drift: float = 0.10
+    flow_margin: float = 0.05
     min_effective_samples: float = SOKAL_WINDOW_FACTOR * (DEFAULT_MIN_BLOCKS - 1)
     power: float = 0.8
 
@@ -402,7 +408,8 @@ class VerdictPolicy:
         for name in ("confidence", "power"):
             require_in_range(name, getattr(self, name), low=0.5, high=1.0,
                              high_inclusive=False)
-        for name in ("phi_margin", "phi_drift", "vx_drift", "kinetic_energy_drift"):
+        for name in ("phi_margin", "phi_drift", "vx_drift", "kinetic_energy_drift",
+                     "flow_margin"):
             require_in_range(name, getattr(self, name), low=0.0, low_inclusive=False)
         require_in_range("min_effective_samples", self.min_effective_samples, low=2.0)
 

@@ -39,9 +39,9 @@ CHUTE_LABELS = {"phi": "bulk φ (dimensionless)", "mean_vx": "mean v_x (√(gd))
                 "stress_ratio": "−σ_xz/σ_zz (dimensionless)",
                 "dissipation_rate": "dissipated power per grain (mg√(gd))"}
 VERDICT_STYLE = {"inside the budget": "#1a7f37", "none inside the budget": "#b42318",
-                 "unresolved by the spread": "#9a6700", "agrees": "#1a7f37",
+                 "unresolved by the spread": "#9a6700", "equivalent": "#1a7f37",
                  "inside the budget by the trend": "#1a7f37",
-                 "differs beyond the spread": "#b42318"}
+                 "differs": "#b42318", "inconclusive": "#9a6700"}
 # mixed against double (bagnold.studies.accuracy.precision_verdict's words)
 PRECISION_STYLE = {"within the chaotic spread": "#1a7f37", "beyond the spread": "#b42318",
                    "unresolved": "#9a6700"}
@@ -232,11 +232,15 @@ def _verdicts(recommendation: dict[str, Any]) -> list[list[str]]:
                          f"setting; 99 % bound on the shift from dt → 0: {bounds}",
                          _setting_text(paper)])
     for agree in recommendation.get("engines_agree", []):
+        if "outcome" not in agree:  # a study written before the equivalence test
+            continue
+        counts = agree.get("realisations") or ["?", "?"]
         rows.append([agree["system"], agree["engine"], f"{agree['quantity']} at the paper's "
-                     "setting vs the reference engine's realisations",
-                     "agrees" if agree["agree"] else "differs beyond the spread",
-                     f"mean {agree['engine_mean']:.4g} vs {agree['reference_mean']:.4g} "
-                     f"(Welch p = {agree['p_value']:.2g})", "—"])
+                     f"setting against the reference engine's realisations, equivalent within "
+                     f"{agree['margin_text']} (TOST, {counts[0]} and {counts[1]} realisations)",
+                     agree["outcome"],
+                     f"mean {agree['engine_mean']:.4g} vs {agree['reference_mean']:.4g}: "
+                     f"{agree['text']}", "—"])
     return rows
 
 

@@ -65,6 +65,13 @@ import pandas as pd
 from scipy import optimize
 from scipy import stats as scipy_stats
 
+from bagnold.analysis.statistics import (
+    DEFAULTS,
+    Ensemble,
+    Equivalence,
+    VerdictPolicy,
+    equivalence_test,
+)
 from bagnold.records import StudyRecord, write_study_record
 from bagnold.scene import Scene, integrators, laws, paper
 from bagnold.scene.model import DEFAULT_PRECISION, PRECISIONS
@@ -822,10 +829,14 @@ def _first(values: pd.Series) -> float:
     return float(finite.iloc[0]) if len(finite) else math.nan
 
 
-def engines_agree(table: pd.DataFrame) -> list[dict[str, Any]]:
-    """Each engine's realisations of the paper's setting against the reference engine's:
-    the difference of the means against the spread of a difference of means (Welch's t at
-    the project's level)."""
+def engines_agree(table: pd.DataFrame, policy: VerdictPolicy = DEFAULTS
+                  ) -> list[dict[str, Any]]:
+    """Each engine's realisations of the paper's setting against the reference engine's, as
+    an equivalence test (TOST, :func:`bagnold.analysis.statistics.equivalence_test`) with the
+    margins of ``policy``: bulk phi within ``phi_margin``, every other quantity within
+    ``flow_margin`` of the reference engine's mean. "equivalent", "differs" or
+    "inconclusive" (with the realisations that would settle it); no difference that merely
+    fails to be significant is called agreement."""
     out = []
     rows = table[(table["status"] == "done") & table["quantity"].isin(CHUTE_QUANTITIES)
                  & ((table["sweep"] == "replica") | _is_paper(table))]
@@ -835,12 +846,23 @@ def engines_agree(table: pd.DataFrame) -> list[dict[str, Any]]:
             values = other["value"].dropna()
             if len(ref) < 2 or len(values) < 2:
                 continue
-            test = scipy_stats.ttest_ind(ref, values, equal_var=False)
+            relative = quantity != "phi"
+            margin = (policy.flow_margin * abs(float(ref.mean())) if relative
+                      else policy.phi_margin)
+            if not margin > 0:
+                continue
+            verdict = equivalence_test(Ensemble.of(ref.to_numpy()),
+                                       Ensemble.of(values.to_numpy()), margin, policy=policy,
+                                       quantity=f"{engine} - reference")
             out.append({"system": system, "quantity": quantity, "engine": engine,
                         "reference_mean": float(ref.mean()), "engine_mean": float(values.mean()),
                         "difference": float(values.mean() - ref.mean()),
-                        "p_value": float(test.pvalue),
-                        "agree": bool(test.pvalue > 1 - SPREAD_CONFIDENCE)})
+                        "margin": float(margin),
+                        "margin_text": (f"{policy.flow_margin:.0%} of the reference mean"
+                                        if relative else f"{policy.phi_margin:g}"),
+                        "outcome": verdict.outcome.value, "text": verdict.text,
+                        "realisations": [int(len(ref)), int(len(values))],
+                        "agree": verdict.outcome is Equivalence.EQUIVALENT})
     return out
 
 

@@ -403,3 +403,39 @@ def test_smoke_preset_end_to_end(tmp_path: Path) -> None:
         columns=["wall_seconds", "chute_wall_seconds", "particle_steps_per_second"]),
         table.drop(columns=["wall_seconds", "chute_wall_seconds",
                             "particle_steps_per_second"]))
+
+
+def _replica_table(phi_ref: list[float], phi_lmp: list[float],
+                   vx_ref: list[float], vx_lmp: list[float]) -> pd.DataFrame:
+    rows = []
+    for engine, phis, vxs in (("reference", phi_ref, vx_ref), ("lammps", phi_lmp, vx_lmp)):
+        for phi, vx in zip(phis, vxs, strict=True):
+            for quantity, value in (("phi", phi), ("mean_vx", vx)):
+                rows.append({"system": "3d-hertz", "engine": engine,
+                             "integrator": "velocity-verlet", "dt": 1e-4, "kn": 2e5,
+                             "sweep": "replica", "quantity": quantity, "value": value,
+                             "status": "done"})
+    return pd.DataFrame(rows)
+
+
+def test_engines_agree_is_an_equivalence_test_never_a_non_significance() -> None:
+    """phi within DEFAULTS.phi_margin, v_x within flow_margin of the reference mean: a
+    small gap with a small spread is equivalent, a 0.01 gap in phi differs, and a large
+    spread is inconclusive however close the means (where Welch's p would say "agrees")."""
+    from bagnold.analysis.statistics import DEFAULTS
+
+    tight = [0.5700, 0.5702, 0.5698, 0.5701, 0.5699]
+    result = {(r["quantity"], r["outcome"]) for r in accuracy.engines_agree(_replica_table(
+        tight, [p + 0.0003 for p in tight], [1.00, 1.01, 0.99, 1.00, 1.00],
+        [1.00, 1.01, 0.99, 1.00, 1.01]))}
+    assert result == {("phi", "equivalent"), ("mean_vx", "equivalent")}
+    gap = accuracy.engines_agree(_replica_table(
+        tight, [p + 0.01 for p in tight], [1.0] * 5, [1.0 + 3 * DEFAULTS.flow_margin] * 4
+        + [1.0 + 3 * DEFAULTS.flow_margin + 1e-3]))
+    assert {r["quantity"]: r["outcome"] for r in gap} == {"phi": "differs", "mean_vx": "differs"}
+    wide = [0.55, 0.59, 0.56, 0.58, 0.57]
+    loose = accuracy.engines_agree(_replica_table(wide, [p + 1e-4 for p in wide[::-1]],
+                                                  [1.0] * 5, [1.0] * 5))
+    phi = next(r for r in loose if r["quantity"] == "phi")
+    assert phi["outcome"] == "inconclusive" and not phi["agree"]
+    assert phi["margin"] == DEFAULTS.phi_margin and "more realisation" in phi["text"]
