@@ -285,9 +285,15 @@ def _cmd_study(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise SceneError(f"--out {out}: is a file, not a directory")
     try:
-        options = {} if args.phi_margin is None else {"phi_margin": args.phi_margin}
+        options: dict[str, Any] = {} if args.phi_margin is None else {
+            "phi_margin": args.phi_margin}
         if options and args.name != "tilt":
             raise SceneError("--phi-margin: only the tilt study has engine verdicts on phi")
+        if args.mixed_precision is not None:
+            if args.name != "tilt":
+                raise SceneError("--mixed-precision: only the tilt study reads an accuracy "
+                                 "study's verdict on mixed precision")
+            options["mixed_precision_from"] = args.mixed_precision
         study_dir = run_study(args.name, preset=args.preset, out_dir=out,
                               engines=args.engines, workers=args.workers,
                               dask_address=args.dask, **options)
@@ -387,6 +393,11 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--phi-margin", type=float, default=None, metavar="DELTA",
                        help="tilt: the equivalence margin of bulk phi between engines "
                        "(default 0.005, bagnold.analysis.statistics.DEFAULTS)")
+    study.add_argument("--mixed-precision", metavar="ACCURACY_DIR", default=None,
+                       help="tilt: let the reference engine run precision = 'mixed' in each "
+                       "system where the accuracy study in ACCURACY_DIR found mixed within "
+                       "the chaotic spread of double at the preset's dt (double elsewhere; "
+                       "the report says which)")
     study.add_argument("--dask", metavar="ADDRESS", default=None,
                        help="run the jobs on a Dask cluster (scheduler address, or 'local' "
                        "for a LocalCluster of --workers processes)")

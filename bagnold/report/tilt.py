@@ -297,9 +297,11 @@ def render_tilt_report(study_dir: str | Path) -> tuple[Path, Path]:
         parts.append(f"<p class='caveat'><b>{html.escape(banner)}</b></p>")
     policy_text = _policy_text(meta)
     pairing_text = _pairing_text(verdicts)
-    md += [intro, "", policy_text, "", pairing_text, "", "## Verdicts", ""]
+    precision_text = _precision_text(meta)
+    md += [intro, "", policy_text, "", pairing_text, "", precision_text, "", "## Verdicts", ""]
     parts += [f"<p>{html.escape(intro)}</p>", f"<p>{html.escape(policy_text)}</p>",
-              f"<p>{html.escape(pairing_text)}</p>", "<h2>Verdicts</h2>"]
+              f"<p>{html.escape(pairing_text)}</p>", f"<p>{html.escape(precision_text)}</p>",
+              "<h2>Verdicts</h2>"]
     header = ["claim", "engine", "system", "law", "verdict", "deviations", "reason"]
     rows = [[v["claim"], v["engine"], v["system"], _law_cell(v), _verdict_cell(v),
              ", ".join(v.get("deviations") or []) or "—", v["reason"]] for v in verdicts]
@@ -444,6 +446,17 @@ def _verdict_cell(verdict: dict[str, Any]) -> str:
     if isinstance(verdict.get("verdict"), str):
         return str(verdict["verdict"])
     return f"{verdict.get('status') or 'not judged'} — no verdict"
+
+
+def _precision_text(meta: dict[str, Any]) -> str:
+    """Which arithmetic the reference engine's runs used, and on whose verdict."""
+    chosen = meta.get("precision") or {}
+    if not chosen:
+        return ("Arithmetic: every engine in double (the reference engine's mixed-precision "
+                "kernel was not asked for).")
+    parts = [f"{system}: reference engine in {v.get('precision', 'double')} ({v.get('reason')})"
+             for system, v in sorted(chosen.items()) if isinstance(v, dict)]
+    return ("Arithmetic (the other engines compute in double): " + "; ".join(parts) + ".")
 
 
 def _pairing_text(verdicts: list[dict[str, Any]]) -> str:

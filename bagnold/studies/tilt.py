@@ -272,13 +272,15 @@ def _contact(law: str, dimension: int) -> dict[str, Any]:
 
 
 def _scene(p: SystemPreset, tilt: float, law: str, name: str, state_file: Path | None,
-           seed: int = 1) -> Scene:
+           seed: int = 1, precision: str = "double") -> Scene:
     system = paper.system(p.dimension)
+    run: dict[str, Any] = {"dt": p.dt, "steps": p.max_steps, "sample_every": p.sample_every,
+                           "series_every": p.series_every}
+    if precision != "double":  # written only when not the default: old keys stay
+        run["precision"] = precision
     data: dict[str, Any] = {
         "name": name, "dimension": p.dimension, "seed": seed, "box": system.box(p.lx, p.ly),
-        "gravity": {"tilt_deg": tilt}, "contact": _contact(law, p.dimension),
-        "run": {"dt": p.dt, "steps": p.max_steps, "sample_every": p.sample_every,
-                "series_every": p.series_every},
+        "gravity": {"tilt_deg": tilt}, "contact": _contact(law, p.dimension), "run": run,
     }
     if state_file is None:
         data["bottom"] = system.bottom.as_dict()
@@ -290,7 +292,8 @@ def _scene(p: SystemPreset, tilt: float, law: str, name: str, state_file: Path |
 
 def tilt_jobs(preset: str, study_dir: Path, engines: Sequence[str] | None = None,
               systems: Sequence[str] | None = None,
-              installed: Collection[str] | None = None) -> list[Job]:
+              installed: Collection[str] | None = None,
+              precision: dict[str, str] | None = None) -> list[Job]:
     """Every job of the tilt study: per system, engine and realisation, a start (the
     preparation), the down-sweep, (2D) the up-sweep, (3D) the linear-law comparison.
 
@@ -304,7 +307,10 @@ def tilt_jobs(preset: str, study_dir: Path, engines: Sequence[str] | None = None
     Realisation ``k`` (1..R) fills the pile with seed ``k``; with R > 1 its jobs are named
     ``SYSTEM/ENGINE/rK/...`` and run in ``SYSTEM/ENGINE/rK/``, with R = 1 in
     ``SYSTEM/ENGINE/`` as before. Each realisation is an independent chain. A chain of a law
-    other than the system's has the law in its jobs' names (``down-22-hertz-mindlin-yade``)."""
+    other than the system's has the law in its jobs' names (``down-22-hertz-mindlin-yade``).
+    ``precision``: system -> the reference engine's ``[run] precision`` there (default double;
+    "mixed" only where an accuracy study permits it, :func:`mixed_precision_permits`); the
+    other engines compute in double whatever it says."""
     if preset not in PRESETS:
         raise ValueError(f"preset {preset!r} is not one of {sorted(PRESETS)}")
     jobs: list[Job] = []
@@ -319,8 +325,11 @@ def tilt_jobs(preset: str, study_dir: Path, engines: Sequence[str] | None = None
             pairs += [(REFERENCE, law) for law in
                       sorted({law for _, law in pairs} - {p.law})]
         for engine, law in pairs:
+            chosen_precision = ((precision or {}).get(system, "double")
+                                if engine == REFERENCE and laws.get(law).mixed_kernel
+                                else "double")
             for k in range(1, p.realisations + 1):
-                jobs += _chain(system, engine, p, k, study_dir, law)
+                jobs += _chain(system, engine, p, k, study_dir, law, chosen_precision)
     return jobs
 
 
@@ -335,7 +344,7 @@ def down_branches(p: SystemPreset) -> list[tuple[float, ...]]:
 
 
 def _chain(system: str, engine: str, p: SystemPreset, realisation: int, study_dir: Path,
-           law: str | None = None) -> list[Job]:
+           law: str | None = None, precision: str = "double") -> list[Job]:
     """The jobs of one realisation of one system on one engine running ``law`` (default: the
     system's), in dependency order. The linear-law comparison (3D, reference engine) follows
     the system's law only."""
@@ -349,7 +358,8 @@ def _chain(system: str, engine: str, p: SystemPreset, realisation: int, study_di
         name = f"{system}/{engine}/{tag}{kind}-{tilt:g}{suffix}"
         run_dir = root / f"{kind}-{tilt:g}{suffix}"
         state = None if depends is None else Path(depends.run_dir) / "final_state.csv"
-        scene = _scene(p, tilt, law, name.replace("/", "_"), state, seed=realisation)
+        scene = _scene(p, tilt, law, name.replace("/", "_"), state, seed=realisation,
+                       precision=precision if laws.get(law).mixed_kernel else "double")
         labels = {"system": system, "dimension": p.dimension, "law": law, "tilt_deg": tilt,
                   "sweep": kind, "engine": engine, "realisation": realisation}
         return Job(name, engine, scene, run_dir, policy, depends.name if depends else None,
@@ -1224,20 +1234,92 @@ def analyse_table(table: pd.DataFrame, policy: VerdictPolicy = DEFAULTS
     return fits, claims(table, fits, policy)
 
 
+# The accuracy study's verdict that lets a system's reference runs use mixed precision, and
+# the quantities it must hold for (recommendation.json -> precision -> rows)
+MIXED_PERMITTING_VERDICT = "within the chaotic spread"
+MIXED_PERMIT_QUANTITIES = ("phi", "mean_vx", "stress_ratio")
+# the largest recommendation.json read (it is a few tens of kB; a file from elsewhere is hostile)
+MAX_RECOMMENDATION_BYTES = 8 * 2**20
+
+
+def mixed_precision_permits(accuracy_dir: str | Path, preset: str) -> dict[str, dict[str, Any]]:
+    """Per system of tilt preset ``preset``: whether its reference-engine runs may use
+    ``[run] precision = "mixed"``, read from an accuracy study's ``recommendation.json``.
+
+    Mixed is permitted for a system only where that study measured mixed against double at
+    this preset's dt, for the same system, and found phi, v_x and the stress ratio all
+    "within the chaotic spread"; otherwise the system stays in double, and ``reason`` says
+    why. The file is read as data (size-capped, JSON only); a malformed one is refused."""
+    from bagnold.safefs import check_regular_file
+
+    folder = Path(accuracy_dir)
+    path = folder / "recommendation.json"
+    if not path.exists() and (folder / "accuracy-quick" / "recommendation.json").exists():
+        path = folder / "accuracy-quick" / "recommendation.json"
+    if not path.exists():
+        raise ValueError(f"--mixed-precision {accuracy_dir}: no recommendation.json of an "
+                         "accuracy study there (bagnold study accuracy writes "
+                         "OUT/accuracy-PRESET/recommendation.json)")
+    check_regular_file(path, "accuracy recommendation")
+    if path.stat().st_size > MAX_RECOMMENDATION_BYTES:
+        raise ValueError(f"{path}: {path.stat().st_size} bytes, more than the "
+                         f"{MAX_RECOMMENDATION_BYTES} an accuracy recommendation can be")
+    try:
+        entries = json.loads(path.read_text()).get("precision")
+    except (ValueError, AttributeError) as exc:
+        raise ValueError(f"{path}: not an accuracy study's recommendation ({exc})") from None
+    if not isinstance(entries, list):
+        raise ValueError(f"{path}: key 'precision' = {type(entries).__name__}: must be the list "
+                         "the accuracy study's precision sweep writes (rerun that study)")
+    by_system = {e.get("system"): e for e in entries if isinstance(e, dict)}
+    out: dict[str, dict[str, Any]] = {}
+    for system, p in PRESETS[preset].items():
+        entry = by_system.get(system)
+        rows = [r for r in (entry or {}).get("rows", []) if isinstance(r, dict)
+                and isinstance(r.get("dt"), (int, float)) and math.isclose(r["dt"], p.dt)]
+        verdicts = {r.get("quantity"): r.get("verdict") for r in rows}
+        missing = [q for q in MIXED_PERMIT_QUANTITIES if q not in verdicts]
+        failing = {q: v for q, v in verdicts.items()
+                   if q in MIXED_PERMIT_QUANTITIES and v != MIXED_PERMITTING_VERDICT}
+        if entry is None:
+            reason = f"the accuracy study has no mixed-precision entry for {system}"
+        elif missing:
+            reason = (f"the accuracy study did not measure {', '.join(missing)} of mixed "
+                      f"against double at this preset's dt = {p.dt:g}")
+        elif failing:
+            reason = "; ".join(f"{q}: {v}" for q, v in failing.items())
+        else:
+            reason = None
+        out[system] = {
+            "precision": "double" if reason else "mixed",
+            "dt": p.dt, "source": str(path),
+            "reason": (f"mixed against double at dt = {p.dt:g}: phi, v_x and the stress ratio "
+                       f"{MIXED_PERMITTING_VERDICT} ({path})") if reason is None
+            else f"stays double: {reason}"}
+    return out
+
+
 def run_tilt_study(preset: str = "smoke", out_dir: str | Path = "out",
                    engines: Sequence[str] | None = None, workers: int | None = None,
                    dask_address: str | None = None, systems: Sequence[str] | None = None,
-                   phi_margin: float | None = None) -> Path:
+                   phi_margin: float | None = None,
+                   mixed_precision_from: str | Path | None = None) -> Path:
     """Run (or resume) the tilt study; returns its directory. ``phi_margin`` replaces the
     policy's equivalence margin of bulk phi (:data:`~bagnold.analysis.statistics.DEFAULTS`)
-    in the engine verdicts (rerunning re-judges finished runs at the new margin)."""
+    in the engine verdicts (rerunning re-judges finished runs at the new margin).
+    ``mixed_precision_from``: an accuracy study's directory; the reference engine runs
+    ``precision = "mixed"`` in each system where that study's verdict permits it
+    (:func:`mixed_precision_permits`), double elsewhere, and the report says which."""
     policy = DEFAULTS if phi_margin is None else DEFAULTS.but(phi_margin=phi_margin)
+    permits = (None if mixed_precision_from is None
+               else mixed_precision_permits(mixed_precision_from, preset))
+    precision = None if permits is None else {s: v["precision"] for s, v in permits.items()}
     study_dir = Path(out_dir) / f"{STUDY}-{preset}"
     study_dir.mkdir(parents=True, exist_ok=True)
     chosen = _installed(engines, preset)
     jobs = [j for j in tilt_jobs(preset, study_dir.resolve(),
                                  None if engines is None else sorted(chosen), systems,
-                                 installed=chosen)
+                                 installed=chosen, precision=precision)
             if j.engine in chosen]
     t0 = time.perf_counter()
     results = run_jobs(jobs, workers=workers, dask_address=dask_address)
@@ -1265,7 +1347,10 @@ def run_tilt_study(preset: str = "smoke", out_dir: str | Path = "out",
                             PRESETS[preset].items() if system in realisations},
             "caveats": {system: c for system, c in caveats.items()
                         if c and system in realisations},
-            "paper": PAPER}), default=_json)
+            "paper": PAPER,
+            **({} if permits is None else {"precision": {
+                system: v for system, v in permits.items() if system in realisations}})}),
+        default=_json)
     return study_dir
 
 
