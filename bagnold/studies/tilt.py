@@ -1250,7 +1250,7 @@ def mixed_precision_permits(accuracy_dir: str | Path, preset: str) -> dict[str, 
     this preset's dt, for the same system, and found phi, v_x and the stress ratio all
     "within the chaotic spread"; otherwise the system stays in double, and ``reason`` says
     why. The file is read as data (size-capped, JSON only); a malformed one is refused."""
-    from bagnold.safefs import check_regular_file
+    from bagnold.rundir import check_regular_file  # links and non-files refused
 
     folder = Path(accuracy_dir)
     path = folder / "recommendation.json"
