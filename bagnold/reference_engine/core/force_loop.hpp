@@ -183,11 +183,13 @@ public:
         }
         // Only [b_1, N) can have a buffered part, and particle j only from the threads
         // whose first row b_t <= j: summed in thread order, as for every particle before.
-        const long first_buffered = 3 * (n / nthreads);
+        std::vector<long> window_start(nthreads);  // 3 b_t, formed once, not per element
+        for (int t = 0; t < nthreads; ++t) window_start[t] = 3 * (n * t / nthreads);
+        const long* const window = window_start.data();
 #pragma omp parallel for num_threads(nthreads) schedule(static)
-        for (long k = first_buffered; k < n3; ++k) {
+        for (long k = window[1]; k < n3; ++k) {
             double fs = p.force[k], ts = p.torque[k];
-            for (int t = 1; t < nthreads && 3 * (n * t / nthreads) <= k; ++t) {
+            for (int t = 1; t < nthreads && window[t] <= k; ++t) {
                 fs += thread_force_[size_t(t - 1) * n3 + k];
                 ts += thread_torque_[size_t(t - 1) * n3 + k];
             }
