@@ -272,11 +272,22 @@ def _cmd_engines(_args: argparse.Namespace) -> int:
     return 0
 
 
+# presets only the tilt study has (the others have smoke, quick, deep, paper)
+TILT_ONLY_PRESETS = ("spot",)
+
+
+def _check_preset(args: argparse.Namespace) -> None:
+    if args.preset in TILT_ONLY_PRESETS and args.name != "tilt":
+        raise SceneError(f"--preset {args.preset}: only the tilt study has it; the "
+                         f"{args.name} study's presets are smoke, quick, deep and paper")
+
+
 def _cmd_study(args: argparse.Namespace) -> int:
     from bagnold.report import render_report
     from bagnold.studies import run_study
     from bagnold.studies.runner import check_workers
 
+    _check_preset(args)
     if args.plan:  # a plan forks nothing: any worker count, e.g. a cluster's
         return _print_plan(args, Path(args.out))
     # 1 to a few processes per core: a huge count would fork that many processes
@@ -379,7 +390,9 @@ def build_parser() -> argparse.ArgumentParser:
     study = sub.add_parser("study", help="run a study and write its report")
     study.add_argument("name", nargs="?", default="chute", choices=sorted(STUDIES))
     study.add_argument("--preset", default="smoke",
-                       choices=["smoke", "quick", "deep", "paper"])
+                       choices=["smoke", "quick", "deep", "paper", *TILT_ONLY_PRESETS],
+                       help="the study's size; 'spot' (tilt only): YADE's spot check on the "
+                       "quick pile, its angles started from the reference engine's states")
     study.add_argument("--out", default="out")
     study.add_argument("--engines", nargs="*", default=None,
                        help="engines besides the reference (default: the preset's, if "

@@ -296,7 +296,7 @@ def render_tilt_report(study_dir: str | Path) -> tuple[Path, Path]:
         md += [f"> **{banner}**", ""]
         parts.append(f"<p class='caveat'><b>{html.escape(banner)}</b></p>")
     policy_text = _policy_text(meta)
-    pairing_text = _pairing_text(verdicts)
+    pairing_text = " ".join(filter(None, [_pairing_text(verdicts), _handover_text(table)]))
     precision_text = _precision_text(meta)
     md += [intro, "", policy_text, "", pairing_text, "", precision_text, "", "## Verdicts", ""]
     parts += [f"<p>{html.escape(intro)}</p>", f"<p>{html.escape(policy_text)}</p>",
@@ -477,6 +477,21 @@ def _pairing_text(verdicts: list[dict[str, Any]]) -> str:
     for engine, system in refused:
         text.append(f"{engine} cannot run {system} (unsupported): shown without a verdict.")
     return " ".join(text)
+
+
+def _handover_text(table: pd.DataFrame) -> str:
+    """Which engines' runs started from another engine's states (the results' ``prepared_by``
+    column), or "" when none did."""
+    if "prepared_by" not in table:
+        return ""
+    handed = table[table["prepared_by"].notna()]
+    lines = []
+    for (engine, system, source), _ in handed.groupby(["engine", "system", "prepared_by"]):
+        lines.append(f"{engine} on {system} ran no chain of its own: each of its angles "
+                     f"starts from the {source} engine's final state at that angle, law and "
+                     f"realisation ({source} prepared the flowing states; {engine} ran only "
+                     "the window that judges it, under the same steady-state rule).")
+    return " ".join(lines)
 
 
 def _deviation_notes(fits: dict[str, Any]) -> list[str]:

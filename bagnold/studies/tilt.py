@@ -155,6 +155,14 @@ class SystemPreset:
     # state is set by the tilt alone -- so an angle may start from any flowing state above it;
     # 2D keeps its chain (hysteresis).
     fan_out: int = 0
+    # 3D only: the engines other than this one (the reference engine) start each down angle
+    # from *its* run at that angle, with the same law and realisation, instead of running a
+    # chain of their own: the reference engine prepares the flowing states (10x cheaper than
+    # YADE), the other engine runs only the window that judges it. Its runs are then
+    # continuations of a state the reference engine brought to that angle; with no
+    # hysteresis in 3D the steady state is the angle's whatever the path, and a handover
+    # that is not steady on the other engine fails the drift test like any other run.
+    prepared_by: str | None = None
 
     def __post_init__(self) -> None:
         if self.fan_out < 0:
@@ -163,6 +171,13 @@ class SystemPreset:
             raise ValueError(f"SystemPreset.fan_out = {self.fan_out} in {self.dimension}D: "
                              "only 3D may fan out (2D flows are hysteretic, its sweep is a "
                              "chain)")
+        if self.prepared_by is not None:
+            if self.prepared_by != REFERENCE:
+                raise ValueError(f"SystemPreset.prepared_by = {self.prepared_by!r}: only "
+                                 f"{REFERENCE!r} prepares states for other engines")
+            if self.dimension != 3 or self.up:
+                raise ValueError("SystemPreset.prepared_by: only a 3D down-sweep may start "
+                                 "from another engine's states (2D flows are hysteretic)")
 
 
 def _angles(high: float, low: float, step: float) -> tuple[float, ...]:
@@ -224,6 +239,20 @@ PRESETS: dict[str, dict[str, SystemPreset]] = {
                                   _angles(21.0, 17.0, 0.5), _angles(18.0, 26.0, -1.0),
                                   1_000_000, 3_000_000, 6_000_000, ("reference",),
                                   sample_every=20000, series_every=10000, realisations=3),
+    },
+    # YADE's spot check: the quick pile in 3D, YADE against the reference engine running
+    # YADE's own law (and the paper's law beside it). YADE runs ~0.85 M particle-steps/s, a
+    # tenth of the reference engine, so the reference engine prepares the flowing state at
+    # each angle (its own chain from the pour at 23 degrees, as the quick preset's) and YADE
+    # runs only the window that judges it, from that state (prepared_by). From a steady
+    # state the quick pile's mean v_x decorrelates within ~5 t0 (statistical inefficiency
+    # 5.7 at 0.8 t0 sampling in the quick preset's down-21.5), so the 300-600 t0 windows hold
+    # 60-120 independent samples, more than the 35 the drift bound needs.
+    "spot": {
+        "3d-hertz": SystemPreset(3, laws.HERTZ.name, 8.3, 4.7, 800, 23.0, 300000,
+                                 _angles(22.0, 21.0, 0.5), (), 250_000, 750_000, 1_500_000,
+                                 ("reference", "yade"), dt=4e-4, realisations=3,
+                                 prepared_by=REFERENCE),
     },
     "paper": {
         "3d-hertz": SystemPreset(3, laws.HERTZ.name, paper.THREE_D.lx, paper.THREE_D.ly,
@@ -324,12 +353,27 @@ def tilt_jobs(preset: str, study_dir: Path, engines: Sequence[str] | None = None
             # the reference engine runs each other engine's own law on the same protocol
             pairs += [(REFERENCE, law) for law in
                       sorted({law for _, law in pairs} - {p.law})]
+        if p.prepared_by is not None:
+            if REFERENCE not in chosen and any(e != REFERENCE for e, _ in pairs):
+                raise ValueError(
+                    f"preset {preset!r}, system {system!r}: the other engines' angles start "
+                    f"from the {REFERENCE} engine's states (prepared_by); include it")
+            # the preparing chains first, so that every handover finds its state's job
+            pairs.sort(key=lambda pair: pair[0] != p.prepared_by)
+        prepared: dict[tuple[str, int], dict[float, Job]] = {}
         for engine, law in pairs:
             chosen_precision = ((precision or {}).get(system, "double")
                                 if engine == REFERENCE and laws.get(law).mixed_kernel
                                 else "double")
             for k in range(1, p.realisations + 1):
-                jobs += _chain(system, engine, p, k, study_dir, law, chosen_precision)
+                if p.prepared_by is not None and engine != p.prepared_by:
+                    jobs += _handover(system, engine, p, k, study_dir, law,
+                                      prepared[(law, k)])
+                    continue
+                chain = _chain(system, engine, p, k, study_dir, law, chosen_precision)
+                prepared[(law, k)] = {j.labels["tilt_deg"]: j for j in chain
+                                      if j.labels["sweep"] == "down" and j.labels["law"] == law}
+                jobs += chain
     return jobs
 
 
@@ -341,6 +385,31 @@ def down_branches(p: SystemPreset) -> list[tuple[float, ...]]:
         return [tuple(p.down)]
     n = min(p.fan_out, len(p.down))
     return [tuple(p.down[b::n]) for b in range(n)]
+
+
+def _handover(system: str, engine: str, p: SystemPreset, realisation: int, study_dir: Path,
+              law: str, states: dict[float, Job]) -> list[Job]:
+    """The jobs of one realisation on an engine whose angles start from another engine's
+    (``p.prepared_by``) runs at the same angle, law and realisation (``states``: tilt -> that
+    job): per down angle one run under the sweep's policy, skipped where the preparing run
+    stopped (no flowing state to hand over). No start run: the preparing chain's is the
+    preparation."""
+    tag = "" if p.realisations == 1 else f"r{realisation}/"
+    root = study_dir / system / engine / tag.rstrip("/") if tag else study_dir / system / engine
+    suffix = "" if law == p.law else f"-{law}"
+    until = RunPolicy(p.max_steps, p.chunk_steps, p.min_steps, True)
+    jobs = []
+    for tilt in p.down:
+        source = states[tilt]
+        name = f"{system}/{engine}/{tag}down-{tilt:g}{suffix}"
+        scene = _scene(p, tilt, law, name.replace("/", "_"),
+                       Path(source.run_dir) / "final_state.csv", seed=realisation)
+        labels = {"system": system, "dimension": p.dimension, "law": law, "tilt_deg": tilt,
+                  "sweep": "down", "engine": engine, "realisation": realisation,
+                  "prepared_by": source.engine}
+        jobs.append(Job(name, engine, scene, root / f"down-{tilt:g}{suffix}", until,
+                        source.name, frozenset({"stopped"}), labels))
+    return jobs
 
 
 def _chain(system: str, engine: str, p: SystemPreset, realisation: int, study_dir: Path,

@@ -260,3 +260,96 @@ def test_liggghts_2d_refusal_is_an_unsupported_row_of_the_report_without_a_verdi
 def test_lammps_and_liggghts_run_the_papers_law(engine: str) -> None:
     for system, p in PRESETS["paper"].items():
         assert engine_law(engine, p.law) == p.law, system
+
+
+def test_the_spot_presets_yade_angles_start_from_the_reference_engines_states(
+        tmp_path: Path) -> None:
+    # YADE's spot check: per realisation and down angle one YADE run, started from the
+    # final state of the reference engine's run at the same angle, law and realisation;
+    # YADE runs no chain (and no preparation) of its own
+    jobs = tilt_jobs("spot", tmp_path)
+    by_name = {j.name: j for j in jobs}
+    p = PRESETS["spot"]["3d-hertz"]
+    yade = [j for j in jobs if j.engine == "yade"]
+    assert len(yade) == p.realisations * len(p.down)
+    assert not [j for j in yade if j.labels["sweep"] != "down"]
+    for job in yade:
+        source = by_name[job.depends_on]
+        assert source.engine == "reference"
+        for label in ("law", "tilt_deg", "realisation", "sweep"):
+            assert source.labels[label] == job.labels[label]
+        assert job.labels["law"] == HMY and job.labels["prepared_by"] == "reference"
+        assert job.scene.state_file == str(Path(source.run_dir) / "final_state.csv")
+        assert job.skip_after == frozenset({"stopped"})  # no flowing state to hand over
+        assert job.policy == source.policy  # the same window rule as the reference's runs
+        # every preparing job is listed before the job that starts from it
+        assert jobs.index(source) < jobs.index(job)
+    # the reference engine's own chains of both laws stay chains
+    reference = [j for j in jobs if j.engine == "reference"]
+    assert {j.labels["law"] for j in reference} == {laws.HERTZ.name, HMY}
+    assert all(by_name[j.depends_on].engine == "reference" for j in reference if j.depends_on)
+
+
+def test_a_handover_needs_its_preparing_engine_and_a_3d_down_sweep(tmp_path: Path) -> None:
+    from dataclasses import replace
+
+    from bagnold.studies.tilt import SystemPreset
+
+    with pytest.raises(ValueError, match="include it"):
+        tilt_jobs("spot", tmp_path, engines=["yade"])
+    p = PRESETS["spot"]["3d-hertz"]
+    with pytest.raises(ValueError, match="only 'reference' prepares"):
+        replace(p, prepared_by="lammps")
+    with pytest.raises(ValueError, match="hysteretic"):
+        SystemPreset(2, laws.LINEAR.name, 40.0, 0.0, 1000, 20.0, 1000, (19.0,), (21.0,),
+                     1000, 1000, 1000, ("reference", "yade"), prepared_by="reference")
+
+
+def test_the_spot_presets_plan_runs_yade_after_the_reference_engines_states(
+        tmp_path: Path) -> None:
+    from bagnold.studies.tilt import plan_study
+
+    plan = plan_study("spot", 64)
+    jobs = {j.name: j for j in plan.jobs}
+    # a YADE window waits for the reference chain up to its angle: with unlimited workers
+    # the critical path is the longest reference chain plus one YADE window
+    yade = [j for j in plan.jobs if j.engine == "yade"]
+    assert yade and all(jobs[j.depends_on].engine == "reference" for j in yade)
+
+    def chain_seconds(name: str | None) -> float:
+        total = 0.0
+        while name is not None:
+            total += jobs[name].seconds_min
+            name = jobs[name].depends_on
+        return total
+
+    longest = max(chain_seconds(j.name) for j in plan.jobs)
+    assert longest > max(chain_seconds(j.name) for j in plan.jobs if j.engine != "yade")
+    assert plan.critical_path_hours[0] * 3600 == pytest.approx(longest, rel=1e-9)
+
+
+def test_a_handed_over_engine_is_judged_and_the_report_says_whose_states_it_started_from(
+        tmp_path: Path) -> None:
+    # the spot check's shape: YADE has no start run, its angles carry prepared_by
+    results = [r for r in study_results(tmp_path / "runs") if r.labels["system"] == "3d-hertz"
+               and not (r.engine == "yade" and r.labels["sweep"] == "start")]
+    for r in results:
+        if r.engine == "yade":
+            r.labels["prepared_by"] = "reference"
+    study = tmp_path / "tilt-spot"
+    _, verdicts = write_study(study, results)
+    assert agreement(verdicts, "yade")["verdict"] == "reproduced"
+    md = render_report(study)[0].read_text()
+    assert ("yade on 3d-hertz ran no chain of its own: each of its angles starts from the "
+            "reference engine's final state at that angle") in md
+    assert "lammps on" not in md.split("## Verdicts")[0]
+
+
+def test_the_spot_preset_is_the_tilt_studys_only(tmp_path: Path,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    from bagnold.cli import main
+
+    out = tmp_path / "out"
+    assert main(["study", "chute", "--preset", "spot", "--out", str(out)]) == 2
+    assert "--preset spot: only the tilt study has it" in capsys.readouterr().err
+    assert not out.exists()  # refused before anything ran
