@@ -76,19 +76,19 @@ def main() -> None:
     if args.out:
         np.savez(args.out, **result)
     if args.compare:
-        with np.load(args.compare) as old:
-            differing = [k for k in old.files
-                         if k not in result or old[k].shape != result[k].shape
-                         or not np.array_equal(old[k].view(np.uint8),
-                                               result[k].view(np.uint8))]
+        with np.load(args.compare) as npz:  # read whole: the report below needs it open
+            old = {k: npz[k] for k in npz.files}
+        differing = [k for k in old
+                     if k not in result or old[k].shape != result[k].shape
+                     or not np.array_equal(old[k].view(np.uint8), result[k].view(np.uint8))]
+        for k in differing:
+            a, b = old[k], result.get(k)
+            diff = (np.max(np.abs(a - b)) if b is not None and a.shape == b.shape
+                    else "shape")
+            print(f"DIFFERS {k}: max |old - new| = {diff}")
+        print(f"identical bits: {len(old) - len(differing)} of {len(old)} arrays")
         if differing:
-            for k in differing:
-                a, b = old[k], result.get(k)
-                diff = (np.max(np.abs(a - b)) if b is not None and a.shape == b.shape
-                        else "shape")
-                print(f"DIFFERS {k}: max |old - new| = {diff}")
             sys.exit(1)
-        print(f"identical bits: {len(old.files)} arrays")
 
 
 if __name__ == "__main__":

@@ -314,6 +314,9 @@ NB_MODULE(_core, m) {
              nb::sig("def neighbor_pairs(self) -> "
                      "tuple[numpy.typing.NDArray[numpy.int64], numpy.typing.NDArray[numpy.int64]]"),
              "Rows (i, j) of every neighbour-list entry, j > i.")
+        .def("thread_rows", [](Engine& e) { return e.get().thread_rows(); },
+             "The pair loop's first row of each thread and the row count last: the cuts of "
+             "the last list build, balanced by estimated pair work.")
         .def("history",
              [](Engine& e) {
                  SimulationBase& s = e.get();

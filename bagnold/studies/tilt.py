@@ -244,13 +244,15 @@ PRESETS: dict[str, dict[str, SystemPreset]] = {
     # YADE's own law (and the paper's law beside it). YADE runs ~0.85 M particle-steps/s, a
     # tenth of the reference engine, so the reference engine prepares the flowing state at
     # each angle (its own chain from the pour at 23 degrees, as the quick preset's) and YADE
-    # runs only the window that judges it, from that state (prepared_by). From a steady
-    # state the quick pile's mean v_x decorrelates within ~5 t0 (statistical inefficiency
-    # 5.7 at 0.8 t0 sampling in the quick preset's down-21.5), so the 300-600 t0 windows hold
-    # 60-120 independent samples, more than the 35 the drift bound needs.
+    # runs only the window that judges it, from that state (prepared_by). Windows, measured
+    # with the reference engine running YADE's law at 22 degrees on this pile: after t ~ 400
+    # mean v_x wanders between 1.78 and 2.07 (100 t0 block means) with ~28 t0 between
+    # independent samples (statistical inefficiency 35 at 0.8 t0 sampling), so 1200 t0 left
+    # it transient (19.5 independent samples; drift bound 9.1 % against the 5 % allowed).
+    # The bound needs ~35 samples and a longer baseline: 1000-2400 t0 per angle.
     "spot": {
         "3d-hertz": SystemPreset(3, laws.HERTZ.name, 8.3, 4.7, 800, 23.0, 300000,
-                                 _angles(22.0, 21.0, 0.5), (), 250_000, 750_000, 1_500_000,
+                                 _angles(22.0, 21.0, 0.5), (), 500_000, 2_500_000, 6_000_000,
                                  ("reference", "yade"), dt=4e-4, realisations=3,
                                  prepared_by=REFERENCE),
     },

@@ -31,6 +31,21 @@ def test_resume_continues_bitwise(tmp_path: Path, integrator: str) -> None:
                           read_series(part)["kinetic_energy"])
 
 
+def test_two_threads_resume_bitwise(tmp_path: Path) -> None:
+    # the threads' row cuts follow the touching pairs at each list build; a resumed run
+    # rebuilds its list from the checkpoint's build positions, so it must cut the same rows
+    # (else particles near a cut sum their forces in another order and the bits part)
+    scene = chute_scene(3, "hertz", 24.0, count=300, steps=6000, sample_every=1000,
+                        checkpoint_every=3000, threads=2)
+    run_scene(scene, tmp_path / "whole")
+    run_scene(scene, tmp_path / "part", steps=3000)
+    run_scene(scene, tmp_path / "part", resume=True)
+    a = read_state_csv(tmp_path / "whole" / "final_state.csv")
+    b = read_state_csv(tmp_path / "part" / "final_state.csv")
+    for column in ("x", "y", "z", "vx", "vy", "vz", "wx", "wy", "wz"):
+        assert np.array_equal(a[column], b[column]), column
+
+
 def test_run_directory_contents(tmp_path: Path) -> None:
     scene = chute_scene(2, "linear", 22.0, count=100, steps=2000, sample_every=1000)
     summary = run_scene(scene, tmp_path)

@@ -91,3 +91,33 @@ def test_neighbor_list_is_the_same_for_every_thread_count() -> None:
     assert len(lists[0][0]) > 1000
     for i, j in lists[1:]:
         assert np.array_equal(i, lists[0][0]) and np.array_equal(j, lists[0][1])
+
+
+def test_threads_get_rows_of_even_pair_work_not_even_row_counts() -> None:
+    """Rows are sorted by cell, z first: in a pile under gravity the lower rows are the
+    compressed ones, with the most touching pairs, and the rough bottom's rows list no pair
+    among themselves. The pair loop's threads are cut at each build for even estimated work,
+    so thread 0 must take fewer rows than thread 1 where its rows hold more touching
+    pairs, and the cuts must cover every row once, in order."""
+    engine = settled_chute(3, "hertz", 24.0, threads=2)
+    engine.step(200)
+    rows = engine._core.thread_rows()
+    n = len(engine.ids)
+    assert rows[0] == 0 and rows[-1] == n and rows[0] < rows[1] < rows[2]
+    i, j = (np.asarray(a) for a in engine.neighbor_pairs())
+    pos, d = engine.positions, engine.diameters
+    scene = engine.scene
+    delta = pos[i] - pos[j]
+    delta[:, 0] -= scene.box.lx * np.round(delta[:, 0] / scene.box.lx)
+    delta[:, 1] -= scene.box.ly * np.round(delta[:, 1] / scene.box.ly)
+    touching = np.linalg.norm(delta, axis=1) < 0.5 * (d[i] + d[j])
+    lower = i < n // 2
+    # the lower half of the rows holds more of the touching pairs ...
+    assert touching[lower].sum() > 1.2 * touching[~lower].sum()
+    # ... so the cut lies below the middle row, and the touching pairs split more evenly
+    # than at the middle row
+    cut = rows[1]
+    assert cut < n // 2
+    first = touching[i < cut].sum() / touching.sum()
+    middle = touching[lower].sum() / touching.sum()
+    assert abs(first - 0.5) < abs(middle - 0.5)

@@ -12,7 +12,8 @@
 // contacts are recorded on this step, so it has no virtual call and no branch on any of
 // them; the one runtime switch inside, clamp_attractive, compiles to a select.
 //
-// Threads (OpenMP): contiguous ranges of rows per thread. Thread 0 accumulates into F, T
+// Threads (OpenMP): contiguous ranges of rows per thread, cut at each list build for even
+// estimated work (NeighborList::first_row). Thread 0 accumulates into F, T
 // themselves, threads 1..T-1 into their own buffers (each zeroes its own), summed
 // afterwards in thread order, so results are bitwise reproducible for a fixed thread count.
 // The list is a half list with partners j > i (neighbor_list.hpp), so thread t, whose rows
@@ -169,7 +170,8 @@ public:
 #pragma omp parallel num_threads(nthreads)
         {
             const int t = omp_get_thread_num();
-            const long begin = n * t / nthreads, end = n * (t + 1) / nthreads;
+            const long begin = list.first_row(t, nthreads);
+            const long end = list.first_row(t + 1, nthreads);
             double* f_out = p.force.data();
             double* t_out = p.torque.data();
             if (t > 0) {  // its window only: it never writes below its first row
@@ -184,7 +186,7 @@ public:
         // Only [b_1, N) can have a buffered part, and particle j only from the threads
         // whose first row b_t <= j: summed in thread order, as for every particle before.
         std::vector<long> window_start(nthreads);  // 3 b_t, formed once, not per element
-        for (int t = 0; t < nthreads; ++t) window_start[t] = 3 * (n * t / nthreads);
+        for (int t = 0; t < nthreads; ++t) window_start[t] = 3 * list.first_row(t, nthreads);
         const long* const window = window_start.data();
 #pragma omp parallel for num_threads(nthreads) schedule(static)
         for (long k = window[1]; k < n3; ++k) {

@@ -157,6 +157,18 @@ public:
     std::vector<std::int8_t> shift_x, shift_y;  // r12 = x_i - x_j + (shift_x lx, shift_y ly)
 
     long entries() const { return static_cast<long>(partner.size()); }
+
+    // The force loop's first row of thread t of T (force_loop.hpp): the cuts of the last
+    // build when it was made for T threads, else equal row counts. Rows are sorted by cell,
+    // z-major, so equal row counts give the bottom thread the compressed, contact-dense
+    // rows: in a 100 000-sphere pile settled under gravity, 55 000 of the 73 000 touching
+    // pairs lie in the lower half of the rows. The cuts balance the estimated pair work
+    // instead (split_rows).
+    long first_row(int t, int threads) const {
+        const long n = static_cast<long>(offsets.size()) - 1;
+        if (static_cast<int>(row_split_.size()) == threads + 1) return row_split_[t];
+        return n * t / threads;
+    }
     bool built() const { return !build_position_.empty(); }
     // Positions (wrapped) at the last build.
     const std::vector<double>& build_position() const { return build_position_; }
@@ -174,6 +186,7 @@ public:
     }
 
     void clear(long count) {
+        row_split_.clear();
         offsets.assign(count + 1, 0);
         partner.clear();
         shift_x.clear();
@@ -204,6 +217,7 @@ public:
             for (long i = 0; i < n; ++i) cell_items[fill[grid.particle_cell[i]]++] = i;
         }
         offsets.assign(n + 1, 0);
+        touching_.assign(n, 0);
         threads = std::max(1, threads);
         if (threads == 1) {  // straight into the list's own arrays (no second copy)
             RowBlock whole;
@@ -218,6 +232,7 @@ public:
             shift_y.swap(whole.shift_y);
             build_position_ = p.position;
             moved_beyond_half_skin_ = false;
+            row_split_.clear();
             return;
         }
         std::vector<RowBlock> blocks(threads);
@@ -240,6 +255,7 @@ public:
         }
         build_position_ = p.position;
         moved_beyond_half_skin_ = false;
+        split_rows(threads);
     }
 
     // r12 = x_i - x_j with the image shift of entry k.
@@ -251,8 +267,39 @@ public:
         return r12;
     }
 
+    // Estimated cost of a row in the pair loop, in units of one list entry that does not
+    // touch: a touching pair costs TOUCHING_COST entries (the force law, the Eq 4 history,
+    // Coulomb's cut and the scatter to j), a row ROW_COST (its loads and sums). Measured on
+    // the 100 000-sphere pile, 3D Hertz, two threads, the pair-loop time of each thread:
+    // thread 0 / thread 1 = 1.5-1.7 with the cut by entries alone, 0.88-0.91 at a touching
+    // cost of 10, so about 8 balances them (benchmarks/RESULTS.md).
+    static constexpr long TOUCHING_COST = 8, ROW_COST = 2;
+
 private:
     std::vector<double> build_position_;
+    std::vector<long> row_split_;           // the force loop's T + 1 row cuts
+    std::vector<std::int32_t> touching_;    // touching pairs per row at the build
+
+    // Cuts the rows into `threads` contiguous blocks of even estimated pair work (the
+    // touching pairs counted at the build's positions, so that a checkpoint's rebuild from
+    // them cuts the same rows and a resumed run keeps its bits).
+    void split_rows(int threads) {
+        const long n = static_cast<long>(offsets.size()) - 1;
+        auto cost = [&](long i) {
+            return ROW_COST + (offsets[i + 1] - offsets[i]) + TOUCHING_COST * touching_[i];
+        };
+        long total = 0;
+        for (long i = 0; i < n; ++i) total += cost(i);
+        row_split_.assign(threads + 1, n);
+        row_split_[0] = 0;
+        long done = 0;
+        int t = 1;
+        for (long i = 0; i < n && t < threads; ++i) {
+            // thread t starts at the first row whose preceding work reaches t/T of the total
+            while (t < threads && done * threads >= total * t) row_split_[t++] = i;
+            done += cost(i);
+        }
+    }
 
     // The entries of a block of consecutive rows.
     struct RowBlock {
@@ -287,6 +334,7 @@ private:
                 stencil_cell = c;
             }
             row.clear();
+            std::int32_t touching = 0;
             const double* pi = &p.position[3 * i];
             for (int s = 0; s < stencil_size; ++s) {
                 const long cc = stencil[s];
@@ -308,9 +356,13 @@ private:
                         dy += sy * ly;
                     }
                     const double dz = pi[2] - pj[2];
-                    const double cutoff = p.radius[i] + p.radius[j] + skin;
-                    if (dx * dx + dy * dy + dz * dz < cutoff * cutoff)
+                    const double sum_r = p.radius[i] + p.radius[j];
+                    const double cutoff = sum_r + skin;
+                    const double dist2 = dx * dx + dy * dy + dz * dz;
+                    if (dist2 < cutoff * cutoff) {
                         row.push_back({static_cast<std::int32_t>(j), sx, sy});
+                        touching += dist2 < sum_r * sum_r;
+                    }
                 }
             }
             std::sort(row.begin(), row.end(),
@@ -321,6 +373,7 @@ private:
                 out.shift_y.push_back(e.sy);
             }
             offsets[i + 1] = static_cast<long>(row.size());
+            touching_[i] = touching;
         }
     }
     bool moved_beyond_half_skin_ = true;

@@ -178,6 +178,8 @@ public:
     virtual void restore_build_reference(const double* reference) = 0;
     virtual double contact_energy() const = 0;
     virtual long neighbor_entries() const = 0;
+    // The pair loop's first row of each thread, and the row count last (T + 1 values).
+    virtual std::vector<long> thread_rows() const = 0;
     virtual void neighbor_pairs(std::int64_t* i_out, std::int64_t* j_out) const = 0;
     // Tangential history as (i, j, u) of the active contacts, particle row indices.
     virtual long history_size() const = 0;
@@ -314,6 +316,13 @@ public:
     }
 
     long neighbor_entries() const override { return neighbors_.entries(); }
+
+    std::vector<long> thread_rows() const override {
+        const int count = threads();
+        std::vector<long> rows(count + 1);
+        for (int t = 0; t <= count; ++t) rows[t] = neighbors_.first_row(t, count);
+        return rows;
+    }
 
     void neighbor_pairs(std::int64_t* i_out, std::int64_t* j_out) const override {
         for (long i = 0; i < particles_.count; ++i)
