@@ -330,7 +330,7 @@ def _print_plan(args: argparse.Namespace, out: Path) -> int:
     engines = None if args.engines is None else sorted({"reference", *args.engines})
     plan = plan_study(args.preset, args.workers or os.cpu_count() or 1, engines=engines,
                       throughput=measured,
-                      source=(f"measured in {study_dir / 'results.csv'}" if measured else
+                      source=(f"measured in {study_dir}" if measured else
                               "benchmarks/RESULTS.md: no study of this preset in --out yet"))
     print(plan.text())
     return 0

@@ -1513,14 +1513,42 @@ class Plan:
         return "\n".join(lines)
 
 
+def _finished_jobs(study_dir: Path, preset: str) -> pd.DataFrame:
+    """``engine, dimension, system, status, steps, wall_seconds`` of the preset's jobs that
+    a study still running (or interrupted) has finished: each job's own record
+    (``job.json`` in its run directory, where :func:`tilt_jobs` puts it; a link, a non-file
+    or an unreadable record is passed over)."""
+    from bagnold.rundir import check_regular_file
+
+    rows = []
+    for job in tilt_jobs(preset, Path(study_dir)):
+        path = Path(job.run_dir) / "job.json"
+        try:
+            record = json.loads(check_regular_file(path, "job record").read_text())
+            result = record["result"]
+            rows.append({"engine": job.engine, "dimension": job.labels["dimension"],
+                         "system": job.labels["system"], "status": str(result["status"]),
+                         "steps": int(result["steps"]),
+                         "wall_seconds": float(result["wall_seconds"])})
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+    return pd.DataFrame(rows, columns=["engine", "dimension", "system", "status", "steps",
+                                       "wall_seconds"])
+
+
 def measured_throughput(study_dir: Path, preset: str) -> dict[tuple[str, int], float]:
-    """Particle-steps per wall second per engine and dimension from a study's results.csv:
-    the sum of mobile particles (the fill count of ``preset``'s system) x steps over the sum
-    of the runs' wall seconds (a rerun keeps each run's own)."""
-    path = Path(study_dir) / "results.csv"
-    if not path.exists() or preset not in PRESETS:
+    """Particle-steps per wall second per engine and dimension from a study's results.csv,
+    or, while the study has not written it yet (running, or interrupted), from its finished
+    jobs' records: the sum of mobile particles (the fill count of ``preset``'s system) x
+    steps over the sum of the runs' wall seconds (a rerun keeps each run's own). Wall
+    seconds: a run that shared its core with more work than cores reads slower than the
+    engine is."""
+    if preset not in PRESETS:
         return {}
-    table = pd.read_csv(path)
+    path = Path(study_dir) / "results.csv"
+    table = pd.read_csv(path) if path.exists() else _finished_jobs(Path(study_dir), preset)
+    if table.empty:
+        return {}
     table = table[(table["status"] == "done") & (table["wall_seconds"] > 0)
                   & (table["steps"] > 0)]
     counts = {s: p.count for s, p in PRESETS[preset].items()}

@@ -103,3 +103,40 @@ def test_fan_out_cuts_the_paper_presets_critical_path() -> None:
         tilt.PRESETS["paper"] = original
     # 13 angles in one chain against branches of at most 4: the chain is about 3x longer
     assert fanned < 0.5 * chained
+
+
+def test_a_running_study_plans_from_its_finished_jobs_records(tmp_path: Path) -> None:
+    # before results.csv exists (a study still running, or interrupted), --plan reads the
+    # finished jobs' own records; a link or a record that is not done counts for nothing
+    import json
+
+    from bagnold.studies.tilt import PRESETS, measured_throughput, tilt_jobs
+
+    study = tmp_path / "tilt-smoke"
+    jobs = [j for j in tilt_jobs("smoke", study) if j.labels["system"] == "3d-hertz"]
+    done, other, unfinished = jobs[0], jobs[1], jobs[2]
+
+    def record(job, status: str, steps: int, wall: float) -> Path:
+        Path(job.run_dir).mkdir(parents=True, exist_ok=True)
+        path = Path(job.run_dir) / "job.json"
+        path.write_text(json.dumps({"key": "k", "status": status, "result": {
+            "status": status, "steps": steps, "wall_seconds": wall}}))
+        return path
+
+    record(done, "done", 20000, 4.0)
+    record(unfinished, "failed", 5, 100.0)
+    Path(other.run_dir).mkdir(parents=True)
+    outside = tmp_path / "elsewhere.json"  # a link to a record outside: never read
+    outside.write_text(json.dumps({"key": "k", "status": "done", "result": {
+        "status": "done", "steps": 20000, "wall_seconds": 1.0}}))
+    (Path(other.run_dir) / "job.json").symlink_to(outside)
+    count = PRESETS["smoke"]["3d-hertz"].count
+    rates = measured_throughput(study, "smoke")
+    assert rates == {(done.engine, 3): pytest.approx(count * 20000 / 4.0)}
+    # once results.csv is written it is the source
+    import pandas as pd
+
+    pd.DataFrame([{"engine": done.engine, "dimension": 3, "system": "3d-hertz",
+                   "status": "done", "steps": 1000, "wall_seconds": 1.0}]).to_csv(
+        study / "results.csv", index=False)
+    assert measured_throughput(study, "smoke") == {(done.engine, 3): pytest.approx(count * 1000)}
