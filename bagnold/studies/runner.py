@@ -486,6 +486,8 @@ def execute_job(job: Job, key: str, dependency: JobResult | None,
         stop = False
         if resume:
             done_steps = int(resume_step or 0)
+        resumed_from = done_steps  # what this invocation ran: steps beyond it, in its wall time
+        if resume:
             at_decision = done_steps >= policy.max_steps or done_steps % policy.chunk_steps == 0
             if at_decision and done_steps > 0:
                 # killed at a chunk's end before its analysis: finish that invocation (zero
@@ -533,6 +535,7 @@ def execute_job(job: Job, key: str, dependency: JobResult | None,
         "particles": summary_dict.get("particles"),
         "steps": summary_dict.get("steps"),
         "run_wall_seconds": summary_dict.get("wall_seconds"),
+        "steps_run": done_steps - resumed_from,
         "particle_steps_per_second": summary_dict.get("particle_steps_per_second"),
         "deviations": len(summary_dict.get("deviations") or []),
         "initial_state_hash": summary_dict.get("initial_state_hash"),

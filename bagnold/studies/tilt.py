@@ -1526,29 +1526,34 @@ def _finished_jobs(study_dir: Path, preset: str) -> pd.DataFrame:
         try:
             record = json.loads(check_regular_file(path, "job record").read_text())
             result = record["result"]
+            row = result.get("row") or {}
             rows.append({"engine": job.engine, "dimension": job.labels["dimension"],
                          "system": job.labels["system"], "status": str(result["status"]),
                          "steps": int(result["steps"]),
+                         "steps_run": int(row.get("steps_run", result["steps"])),
                          "wall_seconds": float(result["wall_seconds"])})
         except (OSError, ValueError, KeyError, TypeError):
             continue
     return pd.DataFrame(rows, columns=["engine", "dimension", "system", "status", "steps",
-                                       "wall_seconds"])
+                                       "steps_run", "wall_seconds"])
 
 
 def measured_throughput(study_dir: Path, preset: str) -> dict[tuple[str, int], float]:
     """Particle-steps per wall second per engine and dimension from a study's results.csv,
     or, while the study has not written it yet (running, or interrupted), from its finished
     jobs' records: the sum of mobile particles (the fill count of ``preset``'s system) x
-    steps over the sum of the runs' wall seconds (a rerun keeps each run's own). Wall
-    seconds: a run that shared its core with more work than cores reads slower than the
-    engine is."""
+    the steps each run's last invocation ran (``steps_run``: a resumed job's wall time is
+    that invocation's; records without it count all their steps) over the sum of those
+    invocations' wall seconds. Wall seconds: a run that shared its core with more work than
+    cores reads slower than the engine is."""
     if preset not in PRESETS:
         return {}
     path = Path(study_dir) / "results.csv"
     table = pd.read_csv(path) if path.exists() else _finished_jobs(Path(study_dir), preset)
     if table.empty:
         return {}
+    run = table["steps_run"] if "steps_run" in table else table["steps"]
+    table = table.assign(steps=run.where(run.notna(), table["steps"]))
     table = table[(table["status"] == "done") & (table["wall_seconds"] > 0)
                   & (table["steps"] > 0)]
     counts = {s: p.count for s, p in PRESETS[preset].items()}

@@ -141,8 +141,14 @@ def test_a_job_killed_inside_its_first_chunk_resumes_from_its_checkpoint(
 
     resumed = {r.name: r for r in run_jobs(jobs, workers=1)}
     assert resumed["a"].status == "done", resumed["a"].reason
-    starts = [inv["start"] for inv in read_summary(a.run_dir)["invocations"]]
+    invocations = read_summary(a.run_dir)["invocations"]
+    starts = [inv["start"] for inv in invocations]
     assert starts[0] == "checkpoint"  # continued from the checkpoint, not restarted
+    # its wall time is this invocation's, so are the steps it counts towards throughput
+    first = int(invocations[0]["first_step"])
+    assert 0 < first < resumed["a"].steps
+    assert resumed["a"].row["steps_run"] == resumed["a"].steps - first
+    assert resumed["b"].row["steps_run"] == resumed["b"].steps  # ran whole here
     assert not list((a.run_dir / "snapshots").glob("*.tmp*"))
     run_jobs(chain(whole, steps=8000, chunk=4000), workers=1)
     for name in ("a", "b"):

@@ -61,8 +61,9 @@ def _states(root: Path, names: tuple[str, ...] = ("start", "a", "b")) -> dict[st
 
 
 def _same_rows(got: JobResult, want: JobResult) -> None:
-    """The analysis rows of two runs of one job: equal but for timings and where it ran."""
-    skip = ("wall", "per_second", "run_dir")
+    """The analysis rows of two runs of one job: equal but for timings, where it ran and
+    how many steps its last invocation ran (a resumed job's part)."""
+    skip = ("wall", "per_second", "run_dir", "steps_run")
     keys = [k for k in want.row if not any(s in k for s in skip)]
     assert keys and set(keys) <= set(got.row)
     for key in keys:
