@@ -161,8 +161,8 @@ public:
     // The force loop's first row of thread t of T (force_loop.hpp): the cuts of the last
     // build when it was made for T threads, else equal row counts. Rows are sorted by cell,
     // z-major, so equal row counts give the bottom thread the compressed, contact-dense
-    // rows: in a 100 000-sphere pile settled under gravity, 55 000 of the 73 000 touching
-    // pairs lie in the lower half of the rows. The cuts balance the estimated pair work
+    // rows: in the 100 000-sphere pile of benchmarks/RESULTS.md, 57 400 of the 79 000
+    // touching pairs lie in the lower half of the rows. The cuts balance the estimated work
     // instead (split_rows).
     long first_row(int t, int threads) const {
         const long n = static_cast<long>(offsets.size()) - 1;
