@@ -4,7 +4,8 @@ Contract: :mod:`~bagnold.manifest` writes ``manifest.json`` into every run direc
 (sha256 of each file, provenance, environment) and verifies it; :mod:`~bagnold.audit.rerun`
 reruns the recorded scene in a temporary directory and compares it with the record --
 bitwise for the reference engine at the recorded thread count, statistically (bulk phi,
-mean v_x, stress ratio within their combined errors) for engines that cannot promise bitwise
+mean v_x, stress ratio shown equivalent within stated margins over a steady plateau,
+:func:`~bagnold.audit.rerun.judge_equivalence`) for engines that cannot promise bitwise
 reproduction -- and names what differs in the environment. ``bagnold audit RUN_DIR``.
 """
 

@@ -11,8 +11,13 @@ engine with the recorded threads and MPI ranks in a temporary directory. It then
 * **statistically** for the other engines, which promise no bitwise rerun (another binary,
   MPI rank count, YADE's parallel summation): the time averages of mean v_x (``series.csv``),
   bulk phi and the bulk stress ratio -sigma_xz/sigma_zz (:func:`bagnold.analysis.
-  analyze_run_dir`) must agree within the 99 % interval of their combined error (Welch). An
-  engine rerun that happens to be bitwise identical is reported as such.
+  analyze_run_dir`) over the record's steady plateau must be shown *equivalent* (two one-sided
+  tests, :func:`judge_equivalence`): bulk phi within +-``phi_margin`` (0.005), mean v_x and
+  the stress ratio within +-``flow_margin`` (5 %) of the record's value, the margins of the
+  tilt study's engine verdicts (:data:`bagnold.analysis.statistics.DEFAULTS`). A difference
+  that is not significant is never read as reproduced: errors too large to show equivalence
+  give INCONCLUSIVE. A record that is not steady gives no statistical verdict. An engine
+  rerun that happens to be bitwise identical is reported as such.
 
 The rerun follows the record's invocations: a run made in chunks (the study runner) or
 resumed is rerun in the same chunks, each continuing as the record did (from the checkpoint on
@@ -37,7 +42,7 @@ bagnold's, bitwise equality is not expected; what is compared (docs/interop.md):
   amplified their difference (the dump's rounding, the summation order) past that digit;
 * otherwise **statistically**, and only when the analysis finds the record steady: bulk phi,
   the stress ratio (when the record has contact data) and mean v_x over the record's plateau
-  (the same steps of both) within the 99 % interval of their combined error, an observable
+  (the same steps of both) shown equivalent within the margins above, an observable
   estimated in only one of the two being a difference. A record that is not steady (a pour,
   an accelerating flow) gives no verdict (INCONCLUSIVE, exit 3): one run's time-average
   errors do not cover the spread between two runs of a transient from one start.
@@ -65,7 +70,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 from bagnold.adapters.base import default_timeout
 from bagnold.manifest import MANIFEST, Verification, environment, read_manifest, sha256_of
@@ -79,11 +83,17 @@ from bagnold.rundir import (
     read_summary,
 )
 
-CONFIDENCE = 0.99
 BITWISE_FILES = ("final_state.csv", "series.csv")
 # A rerun longer than this needs --max-steps: a received summary.json may record any number
 # (10^7 steps of a 1000-grain pile is about 30 min of one core on the reference engine).
 DEFAULT_MAX_STEPS = 10_000_000
+
+
+def _policy() -> Any:
+    """The verdicts' policy (margins, confidence) the statistical comparisons use."""
+    from bagnold.analysis.statistics import DEFAULTS
+
+    return DEFAULTS
 
 
 class AuditError(RuntimeError):
@@ -97,9 +107,12 @@ class Comparison:
     name: str
     recorded: tuple[float, float, float] | None  # value, error, dof
     rerun: tuple[float, float, float] | None
-    limit: float | None = None
-    agree: bool | None = None
+    margin: float | None = None  # the equivalence margin of the rerun - record difference
+    agree: bool | None = None    # True: shown equivalent; False: differs; None: no verdict
     note: str = ""
+    # "equivalent", "differs" or "inconclusive" (bagnold.analysis.statistics.Equivalence)
+    # where a test was made; None where none was (not estimated, or for information)
+    outcome: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -162,18 +175,16 @@ class AuditReport:
                 out.append("    bitwise identical: " + ("yes" if self.bitwise_identical else
                                                         f"no, {self.first_difference}"))
             for c in self.observables:
-                if c.agree is None:
+                if c.agree is None and c.outcome is None:
                     out.append(f"    {c.name}: not compared ({c.note})")
                 elif c.recorded is None or c.rerun is None:  # estimated in one of the two
                     out.append(f"    {c.name}: {c.note}" + ("" if c.agree else "  DIFFERS"))
                 else:
                     rec, new = c.recorded, c.rerun
                     assert rec is not None and new is not None
+                    flag = {True: "", False: "  DIFFERS"}.get(c.agree, "  INCONCLUSIVE")
                     out.append(f"    {c.name}: recorded {rec[0]:.6g} +- {rec[1]:.2g}, rerun "
-                               f"{new[0]:.6g} +- {new[1]:.2g}, |diff| {abs(rec[0] - new[0]):.2g}"
-                               f" {'<=' if c.agree else '>'} {c.limit:.2g} "
-                               f"({CONFIDENCE:.0%} of the combined error)"
-                               + ("" if c.agree else "  DIFFERS"))
+                               f"{new[0]:.6g} +- {new[1]:.2g}: {c.note}{flag}")
         out += [f"  problem: {p}" for p in self.problems]
         verdict = {0: "REPRODUCED" if self.comparison != "none" else "INTACT (not rerun)",
                    1: "NOT REPRODUCED",
@@ -221,16 +232,37 @@ def first_bitwise_difference(recorded: Path, rerun: Path) -> str | None:
     return None
 
 
-def welch_agree(a: tuple[float, float, float], b: tuple[float, float, float],
-                confidence: float = CONFIDENCE) -> tuple[bool, float]:
-    """Whether two (value, error, dof) estimates agree within the ``confidence`` interval of
-    their difference; Welch-Satterthwaite degrees of freedom."""
-    va, vb = a[1] ** 2, b[1] ** 2
-    if va + vb == 0.0:
-        return a[0] == b[0], 0.0
-    dof = (va + vb) ** 2 / (va**2 / max(a[2], 1.0) + vb**2 / max(b[2], 1.0))
-    limit = float(stats.t.ppf(0.5 + confidence / 2, dof) * math.sqrt(va + vb))
-    return abs(a[0] - b[0]) <= limit, limit
+def judge_equivalence(name: str, recorded: tuple[float, float, float],
+                      rerun: tuple[float, float, float], policy: Any = None) -> Comparison:
+    """The rerun against the record for one observable, as an equivalence test: two one-sided
+    tests (:func:`bagnold.analysis.statistics.compare_estimates`) of ``rerun - recorded``
+    against the margin, bulk phi's ``policy.phi_margin`` (absolute), else
+    ``policy.flow_margin`` times the record's ``|value|`` (``policy``: the verdicts' policy,
+    :data:`bagnold.analysis.statistics.DEFAULTS`, that of the tilt study's engine verdicts).
+
+    Both errors are time-average errors over a steady plateau: the record and its rerun are
+    two runs of one steady flow that chaos has parted, and each window mean's error covers
+    its fluctuation about that flow, so their difference's error covers the spread between
+    the two. ``agree`` is True only when equivalence is shown, False when a difference is
+    (:attr:`Comparison.outcome` ``differs``), None when neither (``inconclusive``)."""
+    from bagnold.analysis.statistics import DEFAULTS, Equivalence, Estimate, compare_estimates
+
+    policy = DEFAULTS if policy is None else policy
+    if name == "bulk_phi":
+        margin, stated = policy.phi_margin, f"+-{policy.phi_margin:g}"
+    else:
+        margin = policy.flow_margin * abs(recorded[0])
+        stated = f"+-{policy.flow_margin:.0%} of the record's {recorded[0]:.6g}"
+    if not (margin > 0 and math.isfinite(margin)):
+        return Comparison(name, recorded, rerun, None, None, outcome=str(
+            Equivalence.INCONCLUSIVE), note=f"the record's value {recorded[0]:.6g} gives no "
+            f"relative margin ({policy.flow_margin:.0%} of it is 0): no equivalence verdict")
+    verdict = compare_estimates(Estimate(*recorded), Estimate(*rerun), margin, policy=policy,
+                                quantity="rerun - record")
+    agree = {Equivalence.EQUIVALENT: True, Equivalence.DIFFERS: False}.get(verdict.outcome)
+    text = verdict.text.replace(f"±{margin:g}", stated)
+    return Comparison(name, recorded, rerun, margin, agree, note=text,
+                      outcome=str(verdict.outcome))
 
 
 def observables(run_dir: Path) -> dict[str, tuple[float, float, float] | str]:
@@ -286,18 +318,10 @@ def _bulk_observables(analysis: Any) -> dict[str, tuple[float, float, float] | s
     return out
 
 
-def compare_statistically(recorded: Path, rerun: Path) -> list[Comparison]:
-    a, b = observables(recorded), observables(rerun)
-    rows = []
-    for name in ("bulk_phi", "mean_vx", "stress_ratio"):
-        ra, rb = a[name], b[name]
-        if isinstance(ra, str) or isinstance(rb, str):
-            why = ra if isinstance(ra, str) else rb
-            rows.append(Comparison(name, None, None, note=str(why)))
-            continue
-        ok, limit = welch_agree(ra, rb)
-        rows.append(Comparison(name, ra, rb, limit, ok))
-    return rows
+def compare_statistically(recorded: Path, rerun: Path) -> tuple[list[Comparison], str | None]:
+    """An engine's rerun (same steps from the same start) against its record: the
+    comparisons of :func:`compare_steady`, and None, or why no verdict can be derived."""
+    return compare_steady(recorded, rerun, contacts_recorded=True, first_step=0)
 
 
 # ---- environment -----------------------------------------------------------------------------
@@ -644,18 +668,25 @@ def _shown(value: tuple[float, float, float] | str) -> str:
 def compare_import(recorded: Path, rerun: Path, contacts_recorded: bool, first_step: int
                    ) -> tuple[list[Comparison], str | None]:
     """An import against its rerun (which starts at the record's first frame, its step
-    ``first_step``): the comparisons, and None, or why no verdict can be derived.
+    ``first_step``): :func:`compare_steady`."""
+    return compare_steady(recorded, rerun, contacts_recorded, first_step)
+
+
+def compare_steady(recorded: Path, rerun: Path, contacts_recorded: bool, first_step: int
+                   ) -> tuple[list[Comparison], str | None]:
+    """A record against its rerun (whose step 0 is the record's step ``first_step``): the
+    comparisons, and None, or why no verdict can be derived.
 
     Only a record the analysis finds steady is compared: the errors of one run's time
     averages cover its fluctuations about a steady state, and so the spread between two runs
     of it, but not the spread between two runs of a transient from one start (a pour, an
-    accelerating flow, a pile coming to rest), which part once chaos amplifies the dump's
-    rounding and end in states further apart than those errors. Then mean v_x is averaged over the
-    record's plateau (the same steps of both), bulk phi and the stress ratio come from each
-    run's analysis, each pair must agree within the 99 % interval of their combined error
-    (:func:`welch_agree`), and an observable estimated in only one of the two differs. The
-    stress ratio is compared only when the record has contact data. Otherwise every
-    observable is shown for information, not compared."""
+    accelerating flow, a pile coming to rest), which part once chaos amplifies a difference
+    (a dump's rounding, a summation order) and end in states further apart than those errors.
+    Then mean v_x is averaged over the record's plateau (the same steps of both), bulk phi and
+    the stress ratio come from each run's analysis, each pair must be shown equivalent
+    (:func:`judge_equivalence`), and an observable estimated in only one of the two differs.
+    The stress ratio is compared only when the record has contact data (for an import:
+    local dumps). Otherwise every observable is shown for information, not compared."""
     analysis = _analysis(recorded)
     rec = {"mean_vx": _mean_vx(recorded), **_bulk_observables(analysis)}
     regime = None if isinstance(analysis, str) else str(analysis.steady_state.regime)
@@ -664,8 +695,8 @@ def compare_import(recorded: Path, rerun: Path, contacts_recorded: bool, first_s
         new = observables(rerun)
         why = ("the record is not steady (" + (regime or "not analysed") + "): the errors "
                "of one run's time averages do not cover the spread between two runs of a "
-               "transient from one start (they part once chaos amplifies the dump's rounding), "
-               "so no statistical verdict is derived")
+               "transient from one start (they part once chaos amplifies a dump's rounding or "
+               "a summation order), so no statistical verdict is derived")
         return [Comparison(name, None, None, note=f"record: {_shown(rec[name])}; rerun: "
                            f"{_shown(new[name])}; for information")
                 for name in ("bulk_phi", "mean_vx", "stress_ratio")], why
@@ -691,8 +722,7 @@ def compare_import(recorded: Path, rerun: Path, contacts_recorded: bool, first_s
                 agree=False, note=f"estimated in the {only} only ({_shown(estimate)}); the "
                                   f"{other}: {why}"))
         else:
-            ok, limit = welch_agree(ra, rb)
-            rows.append(Comparison(name, ra, rb, limit, ok))
+            rows.append(judge_equivalence(name, ra, rb))
     return rows, None
 
 
@@ -770,8 +800,9 @@ def _audit_import(report: AuditReport, run_dir: Path, manifest: dict[str, Any],
                   "so the trajectories part (chaos) and no bitwise rerun is expected: the "
                   "rerun does not follow the record through every frame within the dump's "
                   "printed digits, so over the record's steady plateau bulk phi, mean v_x and "
-                  f"the stress ratio must agree within the {CONFIDENCE:.0%} interval of their "
-                  "combined error, and one estimated in only one of the two differs")
+                  "the stress ratio must be shown equivalent (bulk phi within "
+                  f"+-{_policy().phi_margin:g}, the others within +-{_policy().flow_margin:.0%}), "
+                  "and one estimated in only one of the two differs")
     if no_verdict is not None:
         report.problems.append(f"the rerun is inconclusive: {no_verdict}")
         return
@@ -779,15 +810,24 @@ def _audit_import(report: AuditReport, run_dir: Path, manifest: dict[str, Any],
 
 
 def _judge_observables(report: AuditReport) -> None:
-    """Reproduced when every observable estimated in both runs agrees; inconclusive (a
-    problem) when none could be."""
-    compared = [c for c in report.observables if c.agree is not None]
+    """Not reproduced when an observable differs (or is estimated in one run only);
+    reproduced when every one tested is shown equivalent; inconclusive (a problem) when one
+    is neither, or none could be tested."""
+    compared = [c for c in report.observables if c.agree is not None or c.outcome is not None]
+    undecided = [c.name for c in compared if c.agree is None]
     if not compared:
         report.reproduced = False
         report.problems.append("no observable could be estimated in both runs (too few "
                                "series rows or snapshots): the rerun is inconclusive")
+    elif any(c.agree is False for c in compared):
+        report.reproduced = False
+    elif undecided:
+        report.problems.append(
+            f"the rerun is inconclusive: {', '.join(undecided)} neither shown equivalent nor "
+            "shown to differ (the errors of the time averages are too large for the margin; "
+            "a longer run narrows them)")
     else:
-        report.reproduced = all(c.agree for c in compared)
+        report.reproduced = True
 
 
 def audit_run(run_dir: str | Path, verify_only: bool = False, timeout: float | None = None,
@@ -872,25 +912,28 @@ def audit_run(run_dir: str | Path, verify_only: bool = False, timeout: float | N
                           f"({threads} recorded and rerun)")
             report.reproduced = report.bitwise_identical
             if not report.reproduced:
-                report.observables = compare_statistically(run_dir, out)
+                report.observables, _ = compare_statistically(run_dir, out)
                 report.why += ("; the observables are shown for information, the verdict is "
                                "bitwise")
             return report
         report.comparison = "statistical"
         report.why = (f"engine {engine!r} does not promise a bitwise rerun (another binary or "
-                      f"build, MPI rank count {mpi or 1}, parallel summation); bulk phi, mean "
-                      f"v_x and the stress ratio must agree within the {CONFIDENCE:.0%} "
-                      "interval of their combined error")
-        report.observables = compare_statistically(run_dir, out)
+                      f"build, MPI rank count {mpi or 1}, parallel summation); over the "
+                      "record's steady plateau bulk phi, mean v_x and the stress ratio must be "
+                      f"shown equivalent (bulk phi within +-{_policy().phi_margin:g}, the others "
+                      f"within +-{_policy().flow_margin:.0%})")
+        report.observables, no_verdict = compare_statistically(run_dir, out)
         if report.bitwise_identical:
             report.reproduced = True
             report.why += "; the rerun is in fact bitwise identical"
+        elif no_verdict is not None:
+            report.problems.append(f"the rerun is inconclusive: {no_verdict}")
         else:
             _judge_observables(report)
     return report
 
 
 __all__ = ["AuditError", "AuditReport", "Comparison", "IMPORT_ENGINES", "MANIFEST", "Tracking",
-           "audit_run", "compare_import", "compare_statistically", "first_bitwise_difference",
-           "follow_record", "import_model_mismatches", "import_rerun_problem", "observables",
-           "welch_agree"]
+           "audit_run", "compare_import", "compare_statistically", "compare_steady",
+           "first_bitwise_difference", "follow_record", "import_model_mismatches",
+           "import_rerun_problem", "judge_equivalence", "observables"]

@@ -10,7 +10,14 @@ import numpy as np
 import pytest
 
 from bagnold.audit import verify_manifest, write_manifest
-from bagnold.audit.rerun import audit_run, first_bitwise_difference, welch_agree
+from bagnold.audit.rerun import (
+    AuditReport,
+    Comparison,
+    _judge_observables,
+    audit_run,
+    first_bitwise_difference,
+    judge_equivalence,
+)
 from bagnold.cli import main
 from bagnold.reference_engine import run_scene
 from bagnold.rundir import list_snapshots
@@ -111,9 +118,42 @@ def test_bitwise_comparison_can_fail(reference_run, tmp_path):
     assert first_bitwise_difference(reference_run, reference_run) is None
 
 
-def test_welch_agree_can_fail():
-    assert welch_agree((1.0, 0.01, 20), (1.02, 0.01, 20))[0]
-    assert not welch_agree((1.0, 0.01, 20), (1.06, 0.01, 20))[0]
+def test_a_rerun_is_judged_by_equivalence_within_the_margins_not_by_significance():
+    """bulk phi within +-0.005, flow quantities within +-5 % of the record (DEFAULTS)."""
+    # a significant but small difference is equivalent: 0.002 +- 0.0001 inside +-0.005
+    small = judge_equivalence("bulk_phi", (0.580, 1e-4, 50), (0.582, 1e-4, 50))
+    assert small.agree is True and small.outcome == "equivalent" and small.margin == 0.005
+    # beyond the margin, resolved: differs
+    far = judge_equivalence("bulk_phi", (0.580, 1e-4, 50), (0.590, 1e-4, 50))
+    assert far.agree is False and far.outcome == "differs"
+    # not significant only because the errors are large: neither reproduced nor differing
+    noisy = judge_equivalence("bulk_phi", (0.580, 0.004, 50), (0.582, 0.004, 50))
+    assert noisy.agree is None and noisy.outcome == "inconclusive"
+    # relative margin: 3 % of mean v_x is inside 5 %, 8 % is not
+    assert judge_equivalence("mean_vx", (2.0, 0.005, 40), (2.06, 0.005, 40)).agree is True
+    assert judge_equivalence("mean_vx", (2.0, 0.005, 40), (2.16, 0.005, 40)).agree is False
+    inside = judge_equivalence("mean_vx", (2.0, 0.005, 40), (2.06, 0.005, 40))
+    assert "of the record's 2" in inside.note and "5%" in inside.note
+
+
+def test_an_inconclusive_observable_makes_the_audit_inconclusive_not_reproduced():
+    from bagnold.manifest import Verification
+
+    intact = Verification(Path("run"), manifest_found=True, checked=3)
+    report = AuditReport(Path("run"), intact, comparison="statistical")
+    report.observables = [judge_equivalence("bulk_phi", (0.58, 1e-4, 50), (0.5801, 1e-4, 50)),
+                          judge_equivalence("mean_vx", (2.0, 0.2, 40), (2.01, 0.2, 40)),
+                          Comparison("stress_ratio", None, None, note="no bulk region")]
+    _judge_observables(report)
+    assert report.reproduced is None and report.exit_code == 3
+    assert report.lines()[-1] == "  verdict: INCONCLUSIVE"
+    assert any("mean_vx neither shown equivalent" in p for p in report.problems)
+    # one that differs decides, whatever else is undecided
+    report = AuditReport(Path("run"), intact, comparison="statistical")
+    report.observables = [judge_equivalence("bulk_phi", (0.58, 1e-4, 50), (0.60, 1e-4, 50)),
+                          judge_equivalence("mean_vx", (2.0, 0.2, 40), (2.01, 0.2, 40))]
+    _judge_observables(report)
+    assert report.reproduced is False and report.exit_code == 1
 
 
 def test_state_file_run_is_self_contained_and_audits_anywhere(tmp_path):
@@ -178,5 +218,8 @@ def test_run_from_another_engine_reproduces_statistically_or_bitwise(tmp_path):
     report = audit_run(copy_of(out, tmp_path))
     assert report.comparison == "statistical" and report.exit_code == 0, report.lines()
     assert "does not promise a bitwise rerun" in report.why
-    assert any(c.name == "mean_vx" and c.agree for c in report.observables)
     np.testing.assert_equal(report.bitwise_identical, True)  # one rank, same binary
+    assert "the rerun is in fact bitwise identical" in report.why
+    # a 2000-step pour is not steady: its observables are shown, not judged statistically
+    (vx,) = [c for c in report.observables if c.name == "mean_vx"]
+    assert vx.agree is None and "for information" in vx.note, report.lines()

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import shutil
 import subprocess
 import sys
@@ -172,15 +173,35 @@ def test_a_rerun_that_parts_from_the_record_is_judged_statistically(
     assert "then parted: at step" in trajectory.note
 
 
-def test_a_rerun_that_differs_is_not_reproduced(steady_record: Path, tmp_path: Path,
-                                                monkeypatch: pytest.MonkeyPatch) -> None:
+# the synthetic flow's mean v_x: 0.2 times the mean height of the lattice's rows
+MEAN_VX = 0.2 * 1.02 * 5.5
+
+
+def test_a_rerun_that_differs_beyond_the_margin_is_not_reproduced(
+        steady_record: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     record = copy_of(steady_record, tmp_path)
-    replaying(monkeypatch, tmp_path, record, flow_dump(2, first=0, shift=0.05))
+    replaying(monkeypatch, tmp_path, record, flow_dump(2, first=0, shift=0.1 * MEAN_VX))
     report = audit_run(record)
     assert report.exit_code == 1, report.lines()
     rows = {c.name: c for c in report.observables}
-    assert rows["mean_vx"].agree is False and rows["bulk_phi"].agree
+    assert rows["mean_vx"].agree is False and rows["mean_vx"].outcome == "differs"
+    assert rows["bulk_phi"].agree
     assert "verdict: NOT REPRODUCED" in report.lines()[-1]
+
+
+def test_a_resolved_difference_inside_the_margin_is_reproduced(
+        steady_record: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """2 % in mean v_x, resolved from zero by the small errors of this long synthetic record,
+    is within the 5 % margin: equivalent (the margin, not significance, decides)."""
+    record = copy_of(steady_record, tmp_path)
+    replaying(monkeypatch, tmp_path, record, flow_dump(2, first=0, shift=0.02 * MEAN_VX))
+    report = audit_run(record)
+    assert report.exit_code == 0, report.lines()
+    vx = {c.name: c for c in report.observables}["mean_vx"]
+    assert vx.agree is True and vx.outcome == "equivalent"
+    difference = vx.rerun[0] - vx.recorded[0]
+    assert difference > 5 * math.hypot(vx.recorded[1], vx.rerun[1])  # significant, yet inside
+    assert "equivalent within +-5% of the record's" in vx.note
 
 
 def test_a_transient_record_is_rerun_but_gives_no_verdict(tmp_path: Path,
