@@ -35,16 +35,28 @@ def _verdict(ok: Any) -> str:
     return "—"
 
 
-def _agrees(a: float, ea: float, b: float, eb: float, confidence: float = 0.95
-            ) -> bool | None:
-    """Agreement within combined standard errors (both from the analysis), by the one rule
-    of :func:`bagnold.analysis.statistics.estimates_agree`."""
-    from bagnold.analysis.statistics import Estimate, estimates_agree
+def _phi_verdict(a: float, ea: float, b: float, eb: float) -> str | None:
+    """Bulk phi of an engine (``b +- eb``) against the reference engine's (``a +- ea``), as
+    an equivalence test with a stated margin (two one-sided tests within +-``phi_margin`` of
+    :data:`bagnold.analysis.statistics.DEFAULTS`, the tilt study's engine margin): the
+    table's words, or None when a number is missing. Both are steady runs from one initial
+    state, so each window mean's error covers its fluctuation about the steady flow, and
+    their difference's error the spread between the two runs. A difference that is not
+    significant is not agreement: it is inconclusive."""
+    from bagnold.analysis.statistics import DEFAULTS, Equivalence, Estimate, compare_estimates
 
-    if any(v is None for v in (a, ea, b, eb)):
+    numbers = (a, ea, b, eb)
+    if any(v is None or not math.isfinite(float(v)) for v in numbers):
         return None
-    return estimates_agree(Estimate(float(a), float(ea)), Estimate(float(b), float(eb)),
-                           confidence)
+    verdict = compare_estimates(Estimate(float(a), float(ea)), Estimate(float(b), float(eb)),
+                                DEFAULTS.phi_margin, quantity="engine - reference")
+    d = verdict.difference
+    shown = f"{d.value:+.4f} ± {d.error:.4f}"
+    if verdict.outcome is Equivalence.EQUIVALENT:
+        return f"equivalent within ±{DEFAULTS.phi_margin:g} ({shown})"
+    if verdict.outcome is Equivalence.DIFFERS:
+        return f"DIFFERS by {shown}"
+    return f"inconclusive ({shown}: errors too wide for ±{DEFAULTS.phi_margin:g})"
 
 
 def _figure(scene: str, runs: list[tuple[str, pd.DataFrame, dict[str, Any]]]) -> bytes:
@@ -133,13 +145,13 @@ def render_report(study_dir: str | Path) -> tuple[Path, Path]:
                 cells = [row["engine"], f"{row['status']}: " + str(row.get("error", ""))[:160]]
                 cells += ["—"] * (len(header) - len(cells))
             else:
-                agree = None
+                phi_verdict = None
                 both_steady = (ref_row is not None and row.get("steady_regime") == "steady"
                                and ref_row.get("steady_regime") == "steady")
                 if both_steady and row["engine"] != "reference":
                     # steady averages only: transient runs of a chaotic flow need not agree
-                    agree = _agrees(row["phi_bulk"], row["phi_bulk_err"],
-                                    ref_row["phi_bulk"], ref_row["phi_bulk_err"])
+                    phi_verdict = _phi_verdict(ref_row["phi_bulk"], ref_row["phi_bulk_err"],
+                                               row["phi_bulk"], row["phi_bulk_err"])
                 pss = row.get("particle_steps_per_second")
                 cells = [
                     row["engine"], row["status"], str(row.get("steady_regime")),
@@ -149,8 +161,8 @@ def render_report(study_dir: str | Path) -> tuple[Path, Path]:
                     _fmt(row.get("normal_stress_anomaly"), row.get("normal_stress_anomaly_err")),
                     _verdict(row.get("eq10_holds")), _verdict(row.get("eq11_holds")),
                     "—" if row["engine"] == "reference" else
-                    ("agrees" if agree else ("DIFFERS" if agree is False else
-                                             "— (not both steady)")),
+                    (phi_verdict or ("— (not both steady)" if not both_steady else
+                                     "— (no error)")),
                     _fmt(pss / 1e6 if isinstance(pss, float) and math.isfinite(pss) else None),
                     "—" if pd.isna(row.get("deviations")) else str(int(row["deviations"])),
                 ]
@@ -159,9 +171,12 @@ def render_report(study_dir: str | Path) -> tuple[Path, Path]:
         md += rows_md + [""]
         html_parts.append(_sortable_table(header, rows_html))
     md += ["Verdicts: Eq 10 (σ_zz = ρ g cos θ (z_top − z)) and Eq 11 (−σ_xz = σ_zz tan θ) are "
-           "tested slice by slice within the analysis's own 95 % intervals; two engines agree "
-           "on φ when their difference lies inside its 95 % interval (combined standard "
-           "errors), compared only when both runs are steady. A run that is not steady is "
+           "tested slice by slice within the analysis's own 95 % intervals. φ against the "
+           "reference engine is an equivalence test (two one-sided tests at 99 %, margin "
+           "±0.005, the tilt study's): equivalent when the 98 % interval of the difference "
+           "lies inside the margin, differs when the difference is resolved from zero, "
+           "otherwise inconclusive (a difference that is not significant is never read as "
+           "agreement); compared only when both runs are steady. A run that is not steady is "
            "flagged, never averaged silently.", ""]
     md_path = study_dir / "report.md"
     md_path.write_text("\n".join(md))

@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 from bagnold.report import render_report
-from bagnold.report.render import _agrees
+from bagnold.report.render import _phi_verdict
 from bagnold.scene import laws
 from bagnold.studies import chute_scenes, run_study
 
@@ -44,7 +44,11 @@ def test_smoke_study_and_report(tmp_path: Path) -> None:
     assert page.read_text().count("data:image/png;base64,") == 2
 
 
-def test_agreement_verdict_can_fail() -> None:
-    assert _agrees(0.60, 0.01, 0.61, 0.01) is True
-    assert _agrees(0.60, 0.001, 0.61, 0.001) is False
-    assert _agrees(0.60, float("nan"), 0.61, 0.001) is None
+def test_phi_against_the_reference_is_an_equivalence_verdict() -> None:
+    """Margin 0.005: shown inside it, resolved from zero, or neither -- a difference that is
+    merely not significant is not agreement."""
+    assert _phi_verdict(0.600, 0.0005, 0.601, 0.0005).startswith("equivalent within ±0.005")
+    assert _phi_verdict(0.60, 0.001, 0.61, 0.001).startswith("DIFFERS by +0.0100")
+    # 0.01 +- 0.014: not significant, and not shown within the margin either
+    assert _phi_verdict(0.60, 0.01, 0.61, 0.01).startswith("inconclusive")
+    assert _phi_verdict(0.60, float("nan"), 0.61, 0.001) is None
