@@ -29,13 +29,16 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--warmup", type=int, default=20)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--precision", default="double", choices=["double", "mixed"],
+                        help="the pair loop's [run] precision")
     args = parser.parse_args()
     case = build_case(args.case)
+    case["scene"] = case["scene"].with_run(precision=args.precision)
     engine = ReferenceEngine(case["scene"], state=case["state"], threads=args.threads)
     engine.step(args.warmup)
     engine.step(args.steps)
     print(f"{args.case}: {engine.count} particles, {engine.contact_count} contacts, "
-          f"{engine.description}")
+          f"{engine.description}, {args.precision}")
 
 
 if __name__ == "__main__":
