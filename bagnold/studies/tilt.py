@@ -396,22 +396,31 @@ def _handover(system: str, engine: str, p: SystemPreset, realisation: int, study
     job): per down angle one run under the sweep's policy, skipped where the preparing run
     stopped (no flowing state to hand over). No start run: the preparing chain's is the
     preparation."""
-    tag = "" if p.realisations == 1 else f"r{realisation}/"
-    root = study_dir / system / engine / tag.rstrip("/") if tag else study_dir / system / engine
-    suffix = "" if law == p.law else f"-{law}"
     until = RunPolicy(p.max_steps, p.chunk_steps, p.min_steps, True)
     jobs = []
     for tilt in p.down:
         source = states[tilt]
-        name = f"{system}/{engine}/{tag}down-{tilt:g}{suffix}"
+        name, run_dir = _job_place(system, engine, p, realisation, study_dir, "down", tilt, law)
         scene = _scene(p, tilt, law, name.replace("/", "_"),
                        Path(source.run_dir) / "final_state.csv", seed=realisation)
         labels = {"system": system, "dimension": p.dimension, "law": law, "tilt_deg": tilt,
                   "sweep": "down", "engine": engine, "realisation": realisation,
                   "prepared_by": source.engine}
-        jobs.append(Job(name, engine, scene, root / f"down-{tilt:g}{suffix}", until,
-                        source.name, frozenset({"stopped"}), labels))
+        jobs.append(Job(name, engine, scene, run_dir, until, source.name,
+                        frozenset({"stopped"}), labels))
     return jobs
+
+
+def _job_place(system: str, engine: str, p: SystemPreset, realisation: int, study_dir: Path,
+               kind: str, tilt: float, law: str) -> tuple[str, Path]:
+    """A job's name (the study's key: stable, so a rerun resumes it) and run directory:
+    ``SYSTEM/ENGINE[/rR]/KIND-TILT[-LAW]``, the realisation only when the preset has several,
+    the law only when it is not the system's."""
+    tag = "" if p.realisations == 1 else f"r{realisation}/"
+    suffix = "" if law == p.law else f"-{law}"
+    leaf = f"{kind}-{tilt:g}{suffix}"
+    root = study_dir / system / engine
+    return f"{system}/{engine}/{tag}{leaf}", (root / tag.rstrip("/") if tag else root) / leaf
 
 
 def _chain(system: str, engine: str, p: SystemPreset, realisation: int, study_dir: Path,
@@ -420,14 +429,10 @@ def _chain(system: str, engine: str, p: SystemPreset, realisation: int, study_di
     system's), in dependency order. The linear-law comparison (3D, reference engine) follows
     the system's law only."""
     sweep_law = p.law if law is None else laws.get(law).name
-    tag = "" if p.realisations == 1 else f"r{realisation}/"
-    root = study_dir / system / engine / tag.rstrip("/") if tag else study_dir / system / engine
 
     def job(kind: str, tilt: float, law: str, depends: Job | None, policy: RunPolicy,
             skip: frozenset[str] = frozenset()) -> Job:
-        suffix = "" if law == p.law else f"-{law}"
-        name = f"{system}/{engine}/{tag}{kind}-{tilt:g}{suffix}"
-        run_dir = root / f"{kind}-{tilt:g}{suffix}"
+        name, run_dir = _job_place(system, engine, p, realisation, study_dir, kind, tilt, law)
         state = None if depends is None else Path(depends.run_dir) / "final_state.csv"
         scene = _scene(p, tilt, law, name.replace("/", "_"), state, seed=realisation,
                        precision=precision if laws.get(law).mixed_kernel else "double")
