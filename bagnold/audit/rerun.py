@@ -72,6 +72,13 @@ from typing import Any
 import numpy as np
 
 from bagnold.adapters.base import default_timeout
+from bagnold.analysis.statistics import (
+    DEFAULTS,
+    Equivalence,
+    Estimate,
+    VerdictPolicy,
+    compare_estimates,
+)
 from bagnold.manifest import MANIFEST, Verification, environment, read_manifest, sha256_of
 from bagnold.manifest import verify_manifest as _verify
 from bagnold.rundir import (
@@ -87,13 +94,6 @@ BITWISE_FILES = ("final_state.csv", "series.csv")
 # A rerun longer than this needs --max-steps: a received summary.json may record any number
 # (10^7 steps of a 1000-grain pile is about 30 min of one core on the reference engine).
 DEFAULT_MAX_STEPS = 10_000_000
-
-
-def _policy() -> Any:
-    """The verdicts' policy (margins, confidence) the statistical comparisons use."""
-    from bagnold.analysis.statistics import DEFAULTS
-
-    return DEFAULTS
 
 
 class AuditError(RuntimeError):
@@ -233,7 +233,8 @@ def first_bitwise_difference(recorded: Path, rerun: Path) -> str | None:
 
 
 def judge_equivalence(name: str, recorded: tuple[float, float, float],
-                      rerun: tuple[float, float, float], policy: Any = None) -> Comparison:
+                      rerun: tuple[float, float, float], policy: VerdictPolicy | None = None
+                      ) -> Comparison:
     """The rerun against the record for one observable, as an equivalence test: two one-sided
     tests (:func:`bagnold.analysis.statistics.compare_estimates`) of ``rerun - recorded``
     against the margin, bulk phi's ``policy.phi_margin`` (absolute), else
@@ -245,8 +246,6 @@ def judge_equivalence(name: str, recorded: tuple[float, float, float],
     its fluctuation about that flow, so their difference's error covers the spread between
     the two. ``agree`` is True only when equivalence is shown, False when a difference is
     (:attr:`Comparison.outcome` ``differs``), None when neither (``inconclusive``)."""
-    from bagnold.analysis.statistics import DEFAULTS, Equivalence, Estimate, compare_estimates
-
     policy = DEFAULTS if policy is None else policy
     if name == "bulk_phi":
         margin, stated = policy.phi_margin, f"+-{policy.phi_margin:g}"
@@ -665,17 +664,11 @@ def _shown(value: tuple[float, float, float] | str) -> str:
     return value if isinstance(value, str) else f"{value[0]:.6g} +- {value[1]:.2g}"
 
 
-def compare_import(recorded: Path, rerun: Path, contacts_recorded: bool, first_step: int
-                   ) -> tuple[list[Comparison], str | None]:
-    """An import against its rerun (which starts at the record's first frame, its step
-    ``first_step``): :func:`compare_steady`."""
-    return compare_steady(recorded, rerun, contacts_recorded, first_step)
-
-
 def compare_steady(recorded: Path, rerun: Path, contacts_recorded: bool, first_step: int
                    ) -> tuple[list[Comparison], str | None]:
-    """A record against its rerun (whose step 0 is the record's step ``first_step``): the
-    comparisons, and None, or why no verdict can be derived.
+    """A record against its rerun (whose step 0 is the record's step ``first_step``: an
+    import's rerun starts at the record's first frame): the comparisons, and None, or why no
+    verdict can be derived.
 
     Only a record the analysis finds steady is compared: the errors of one run's time
     averages cover its fluctuations about a steady state, and so the spread between two runs
@@ -789,7 +782,7 @@ def _audit_import(report: AuditReport, run_dir: Path, manifest: dict[str, Any],
                                              note=tracking.describe())]
             report.reproduced = True
             return
-        report.observables, no_verdict = compare_import(
+        report.observables, no_verdict = compare_steady(
             run_dir, out, bool(summary.get("contacts_recorded")), first)
         report.observables.insert(0, Comparison("trajectory", None, None,
                                                 note=tracking.describe()))
@@ -801,7 +794,7 @@ def _audit_import(report: AuditReport, run_dir: Path, manifest: dict[str, Any],
                   "rerun does not follow the record through every frame within the dump's "
                   "printed digits, so over the record's steady plateau bulk phi, mean v_x and "
                   "the stress ratio must be shown equivalent (bulk phi within "
-                  f"+-{_policy().phi_margin:g}, the others within +-{_policy().flow_margin:.0%}), "
+                  f"+-{DEFAULTS.phi_margin:g}, the others within +-{DEFAULTS.flow_margin:.0%}), "
                   "and one estimated in only one of the two differs")
     if no_verdict is not None:
         report.problems.append(f"the rerun is inconclusive: {no_verdict}")
@@ -920,8 +913,8 @@ def audit_run(run_dir: str | Path, verify_only: bool = False, timeout: float | N
         report.why = (f"engine {engine!r} does not promise a bitwise rerun (another binary or "
                       f"build, MPI rank count {mpi or 1}, parallel summation); over the "
                       "record's steady plateau bulk phi, mean v_x and the stress ratio must be "
-                      f"shown equivalent (bulk phi within +-{_policy().phi_margin:g}, the others "
-                      f"within +-{_policy().flow_margin:.0%})")
+                      f"shown equivalent (bulk phi within +-{DEFAULTS.phi_margin:g}, the others "
+                      f"within +-{DEFAULTS.flow_margin:.0%})")
         report.observables, no_verdict = compare_statistically(run_dir, out)
         if report.bitwise_identical:
             report.reproduced = True
@@ -934,6 +927,6 @@ def audit_run(run_dir: str | Path, verify_only: bool = False, timeout: float | N
 
 
 __all__ = ["AuditError", "AuditReport", "Comparison", "IMPORT_ENGINES", "MANIFEST", "Tracking",
-           "audit_run", "compare_import", "compare_statistically", "compare_steady",
+           "audit_run", "compare_statistically", "compare_steady",
            "first_bitwise_difference", "follow_record", "import_model_mismatches",
            "import_rerun_problem", "judge_equivalence", "observables"]
