@@ -132,7 +132,11 @@ def estimates_agree(a: Estimate, b: Estimate, confidence: float = 0.99) -> bool 
     ``confidence`` interval of their difference, Student's t with the Welch-Satterthwaite
     degrees of freedom (normal when both errors are exact). None when a number is missing.
 
-    The one agreement rule of bagnold: studies, reports and tests all call it.
+    A consistency check, not a verdict of agreement: a difference that is not resolved may
+    just be hidden by wide errors. Tests use it to check that two estimates of one quantity
+    are consistent (a physics invariant against its own error); every verdict a study,
+    report or audit gives is an equivalence test with a stated margin
+    (:func:`equivalence_test`, :func:`compare_estimates`).
     """
     require_in_range("confidence", confidence, low=0.0, high=1.0, low_inclusive=False,
                      high_inclusive=False)
